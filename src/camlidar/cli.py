@@ -48,6 +48,62 @@ def inspect(
                    f"translation {[round(float(v), 4) for v in calib.T_cam_lidar[:3, 3]]} m")
 
 
+@app.command()
+def initialize(
+    dataset: Path = typer.Argument(..., help="A drive: generic folder (images/ + scans/) or a KITTI raw drive."),
+    out: Path = typer.Option(..., "--out", help="Output folder for initial.yaml and initialize.json."),
+    frames: int = typer.Option(18, "--frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
+    camera_guess: Path = typer.Option(None, "--camera", help="Optional calibration.yaml whose camera seeds SfM."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
+) -> None:
+    """Target-less initialization: intrinsics by SfM, extrinsic by aligning camera and LiDAR motion."""
+    from camlidar.data.calibration import Calibration
+    from camlidar.data.drive import open_dataset
+    from camlidar.errors import CamlidarError as _Err
+    from camlidar.init.initialize import initialize as run_init
+    from camlidar.init.initialize import write_outputs
+
+    for name in ("initial.yaml", "initialize.json"):
+        if (out / name).exists() and not force:
+            raise _Err(f"{out / name}: exists already (use --force to overwrite)")
+    drive = open_dataset(dataset)
+    cam = Calibration.load(camera_guess).camera if camera_guess is not None else None
+    result = run_init(drive, n_init=frames, progress=True, camera=cam)
+    yaml_p, json_p = write_outputs(result, out, force=True)
+    c = result.calibration.camera
+    typer.echo(f"camera: fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f} "
+               f"(SfM registered {result.report['sfm']['registered']}/{result.report['sfm']['input_frames']}, "
+               f"{result.report['sfm']['mean_reprojection_px']:.2f} px)")
+    t = result.calibration.T_cam_lidar
+    typer.echo(f"extrinsic: translation {[round(float(v), 3) for v in t[:3, 3]]} m")
+    for w in result.warnings:
+        typer.echo(f"warning: {w}")
+    typer.echo(f"wrote {yaml_p} and {json_p}")
+
+
+@app.command("train")
+def train_cmd(
+    config: Path = typer.Argument(..., help="Training config YAML (see configs/stage1.yaml)."),
+    out: Path = typer.Option(..., "--out", help="Output folder: checkpoints, train.csv, val.csv, curves.png."),
+    resume: Path | None = typer.Option(None, "--resume", help="Continue from a last.pt checkpoint."),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    force: bool = typer.Option(False, "--force", help="Write into a non-empty output folder."),
+    steps: int | None = typer.Option(None, "--steps", help="Override the config's number of steps."),
+) -> None:
+    """Train one cascade stage of the correspondence network (also under torchrun for DDP)."""
+    from camlidar.matching.config import TrainConfig
+    from camlidar.matching.train import train
+
+    if device not in ("cpu", "cuda"):
+        raise CamlidarError(f"--device must be cpu or cuda, got '{device}'")
+    cfg = TrainConfig.load(config)
+    if steps is not None:
+        cfg.steps = steps
+    result = train(cfg, out, resume=resume, device=device, force=force)
+    typer.echo(f"trained {result['step']} steps; best validation EPE {result['best_val']:.3f} px; "
+               f"checkpoints in {out}")
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, standalone_mode=False)

@@ -1,0 +1,210 @@
+"""Target-less initialization: intrinsics by SfM, extrinsics by aligning the two odometries.
+
+Stages (each timed and reported): LiDAR odometry over the whole drive (KISS-ICP), frame
+selection on that motion, SfM on the selected frames (intrinsics and visual odometry up to
+scale), LiDAR poses at the image times, ground planes of both sensors, and the hand-eye
+calibration with its observability analysis. The result is a full Calibration and a report.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from camlidar.data.calibration import Calibration, atomic_write_text
+from camlidar.data.drive import Drive
+from camlidar.errors import CamlidarError
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import invert, matrix_to_rotvec
+from camlidar.init.frames import select_frames
+from camlidar.init.ground import camera_ground, lidar_ground
+from camlidar.init.handeye import hand_eye
+from camlidar.init.odometry import lidar_odometry, poses_at_image_times
+from camlidar.init.sfm import run_sfm
+
+
+@dataclass
+class InitResult:
+    calibration: Calibration
+    report: dict
+    warnings: list[str] = field(default_factory=list)
+
+
+class _Stages:
+    """Times each stage and drives one rich progress bar per stage (or stays silent)."""
+
+    def __init__(self, progress: bool):
+        self.progress = None
+        if progress:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+            self.progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
+                                     "{task.total}"), TimeElapsedColumn(), transient=False)
+        self.times: dict[str, float] = {}
+
+    def __enter__(self):
+        if self.progress:
+            self.progress.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.progress:
+            self.progress.stop()
+
+    @contextmanager
+    def stage(self, name: str, total: int = 1):
+        task = self.progress.add_task(name, total=total) if self.progress else None
+        t0 = time.perf_counter()
+
+        def advance(_=None, description: str | None = None):
+            if task is not None:
+                self.progress.update(task, advance=1 if description is None else 0,
+                                     description=f"{name}: {description}" if description else None)
+
+        try:
+            yield advance
+        finally:
+            self.times[name] = round(time.perf_counter() - t0, 3)
+            if task is not None:
+                self.progress.update(task, completed=total, description=name)
+
+
+def _travel_dirs(poses: np.ndarray) -> np.ndarray:
+    """Unit directions of travel between consecutive poses, in each sensor's own frame."""
+    out = []
+    for a, b in zip(poses[:-1], poses[1:]):
+        t = (invert(a) @ b)[:3, 3]
+        if np.linalg.norm(t) > 1e-9:
+            out.append(t / np.linalg.norm(t))
+    return np.array(out) if out else np.zeros((0, 3))
+
+
+def _camera_dict(cam: Camera) -> dict:
+    return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "distortion": [float(v) for v in cam.distortion]}
+
+
+def initialize(
+    drive: Drive,
+    n_init: int = 18,
+    progress: bool = True,
+    camera: Camera | None = None,
+    T_init: np.ndarray | None = None,  # noqa: N803
+    max_image_size: int = 1600,
+    max_range: float = 100.0,
+) -> InitResult:
+    """Initial intrinsics and extrinsic for ``drive`` without any user guess.
+
+    ``camera`` (optional) seeds SfM; ``T_init`` (optional) is a known extrinsic: it is
+    kept as the output and the motion alignment is reported beside it.
+    """
+    if len(drive) < 3:
+        raise CamlidarError(f"{drive.root}: initialization needs at least 3 frames, the drive has {len(drive)}")
+    warnings: list[str] = []
+    report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": n_init}
+    with _Stages(progress) as st:
+        with st.stage("LiDAR odometry", total=len(drive)) as adv:
+            lidar_poses = lidar_odometry(drive, max_range=max_range, on_frame=adv)
+        path_len = float(np.sum(np.linalg.norm(np.diff(lidar_poses[:, :3, 3], axis=0), axis=1)))
+        report["lidar_odometry"] = {"path_length_m": path_len, "deskew": False, "max_range_m": max_range}
+
+        with st.stage("frame selection") as adv:
+            sel = select_frames(lidar_poses, n_init)
+            warnings += sel.warnings
+        report["frame_selection"] = {"indices": sel.indices, "step": sel.step_m, "window": list(sel.window),
+                                     "total_motion": sel.total_motion}
+
+        with st.stage("structure-from-motion", total=4) as adv:
+            sfm = run_sfm(drive, sel.indices, max_image_size=max_image_size, camera=camera,
+                          on_step=lambda s: adv(description=s))
+        cam = sfm.camera
+        if sfm.problems:
+            warnings.append("the SfM camera looks implausible: " + "; ".join(sfm.problems))
+        report["sfm"] = {"registered": sfm.n_registered, "input_frames": sfm.n_input,
+                         "mean_reprojection_px": sfm.mean_reprojection_px, "points": int(len(sfm.points)),
+                         "camera": _camera_dict(cam), "problems": sfm.problems,
+                         "timings_s": {k: round(v, 3) for k, v in sfm.timings.items()}}
+        if sfm.n_registered < sfm.n_input:
+            warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
+
+        with st.stage("time alignment") as adv:
+            lidar_at_images, max_shift = poses_at_image_times(drive, lidar_poses)
+        report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
+                                    "interpolated": bool(max_shift > 0)}
+
+        reg = sorted(sfm.poses)
+        cam_poses = np.array([sfm.poses[k] for k in reg])
+        lid_poses = lidar_at_images[reg]
+
+        with st.stage("ground planes", total=2) as adv:
+            g_lidar, info_l = lidar_ground([drive[k].load_scan() for k in reg], travel_dir=_travel_dirs(lid_poses))
+            adv()
+            first = hand_eye(cam_poses, lid_poses)
+            # Road points from SfM: the inlier band is 10 cm, in SfM units via the first scale.
+            travel_w = np.array([p[:3, :3] @ d for p, d in zip(cam_poses[:-1], _travel_dirs(cam_poses))])
+            g_cam, info_c = camera_ground(sfm.points, cam_poses, 0.1 / max(first.scale, 1e-9), travel_w)
+            adv()
+        report["ground"] = {"lidar": info_l, "camera": info_c, "lidar_found": g_lidar is not None,
+                            "camera_found": g_cam is not None}
+        if g_lidar is not None:
+            report["ground"]["lidar_plane"] = {"normal": g_lidar.normal.tolist(), "height_m": g_lidar.height}
+        if g_cam is None or g_lidar is None:
+            warnings.append("the road plane was not found in " + ("the SfM points" if g_cam is None else "the scans")
+                            + ": no ground-plane constraint on roll and height")
+
+        with st.stage("hand-eye") as adv:
+            he = hand_eye(cam_poses, lid_poses, g_cam, g_lidar) if (g_cam and g_lidar) else first
+        warnings += he.warnings
+        T = he.T_cam_lidar  # noqa: N806
+        report["hand_eye"] = {
+            "pairs": he.diagnostics["n_pairs"], "scale_m_per_unit": he.scale, "diversity": he.diversity,
+            "rotation_std_deg": he.rotation_std_deg.tolist(), "translation_std_m": he.translation_std_m.tolist(),
+            "translation_claimed": he.translation_claimed.tolist(), "diagnostics": he.diagnostics,
+            "rotation_deg": float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(T[:3, :3])))),
+            "translation_m": T[:3, 3].tolist(),
+        }
+        if T_init is not None:
+            from camlidar.metrics import rotation_error_deg, translation_error
+
+            report["hand_eye"]["vs_T_init"] = {"rotation_deg": rotation_error_deg(T_init, T),
+                                               "translation_m": translation_error(T_init, T)}
+            T = np.asarray(T_init, dtype=np.float64)  # noqa: N806
+    report["stage_times_s"] = st.times
+    report["warnings"] = warnings
+    calib = Calibration(cam, T, extras={"source": "camlidar initialize"})
+    return InitResult(calib, report, warnings)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def write_outputs(result: InitResult, out_dir: str | os.PathLike, force: bool = False) -> tuple[Path, Path]:
+    """Write DIR/initial.yaml and DIR/initialize.json atomically; refuse to overwrite without force."""
+    out = Path(out_dir)
+    yaml_p, json_p = out / "initial.yaml", out / "initialize.json"
+    if not force:
+        for p in (yaml_p, json_p):
+            if p.exists():
+                raise CamlidarError(f"{p}: exists already (use --force to overwrite)")
+    out.mkdir(parents=True, exist_ok=True)
+    result.calibration.save(yaml_p)
+    atomic_write_text(json_p, json.dumps(_jsonable(result.report), indent=2))
+    return yaml_p, json_p

@@ -1,0 +1,199 @@
+"""Intrinsics and visual odometry by structure-from-motion (pycolmap, incremental mapping).
+
+One shared OPENCV camera (fx, fy, cx, cy, k1, k2, p1, p2; k3 is left to the joint solve:
+FULL_OPENCV from scratch does not converge), principal point refined. COLMAP's default
+initial-pair rules reject forward motion, so they are relaxed for driving
+(``init_max_forward_motion = 1``, ``init_min_tri_angle = 4``). Runs in a temporary folder;
+images may be downscaled for speed and the camera scaled back to full resolution.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from camlidar.data.drive import Drive
+from camlidar.errors import CamlidarError
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import invert
+
+
+class SfMError(CamlidarError):
+    """Structure-from-motion could not recover a usable camera."""
+
+
+@dataclass
+class SfMResult:
+    camera: Camera  # full resolution
+    poses: dict[int, np.ndarray]  # frame index -> camera-to-world pose (SfM units)
+    points: np.ndarray  # (M,3) SfM points in the SfM world
+    mean_reprojection_px: float  # at full resolution
+    n_input: int
+    problems: list[str] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_registered(self) -> int:
+        return len(self.poses)
+
+
+def plausibility_problems(cam: Camera) -> list[str]:
+    """Reasons why an SfM camera is not believable, in words (empty: believable)."""
+    problems = list(cam.plausibility())
+    size = max(cam.width, cam.height)
+    aspect = cam.fx / cam.fy if cam.fy > 0 else np.inf
+    if not 0.85 < aspect < 1.18:
+        problems.append(f"fx/fy = {aspect:.3f}: real pixels are nearly square")
+    f = 0.5 * (cam.fx + cam.fy)
+    if not 0.15 * size < f < 6.0 * size:
+        problems.append(f"focal length {f:.0f} px is implausible for a {cam.width}x{cam.height} image")
+    if not (0.2 * cam.width < cam.cx < 0.8 * cam.width and 0.2 * cam.height < cam.cy < 0.8 * cam.height):
+        problems.append(f"principal point ({cam.cx:.0f}, {cam.cy:.0f}) is far from the image centre")
+    return problems
+
+
+def _camera_from_colmap(cam, width: int, height: int) -> Camera:
+    fx, fy, cx, cy, k1, k2, p1, p2 = [float(v) for v in cam.params[:8]]
+    return Camera(fx, fy, cx, cy, (k1, k2, p1, p2, 0.0), width=width, height=height)
+
+
+def _pose_matrix(image) -> np.ndarray:
+    cfw = image.cam_from_world() if callable(image.cam_from_world) else image.cam_from_world
+    m = np.eye(4)
+    m[:3, :4] = np.asarray(cfw.matrix())
+    return invert(m)
+
+
+def _mapping_options(num_threads: int, seed: int):
+    import pycolmap
+
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.ba_refine_principal_point = True
+    opts.ba_refine_focal_length = True
+    opts.ba_refine_extra_params = True
+    opts.num_threads = num_threads
+    opts.random_seed = seed
+    opts.multiple_models = False
+    opts.mapper.init_max_forward_motion = 1.0
+    opts.mapper.init_min_tri_angle = 4.0
+    return opts
+
+
+def run_sfm(
+    drive: Drive,
+    indices: list[int],
+    max_image_size: int = 1600,
+    camera: Camera | None = None,
+    min_registered: int | None = None,
+    num_threads: int = 2,
+    seed: int = 0,
+    focal_factors: tuple[float, ...] = (1.2, 0.6),
+    on_step: Callable[[str], None] | None = None,
+) -> SfMResult:
+    """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
+
+    ``camera`` (optional) is an initial guess of the intrinsics; SfM still refines it.
+    ``max_image_size`` bounds the longer side of the images given to SfM.
+    """
+    import pycolmap
+
+    pycolmap.logging.minloglevel = 2  # COLMAP's per-image log lines would drown the progress bars
+    if len(indices) < 3:
+        raise SfMError(f"structure-from-motion needs at least 3 frames, got {len(indices)}")
+    width, height = drive.image_size()
+    factor = min(1.0, max_image_size / max(width, height))
+    min_registered = min_registered or max(3, int(np.ceil(0.5 * len(indices))))
+    timings: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="camlidar_sfm_") as tmp:
+        tmp_p = Path(tmp)
+        img_dir = tmp_p / "images"
+        img_dir.mkdir()
+        t0 = time.perf_counter()
+        names = {}
+        for k in indices:
+            img = drive[k].load_image()
+            if factor < 1.0:
+                img = cv2.resize(img, (round(width * factor), round(height * factor)), interpolation=cv2.INTER_AREA)
+            name = f"{k:06d}.png"
+            cv2.imwrite(str(img_dir / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            names[name] = k
+        small_w, small_h = (round(width * factor), round(height * factor)) if factor < 1 else (width, height)
+        db = tmp_p / "database.db"
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "OPENCV"
+        if camera is not None:
+            c = camera.scaled(small_w / width) if factor < 1 else camera
+            reader.camera_params = ",".join(f"{v:.9g}" for v in [c.fx, c.fy, c.cx, c.cy, *c.distortion[:4]])
+        extraction = pycolmap.FeatureExtractionOptions()
+        extraction.num_threads = num_threads
+        extraction.use_gpu = False
+        if on_step:
+            on_step("features")
+        pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                                  extraction_options=extraction, device=pycolmap.Device.cpu)
+        timings["features_s"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        matching = pycolmap.FeatureMatchingOptions()
+        matching.num_threads = num_threads
+        matching.use_gpu = False
+        if on_step:
+            on_step("matching")
+        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+        timings["matching_s"] = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        # COLMAP starts from a focal length of 1.2 x the image size when nothing is known; a
+        # wide lens (KITTI: 0.58 x width) then fails to register. Try a few starting focal
+        # lengths on the same matches and keep the model that registers most frames.
+        factors = [None] if camera is not None else list(focal_factors)
+        recs_all = []
+        for trial, ff in enumerate(factors):
+            if ff is not None:
+                db_h = pycolmap.Database.open(str(db))
+                for cam_db in db_h.read_all_cameras():
+                    f0 = ff * max(small_w, small_h)
+                    cam_db.params = np.array([f0, f0, small_w / 2 - 0.5, small_h / 2 - 0.5, 0, 0, 0, 0], float)
+                    db_h.update_camera(cam_db)
+                db_h.close()
+            if on_step:
+                on_step(f"mapping (start {trial + 1}/{len(factors)})")
+            out_dir = tmp_p / f"sparse{trial}"
+            out_dir.mkdir()
+            recs = pycolmap.incremental_mapping(db, img_dir, out_dir, _mapping_options(num_threads, seed))
+            if recs:
+                rec = max(recs.values(), key=lambda r: r.num_reg_images())
+                cam_try = _camera_from_colmap(next(iter(rec.cameras.values())), small_w, small_h)
+                ok = not plausibility_problems(cam_try)
+                recs_all.append((rec.num_reg_images() * (2 if ok else 1), ff, rec))
+                if ok and rec.num_reg_images() >= 0.9 * len(indices):
+                    break
+        timings["mapping_s"] = time.perf_counter() - t2
+        timings["focal_starts_tried"] = len(recs_all) if recs_all else len(factors)
+    hint = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "
+            "fewer moving objects), or give an initial camera")
+    if not recs_all:
+        raise SfMError(f"structure-from-motion built no model from {len(indices)} frames "
+                       f"(no image pair with enough parallax and matches): {hint}")
+    rec = max(recs_all, key=lambda x: x[0])[2]
+    n_reg = rec.num_reg_images()
+    if n_reg < min_registered:
+        raise SfMError(f"structure-from-motion registered only {n_reg} of {len(indices)} frames "
+                       f"(need {min_registered}): {hint}")
+    if rec.num_cameras() != 1:
+        raise SfMError(f"structure-from-motion produced {rec.num_cameras()} cameras instead of one shared camera")
+    col_cam = next(iter(rec.cameras.values()))
+    cam_small = _camera_from_colmap(col_cam, small_w, small_h)
+    cam_full = cam_small
+    if factor < 1.0:
+        s = cam_small.scaled(width / small_w)
+        cam_full = Camera(s.fx, s.fy, s.cx, s.cy, s.distortion, width=width, height=height)
+    poses = {names[img.name]: _pose_matrix(img) for img in rec.images.values() if img.has_pose}
+    points = np.array([p.xyz for p in rec.points3D.values()]) if rec.num_points3D() else np.zeros((0, 3))
+    reproj = float(rec.compute_mean_reprojection_error()) * (width / small_w)
+    problems = plausibility_problems(cam_full)
+    return SfMResult(cam_full, dict(sorted(poses.items())), points, reproj, len(indices), problems, timings)
