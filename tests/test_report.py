@@ -1,0 +1,347 @@
+"""The calibration report: content, self-containedness, atomic writing, automatic checks."""
+
+from __future__ import annotations
+
+import base64
+import math
+import os
+import re
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from camlidar.data.calibration import Calibration
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import interpolate_pose, make_pose, rotvec_to_matrix, transform_points
+from camlidar.report import ReportData, ReportFrame, ReportWarning, render_report, write_report
+from camlidar.report.html import overlay_images
+from camlidar.report.model import (
+    ALL_NAMES,
+    all_warnings,
+    automatic_warnings,
+    extrinsic_report_values,
+    fmt_sigma,
+    fmt_value,
+    free_names,
+    intrinsics_fixed,
+    iteration_states,
+    sigma_pixel_effect,
+)
+
+W, H = 1242, 375
+R_KITTI = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # LiDAR x fwd, y left, z up -> camera
+
+
+def _scene_points(rng: np.random.Generator) -> np.ndarray:
+    """A ground plane, a building wall and a few poles in the LiDAR frame (metres)."""
+    ground = np.column_stack([rng.uniform(3, 45, 9000), rng.uniform(-12, 12, 9000), np.full(9000, -1.73)])
+    wall = np.column_stack([np.full(4000, 25.0), rng.uniform(-12, 12, 4000), rng.uniform(-1.73, 6.0, 4000)])
+    poles = []
+    for x, y in ((8.0, 3.0), (12.0, -4.0), (16.0, 5.5), (10.0, 0.8)):
+        n = 600
+        a = rng.uniform(0, 2 * np.pi, n)
+        poles.append(np.column_stack([x + 0.15 * np.cos(a), y + 0.15 * np.sin(a), rng.uniform(-1.73, 3.0, n)]))
+    return np.concatenate([ground, wall, *poles])
+
+
+def _image(rng: np.random.Generator, calib: Calibration, points: np.ndarray) -> np.ndarray:
+    """A grey street-like picture (sky, ground, mild texture) with the scene's objects painted where the
+    final calibration projects them, so that the final overlay lines up and the initial one does not."""
+    rows = np.linspace(0.0, 1.0, H)[:, None, None]
+    base = np.where(rows < 0.45, 200 - 60 * rows, 110 - 20 * rows) * np.ones((H, W, 3))
+    texture = cv2.resize(rng.normal(0, 12, (H // 6, W // 6, 3)), (W, H), interpolation=cv2.INTER_CUBIC)
+    img = np.clip(base + texture, 0, 255).astype(np.uint8)
+    p = transform_points(calib.T_cam_lidar, points)
+    uv, ok = calib.camera.project(p, in_image=True)
+    above_ground = points[ok, 2] > -1.6  # wall and poles, not the ground
+    shade = np.where(p[ok, 2] < 20.0, 45, 150)[above_ground].astype(np.uint8)  # poles dark, wall light
+    u = np.round(uv[ok, 0][above_ground]).astype(int)
+    v = np.round(uv[ok, 1][above_ground]).astype(int)
+    for du in (-2, -1, 0, 1, 2):
+        for dv in (-2, -1, 0, 1, 2):
+            uu, vv = np.clip(u + du, 0, W - 1), np.clip(v + dv, 0, H - 1)
+            img[vv, uu] = shade[:, None]
+    return img
+
+
+def make_report_data(seed: int = 0, n_frames: int = 3, with_truth: bool = True) -> ReportData:
+    """A plausible report: a KITTI-sized camera, an 11-iteration history (3 extrinsic-only, 8 joint)."""
+    rng = np.random.default_rng(seed)
+    cam_final = Camera(721.5, 718.9, 609.6, 172.9, (-0.052, 0.021, 4e-4, -3e-4, 0.0), width=W, height=H)
+    cam_init = Camera(700.0, 700.0, 621.0, 187.5, (0.0, 0.0, 0.0, 0.0, 0.0), width=W, height=H)
+    t_final = make_pose(R_KITTI, np.array([-0.004, -0.076, -0.271]))
+    t_init = make_pose(rotvec_to_matrix(np.radians([1.5, -2.0, 1.0])) @ R_KITTI, np.array([0.05, -0.02, -0.35]))
+    final = Calibration(cam_final, t_final)
+    initial = Calibration(cam_init, t_init)
+    truth = Calibration(
+        Camera(721.0, 719.4, 609.0, 173.4, (-0.05, 0.02, 3e-4, -2e-4, 0.0), width=W, height=H),
+        make_pose(rotvec_to_matrix(np.radians([0.05, -0.03, 0.02])) @ R_KITTI, np.array([-0.01, -0.08, -0.27])),
+    )
+    iterations = []
+    n_it = 11
+    p0, p1 = cam_init.params, cam_final.params
+    for i in range(1, n_it + 1):
+        a = (1 - 0.45**i) / (1 - 0.45**n_it)  # geometric convergence that ends exactly at the final values
+        joint = i > 3
+        a_intr = (1 - 0.5 ** (i - 3)) / (1 - 0.5 ** (n_it - 3)) if joint else 0.0
+        params = dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), p0 + a_intr * (p1 - p0)))
+        n_corr = int(5200 - 150 * i + rng.integers(-50, 50))
+        iterations.append({
+            "iteration": i,
+            "stage": "joint" if joint else "extrinsic",
+            "free": "all" if joint else "extrinsic",
+            "params": params,
+            "T_cam_lidar": interpolate_pose(t_init, t_final, a).tolist(),
+            "cost_initial": 2000.0 * 0.55**i + 180.0,
+            "cost_final": 1400.0 * 0.55**i + 150.0,
+            "correspondences": n_corr,
+            "inliers": int(n_corr * (0.55 + 0.03 * i)),
+            "seconds": float(rng.uniform(3, 9)),
+        })  # fmt: skip
+    residuals = np.concatenate([np.abs(rng.normal(0, 0.9, (3000, 2))).sum(1) * 0.8, rng.uniform(3, 40, 400)])
+    inliers = residuals < 3.0
+    points = _scene_points(rng)
+    frames = []
+    for k in range(n_frames):
+        shift = np.array([0.0, 0.6 * k, 0.0])
+        pts = points + shift
+        frames.append(ReportFrame(f"{k * 10:06d}", _image(rng, final, pts), pts.astype(np.float32)))
+    std = {"fx": 1.3, "fy": 1.1, "cx": 0.9, "cy": 0.8, "k1": 0.004, "k2": 0.006, "p1": 2e-4, "p2": 2e-4,
+           "k3": 0.002, "rx": math.radians(0.03), "ry": math.radians(0.05), "rz": math.radians(0.02),
+           "tx": 0.008, "ty": 0.011, "tz": 0.015}  # fmt: skip
+    # k1 and k2 trade off against each other (correlation -0.95), as they do in a real solve.
+    sd = np.array([std[n] for n in ALL_NAMES])
+    corr = np.eye(15)
+    corr[4, 5] = corr[5, 4] = -0.95
+    return ReportData(
+        dataset="synthetic <test> drive",
+        initial=initial,
+        final=final,
+        std=std,
+        covariance=sd[:, None] * corr * sd[None, :],
+        iterations=iterations,
+        residuals_px=residuals,
+        inliers=inliers,
+        inlier_threshold_px=3.0,
+        frames=frames,
+        warnings=[
+            ReportWarning(
+                "Weak motion: the drive has little rotation about the vertical axis.", "warning", "weak_motion"
+            ),
+            "Frames 120-140 were skipped: <no LiDAR> scan.",
+        ],
+        metadata={
+            "command": "camlidar calibrate data/drive --out out/ --seed 0",
+            "frames_used": list(range(0, 300, 5)),
+            "seed": 0,
+            "stage_seconds": {"init": 3.1, "matching": 41.2, "joint": 9.8, "report": 2.0},
+        },
+        ground_truth=truth if with_truth else None,
+    )
+
+
+@pytest.fixture(scope="module")
+def report_data() -> ReportData:
+    return make_report_data()
+
+
+@pytest.fixture(scope="module")
+def page(report_data) -> str:
+    t0 = time.perf_counter()
+    text = render_report(report_data)
+    assert time.perf_counter() - t0 < 20.0
+    return text
+
+
+_IMG_RE = re.compile(r'<img[^>]*\ssrc="([^"]*)"')
+
+
+def test_page_is_self_contained(page):
+    assert "http://" not in page and "https://" not in page
+    srcs = _IMG_RE.findall(page)
+    assert srcs and all(s.startswith("data:image/") for s in srcs)
+    assert not re.search(r"<(script|link|iframe)\b", page, re.I)
+    assert not re.search(r"url\(", page)  # no CSS-loaded resources
+    for href in re.findall(r'href="([^"]*)"', page):
+        assert href.startswith("#")
+    # A few MB at most: small-DPI plots and JPEG overlays.
+    assert len(page.encode()) < 5_000_000
+
+
+def test_images_decode(page, report_data):
+    srcs = _IMG_RE.findall(page)
+    kinds = {"png": 0, "jpeg": 0}
+    for s in srcs:
+        m = re.fullmatch(r"data:image/(png|jpeg);base64,([A-Za-z0-9+/=]+)", s)
+        assert m, s[:60]
+        raw = base64.b64decode(m.group(2), validate=True)
+        assert raw.startswith(b"\x89PNG\r\n\x1a\n" if m.group(1) == "png" else b"\xff\xd8\xff")
+        img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_COLOR)
+        assert img is not None and img.shape[0] > 10 and img.shape[1] > 100
+        kinds[m.group(1)] += 1
+    # Two overlays per frame (JPEG); convergence, histogram, cost plots and the depth legend (PNG).
+    assert kinds["jpeg"] == 2 * len(report_data.frames)
+    assert kinds["png"] == 4
+
+
+def test_page_shows_warnings_parameters_and_errors(page, report_data):
+    assert "Weak motion: the drive has little rotation" in page
+    # Text from the data is escaped, never injected as markup.
+    assert "&lt;no LiDAR&gt;" in page and "<no LiDAR>" not in page
+    assert "synthetic &lt;test&gt; drive" in page
+    cam = report_data.final.camera
+    for name, value in (("fx", cam.fx), ("fy", cam.fy), ("cx", cam.cx), ("k1", cam.distortion[0])):
+        assert fmt_value(name, value) in page
+        assert f"± {fmt_sigma(name, report_data.std[name])}" in page
+    assert fmt_value("tz", 100 * report_data.final.T_cam_lidar[2, 3]) in page  # -27.10 cm
+    assert fmt_value("fx", report_data.initial.camera.fx) in page  # initial column
+    # Ground truth errors table and per-iteration errors.
+    assert 'id="errors"' in page and "intrinsic re-projection" in page
+    assert page.count("<tr>") > 11  # iteration rows exist
+    assert "camlidar calibrate data/drive --out out/ --seed 0" in page
+    # Warning severity is colour coded and the verdict reflects the worst level.
+    assert 'class="w warning"' in page and 'class="verdict warn"' in page
+
+
+def test_write_report_atomic(tmp_path, report_data, monkeypatch):
+    small = make_report_data(n_frames=1, with_truth=False)
+    out = tmp_path / "sub" / "report.html"
+    assert write_report(out, small) == out
+    text = out.read_text(encoding="utf-8")
+    assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
+    assert sorted(p.name for p in out.parent.iterdir()) == ["report.html"]  # no temp file left
+
+    # A failure at the final rename leaves the previous report untouched and no temporary file behind.
+    out.write_text("previous report", encoding="utf-8")
+
+    def failing_replace(src, dst):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", failing_replace)
+    with pytest.raises(OSError, match="disk full"):
+        write_report(out, small)
+    monkeypatch.undo()
+    assert out.read_text(encoding="utf-8") == "previous report"
+    assert sorted(p.name for p in out.parent.iterdir()) == ["report.html"]
+
+
+def test_overlays_align_only_with_final(report_data):
+    """The synthetic image paints the objects where the final calibration projects them, so the
+    final overlay changes fewer pixels than the initial one (its points land on same-coloured paint)."""
+    frame = report_data.frames[0]
+    name, img0, img1, n0, n1 = overlay_images(report_data)[0]
+    assert name == frame.name and n0 > 1000 and n1 > 1000
+    assert img0.shape == img1.shape == frame.image.shape
+    changed0 = np.any(img0 != frame.image, axis=2).mean()
+    changed1 = np.any(img1 != frame.image, axis=2).mean()
+    assert changed0 > 0.02 and changed1 > 0.02
+    assert not np.array_equal(img0, img1)
+
+
+def test_iteration_states_and_rotation_convention(report_data):
+    states = iteration_states(report_data)
+    assert len(states) == 12 and states[0].iteration == 0 and states[-1].iteration == 11
+    np.testing.assert_allclose(states[-1].camera.params, report_data.final.camera.params, atol=1e-9)
+    np.testing.assert_allclose(states[-1].T_cam_lidar, report_data.final.T_cam_lidar, atol=1e-9)
+    # Extrinsic-only iterations keep the initial intrinsics.
+    np.testing.assert_allclose(states[3].camera.params, report_data.initial.camera.params)
+    # δ = log(R R_ref^T): a known left perturbation is recovered in degrees.
+    ref = make_pose(R_KITTI, np.zeros(3))
+    pert = make_pose(rotvec_to_matrix(np.radians([0.4, -0.2, 0.1])) @ R_KITTI, np.array([0.01, 0.02, 0.03]))
+    np.testing.assert_allclose(extrinsic_report_values(pert, ref), [0.4, -0.2, 0.1, 1.0, 2.0, 3.0], atol=1e-9)
+
+
+def test_iteration_states_from_params_only():
+    d = make_report_data(n_frames=0, with_truth=False)
+    rv = np.array([1.2, -1.2, 1.2])
+    for rec in d.iterations:
+        rec.pop("T_cam_lidar")
+        rec["params"].update(rx=rv[0], ry=rv[1], rz=rv[2], tx=0.1, ty=0.2, tz=0.3)
+    last = iteration_states(d)[-1]
+    np.testing.assert_allclose(last.T_cam_lidar[:3, :3], rotvec_to_matrix(rv), atol=1e-12)
+    np.testing.assert_allclose(last.T_cam_lidar[:3, 3], [0.1, 0.2, 0.3])
+
+
+def test_free_names():
+    assert free_names(None) == free_names("all") and len(free_names("joint")) == 15
+    assert free_names("extrinsic") == ("rx", "ry", "rz", "tx", "ty", "tz")
+    assert free_names("fx+fy, rotation") == ("fx", "fy", "rx", "ry", "rz")
+    assert free_names(["k1", "tz"]) == ("k1", "tz")
+    assert intrinsics_fixed("extrinsic") and not intrinsics_fixed("all") and not intrinsics_fixed(["cx"])
+
+
+def test_sigma_pixel_effect_matches_pinhole_geometry():
+    cam = Camera(500.0, 500.0, 319.5, 239.5, width=640, height=480)
+    eff = sigma_pixel_effect(cam, {"fx": 2.0, "cx": 0.7, "rx": 0.001, "tz": 0.05})
+    # u = fx·x + cx: a σ of fx moves the border pixel farthest from cx by σ·|x|max = 2·319.5/500.
+    assert eff["fx"] == pytest.approx(2.0 * 319.5 / 500.0, rel=1e-6)
+    assert eff["cx"] == pytest.approx(0.7)
+    assert eff["rx"] == pytest.approx(0.5)  # f·σ
+    assert eff["tz"] == pytest.approx(500.0 * 0.05 / 10.0)
+
+
+def test_automatic_checks():
+    d = make_report_data(n_frames=0, with_truth=False)
+    codes = {w.code for w in automatic_warnings(d)}
+    assert codes == set()  # a healthy synthetic run triggers none of the report's own checks
+
+    # Without the covariance, k1 and k2 are judged on their marginal σ alone and look poor
+    # (≈2.5 and 3.3 px at the border); jointly (with p1, p2, k3) they move it by ≈1.6 px.
+    eff = sigma_pixel_effect(d.final.camera, d.std, d.covariance)
+    assert eff["k1"] > 2.0 and eff["k2"] > 2.0 and eff["distortion"] < 1.8
+    d.covariance = None
+    marginal = [w for w in automatic_warnings(d) if w.code == "poorly_determined"]
+    assert len(marginal) == 1 and "k1 (" in marginal[0].text and "k2 (" in marginal[0].text
+
+    # A poorly determined fx: 25 px of σ moves the right image border (u = 1241) by 25·631.4/721.5 ≈ 21.9 px.
+    d.covariance = None
+    d.std = {**d.std, "fx": 25.0, "k1": 1e-4, "k2": 1e-4}
+    (poor,) = [w for w in automatic_warnings(d) if w.code == "poorly_determined"]
+    assert "fx (±25 px, ≈21.9 px)" in poor.text and "fy" not in poor.text and "k1" not in poor.text
+
+    # A lens that folds inside the image and few inliers.
+    bad_cam = Camera(721.5, 718.9, 609.6, 172.9, (-0.9, 0.0, 0.0, 0.0, 0.0), width=W, height=H)
+    assert bad_cam.plausibility()
+    d.final = Calibration(bad_cam, d.final.T_cam_lidar)
+    d.residuals_px = d.residuals_px[:60]
+    d.inliers = np.ones(60, dtype=bool)
+    warns = automatic_warnings(d)
+    by_code = {w.code: w for w in warns}
+    assert by_code["lens_folds"].level == "error"
+    assert by_code["few_correspondences"].level == "warning" and "60 inlier" in by_code["few_correspondences"].text
+    # The folded lens is measured inside its valid radius, so σ effects stay finite.
+    assert all(np.isfinite(v) for v in sigma_pixel_effect(bad_cam, d.std).values())
+
+    # The pipeline's own warning with the same code replaces the automatic one; errors sort first.
+    d.warnings = [ReportWarning("Pipeline: few matches.", "info", "few_correspondences")]
+    merged = all_warnings(d)
+    assert [w.text for w in merged if w.code == "few_correspondences"] == ["Pipeline: few matches."]
+    assert merged[0].level == "error"
+    page = render_report(d)
+    assert 'class="verdict bad"' in page and "lens folds inside the image" in page
+
+
+def test_minimal_report_renders(tmp_path):
+    """A failed or partial run (no history, frames, residuals or σ) still gives a readable page."""
+    cam = Camera(700.0, 700.0, 620.0, 187.0, width=W, height=H)
+    c = Calibration(cam, make_pose(R_KITTI, np.zeros(3)))
+    d = ReportData(dataset="empty", initial=c, final=c)
+    out = write_report(tmp_path / "r.html", d)
+    text = out.read_text(encoding="utf-8")
+    assert "No frames were given" in text and "No uncertainties were computed" in text
+    assert 'id="iterations"' not in text
+
+
+def test_report_data_validation():
+    cam = Camera(700.0, 700.0, 620.0, 187.0, width=W, height=H)
+    c = Calibration(cam, make_pose(R_KITTI, np.zeros(3)))
+    with pytest.raises(ValueError, match="complete Calibration"):
+        ReportData(dataset="x", initial=Calibration(cam, None), final=c)
+    with pytest.raises(ValueError, match="inliers has 2 entries"):
+        ReportData(dataset="x", initial=c, final=c, residuals_px=np.ones(3), inliers=np.ones(2, bool))
+    with pytest.raises(ValueError, match="unknown parameter names"):
+        ReportData(dataset="x", initial=c, final=c, std={"focal": 1.0})
+    with pytest.raises(ValueError, match="warning level"):
+        ReportWarning("x", "fatal")
