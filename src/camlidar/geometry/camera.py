@@ -213,6 +213,52 @@ class Camera:
         return uv, valid, j_point, j_intr
 
     # ------------------------------------------------------------------ unprojection
+    def _radial_inverse(self, rd: np.ndarray, r_lim: float, iterations: int = 40) -> np.ndarray:
+        """r in [0, r_lim] with r (1 + k1 r^2 + k2 r^4 + k3 r^6) = rd (tangential terms ignored).
+
+        Bracketed Newton (bisection whenever a step leaves the bracket); radii the lens cannot
+        reach end at the bracket's top and are flagged by the caller's residual check.
+        """
+        k1, k2, _, _, k3 = self.distortion
+        if k1 == 0.0 and k2 == 0.0 and k3 == 0.0:
+            return rd.copy()
+
+        def radial(r: np.ndarray) -> np.ndarray:
+            s = r * r
+            return r * (1.0 + s * (k1 + s * (k2 + s * k3)))
+
+        if math.isfinite(r_lim):
+            hi = np.full_like(rd, r_lim)
+        else:
+            # No fold: r_d is increasing without bound, so doubling finds a bracket.
+            hi = np.maximum(rd, 1e-12)
+            for _ in range(60):
+                short = radial(hi) < rd
+                if not short.any():
+                    break
+                hi[short] *= 2.0
+        lo = np.zeros_like(rd)
+        r = np.minimum(rd, hi)
+        idx = np.arange(rd.size)
+        for _ in range(iterations):
+            ri, rdi = r[idx], rd[idx]
+            s = ri * ri
+            g = ri * (1.0 + s * (k1 + s * (k2 + s * k3))) - rdi
+            # Done at rounding level (the 2-D Newton polishes afterwards).
+            moving = np.abs(g) > 4e-16 * rdi
+            idx, ri, g, s = idx[moving], ri[moving], g[moving], s[moving]
+            if idx.size == 0:
+                break
+            dg = 1.0 + s * (3.0 * k1 + s * (5.0 * k2 + s * 7.0 * k3))
+            loi = np.where(g < 0.0, ri, lo[idx])
+            hii = np.where(g > 0.0, ri, hi[idx])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                step = ri - g / dg
+            inside = (step > loi) & (step < hii) & (dg > 0.0)
+            r[idx] = np.where(inside, step, 0.5 * (loi + hii))
+            lo[idx], hi[idx] = loi, hii
+        return r
+
     def undistort_normalized(
         self, xyd: np.ndarray, iterations: int = 30, tol: float = 1e-14
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -222,9 +268,24 @@ class Camera:
         when Newton does not reach ``tol`` (normalised units) or ends beyond r_max.
         """
         xyd = np.asarray(xyd, dtype=np.float64).reshape(-1, 2)
-        xy = xyd.copy()
-        r_lim = 0.999 * self._r_max if math.isfinite(self._r_max) else math.inf
+        # Clamp just inside the fold: a looser clamp (e.g. 0.999 r_max) made every point in the
+        # last 0.1 % of the valid radius fail, although Newton converges there.
+        r_lim = (1.0 - 1e-9) * self._r_max if math.isfinite(self._r_max) else math.inf
+        # Start from the exact radial inverse: starting at xyd, a pincushion lens (xyd beyond
+        # r_max) pinned Newton at the clamp, where the derivative vanishes, and never converged.
+        rd = np.hypot(xyd[:, 0], xyd[:, 1])
+        r0 = self._radial_inverse(rd, r_lim)
+        scale = np.divide(r0, rd, out=np.ones_like(rd), where=rd > 0)
+        xy = xyd * scale[:, None]
         active = np.ones(xy.shape[0], dtype=bool)
+        if math.isfinite(r_lim):
+            # No preimage inside r_max: the distorted radius exceeds the largest the lens makes,
+            # even allowing for the tangential shift (at most 3*sqrt(2)*(|p1|+|p2|)*r^2). Skipping
+            # these keeps Newton from spending all its iterations on them.
+            k1, k2, p1, p2, k3 = self.distortion
+            s_lim = r_lim * r_lim
+            rd_lim = r_lim * (1.0 + s_lim * (k1 + s_lim * (k2 + s_lim * k3)))
+            active &= rd <= rd_lim + 4.25 * (abs(p1) + abs(p2)) * s_lim
         err = np.full(xy.shape[0], np.inf)
         for _ in range(iterations):
             idx = np.nonzero(active)[0]
@@ -255,7 +316,11 @@ class Camera:
         # Final residual check for those still active after the loop.
         res = np.abs(self.distort(xy) - xyd).max(axis=1)
         r = np.hypot(xy[:, 0], xy[:, 1])
-        converged = (res < max(tol, 1e-13)) & (r < self._r_max) & np.isfinite(res)
+        # With tangential terms the 2-D map folds slightly before r_max in some directions; a
+        # solution where the Jacobian is not orientation-preserving lies beyond that fold.
+        j = self._distort_jacobian(xy[:, 0], xy[:, 1])
+        det = j[:, 0, 0] * j[:, 1, 1] - j[:, 0, 1] * j[:, 1, 0]
+        converged = (res < max(tol, 1e-13)) & (r < self._r_max) & np.isfinite(res) & (det > 0.0)
         return xy, converged
 
     def unproject(self, uv: np.ndarray, return_valid: bool = False):

@@ -1,0 +1,70 @@
+"""The paper's error measures on cases with known answers."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from camlidar.data.calibration import Calibration
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import make_pose, pose_from_rotvec, rotvec_to_matrix
+from camlidar.metrics import calibration_errors, reprojection_error_px, rotation_error_deg, translation_error
+
+CAM = Camera(721.5, 721.5, 609.6, 172.9, (-0.05, 0.01, 1e-4, -2e-4, 0.0), 1242, 375)
+GT = pose_from_rotvec(np.array([1.2, -1.2, 1.2]), np.array([0.06, -0.075, -0.27]))
+
+
+def test_translation_error_known_offset():
+    est = GT.copy()
+    est[:3, 3] += [0.03, -0.04, 0.0]
+    assert translation_error(GT, est) == pytest.approx(0.05, abs=1e-15)
+    assert translation_error(GT, GT) == 0.0
+    # A pure rotation about the camera origin leaves t(T_gt^-1 T_est) unchanged at zero.
+    rot_only = make_pose(rotvec_to_matrix([0, 0.01, 0]) @ GT[:3, :3], GT[:3, 3])
+    assert translation_error(GT, rot_only) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_rotation_error_known_offset():
+    for deg in (0.0, 1e-6, 0.1, 1.0, 45.0, 179.0):
+        axis = np.array([0.3, -0.2, 0.9]) / np.linalg.norm([0.3, -0.2, 0.9])
+        d = rotvec_to_matrix(axis * math.radians(deg))
+        est_right = make_pose(GT[:3, :3] @ d, GT[:3, 3])
+        est_left = make_pose(d @ GT[:3, :3], GT[:3, 3])
+        assert rotation_error_deg(GT, est_right) == pytest.approx(deg, abs=1e-9)
+        assert rotation_error_deg(GT, est_left) == pytest.approx(deg, abs=1e-9)  # angles are conjugation-invariant
+        assert rotation_error_deg(GT[:3, :3], est_right[:3, :3]) == pytest.approx(deg, abs=1e-9)
+    # The shortest arc: 190 degrees one way is 170 the other.
+    d = rotvec_to_matrix(np.array([0, 0, math.radians(190)]))
+    assert rotation_error_deg(GT, make_pose(GT[:3, :3] @ d, GT[:3, 3])) == pytest.approx(170.0, abs=1e-9)
+
+
+def test_reprojection_error_identical_and_shifted():
+    assert reprojection_error_px(CAM, CAM) == pytest.approx(0.0, abs=1e-9)
+    for shift in (0.5, 3.0, -7.25):
+        est = Camera(CAM.fx, CAM.fy, CAM.cx + shift, CAM.cy, CAM.distortion, CAM.width, CAM.height)
+        assert reprojection_error_px(CAM, est) == pytest.approx(abs(shift), abs=1e-9)
+    # A focal-length error: the pixel error grows linearly from the principal point.
+    est = Camera(CAM.fx * 1.01, CAM.fy * 1.01, CAM.cx, CAM.cy, CAM.distortion, CAM.width, CAM.height)
+    uv = CAM.pixel_grid(4.0)
+    rays = CAM.unproject(uv)
+    ref = np.median(np.linalg.norm(est.project(rays)[0] - uv, axis=1))
+    assert reprojection_error_px(CAM, est) == pytest.approx(ref, rel=1e-12)
+    assert 0.005 * 200 < ref < 0.01 * 800
+
+
+def test_reprojection_error_of_a_folding_estimate_is_inf():
+    bad = Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy, (-2.0, 0.0, 0, 0, 0), CAM.width, CAM.height)
+    assert math.isinf(reprojection_error_px(CAM, bad))
+
+
+def test_calibration_errors_report_units():
+    est_t = GT.copy()
+    est_t[:3, 3] += [0.0, 0.0, 0.02]
+    est_t[:3, :3] = rotvec_to_matrix([math.radians(0.5), 0, 0]) @ est_t[:3, :3]
+    est_cam = Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy - 2.0, CAM.distortion, CAM.width, CAM.height)
+    errs = calibration_errors(Calibration(CAM, GT), Calibration(est_cam, est_t))
+    assert errs["translation_cm"] == pytest.approx(2.0, abs=1e-9)
+    assert errs["rotation_deg"] == pytest.approx(0.5, abs=1e-9)
+    assert errs["reprojection_px"] == pytest.approx(2.0, abs=1e-9)
