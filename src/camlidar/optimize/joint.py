@@ -254,6 +254,26 @@ class _Problem:
         jac[:, :, 12:] = j_x
         return uv - self.uv[idx], valid, jac[:, :, free_idx]
 
+    def linearize_t(self, st: _State, free_idx: np.ndarray):
+        """As :meth:`linearize` over all points, Jacobian laid out (m, N, 2): one contiguous
+        slab per parameter, so JᵀWJ is a single BLAS product (3-4x faster than (N, 2, m))."""
+        cam = st.camera(self.w, self.h)
+        q = self.x @ st.r.T
+        uv, valid, j_x, j_intr = cam.project_with_jacobians(q + st.t)
+        jt = np.empty((len(free_idx), len(q), 2))
+        for k, col in enumerate(free_idx):
+            if col < 9:
+                jt[k] = j_intr[:, :, col]
+            elif col == 9:
+                jt[k] = -j_x[:, :, 1] * q[:, None, 2] + j_x[:, :, 2] * q[:, None, 1]
+            elif col == 10:
+                jt[k] = j_x[:, :, 0] * q[:, None, 2] - j_x[:, :, 2] * q[:, None, 0]
+            elif col == 11:
+                jt[k] = -j_x[:, :, 0] * q[:, None, 1] + j_x[:, :, 1] * q[:, None, 0]
+            else:
+                jt[k] = j_x[:, :, col - 12]
+        return uv - self.uv, valid, jt
+
 
 def _prior_terms(st: _State, c0: np.ndarray | None, sigma: float | None, free_idx: np.ndarray):
     """Residual (2,) and Jacobian (2, m) of the principal-point prior over the free columns."""
@@ -318,20 +338,26 @@ def _lm_stage(
     term = "max_iterations"
     it = 0
     for it in range(1, max_iter + 1):
-        r, valid, jac = prob.linearize(st, all_idx, free_idx)
-        idx = np.nonzero(valid)[0]
-        if idx.size < 8:
-            return st, it, "too few points in front of the camera", lam
-        r, jac = r[idx], jac[idx]
+        r, valid, jt = prob.linearize_t(st, free_idx)
+        if valid.all():
+            idx = all_idx
+        else:
+            idx = np.nonzero(valid)[0]
+            if idx.size < 8:
+                return st, it, "too few points in front of the camera", lam
+            r, jt = r[idx], jt[:, idx]
         s = np.einsum("ij,ij->i", r, r)
         conf = prob.conf[idx]
         cost = float(np.sum(conf * loss_rho(s, c, kind)))
         wts = conf * loss_weight(s, c, kind)
         sw = np.sqrt(wts)
-        jw = (jac * sw[:, None, None]).reshape(-1, m)
+        jt *= sw[None, :, None]
+        jw = jt.reshape(m, -1)
         rw = (r * sw[:, None]).ravel()
-        a = jw.T @ jw
-        g = jw.T @ rw
+        a = jw @ jw.T
+        # A matrix-vector product through gemm: OpenBLAS' threaded gemv is erratic (3-20 ms
+        # here for 15x40k on a loaded 2-core machine), gemm with one column is ~0.1 ms.
+        g = (jw @ rw[:, None])[:, 0]
         pr, pj = _prior_terms(st, c0, pp_sigma, free_idx)
         if pr is not None:
             a += pj.T @ pj

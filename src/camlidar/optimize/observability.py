@@ -67,7 +67,8 @@ def analyze(
     (of the information matrix normalised to unit diagonal, ascending), ``condition``,
     ``weakest_direction`` (parameter -> component of the eigenvector of the smallest
     eigenvalue), ``correlations`` (free×free matrix), ``strong_correlations`` (pairs
-    above 0.95) and ``warnings`` (list of sentences).
+    above 0.95), ``poorly_determined``, ``warnings`` (sentences a user should act on) and
+    ``notes`` (near-interchangeable pairs that the data still resolve).
     """
     warnings: list[str] = []
     names = list(free_names)
@@ -168,10 +169,15 @@ def analyze(
     out["poorly_determined"] = poor
     if poor:
         warnings.append("poorly determined by the data: " + ", ".join(poor))
+    # Near-interchangeable pairs are normal for this model (a small rotation about the
+    # camera's y axis moves pixels almost like cx): they are notes, and become warnings
+    # only when one of the pair is also poorly determined.
+    notes: list[str] = []
+    poor_names = {p.split(" ")[0] for p in poor}
     for a, b, c in strong:
         if abs(c) > CORR_MAX:
-            warnings.append(
-                f"{a} and {b} are {100 * abs(c):.1f} % correlated: the data barely tell them apart"
-            )
+            text = f"{a} and {b} are {100 * abs(c):.1f} % correlated: the data barely tell them apart"
+            (warnings if (a in poor_names or b in poor_names) else notes).append(text)
+    out["notes"] = notes
     out["warnings"] = warnings
     return out
