@@ -1,0 +1,47 @@
+"""Result folders that are written all at once or not at all.
+
+A run stages its files in a hidden folder beside the destination and moves them into
+place only when everything is written; an interrupted run leaves no partial result,
+and an earlier result is never overwritten unless the caller asks for it.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from camlidar.errors import CamlidarError
+
+
+def check_output_dir(out: Path, products: Iterable[str], force: bool) -> None:
+    """Refuse to overwrite an earlier result in ``out`` unless ``force``."""
+    if out.exists() and not out.is_dir():
+        raise CamlidarError(f"{out}: exists and is not a folder")
+    if force or not out.is_dir():
+        return
+    present = [p for p in products if (out / p).exists()]
+    if present:
+        raise CamlidarError(f"{out}: already holds a result ({present[0]}); use --force to overwrite it")
+
+
+@contextmanager
+def staged_output(out: Path, force: bool = False, products: Iterable[str] = ()) -> Iterator[Path]:
+    """Yield a staging folder; on success move its contents into ``out``, else delete it."""
+    out = Path(out)
+    products = list(products)
+    check_output_dir(out, products, force)
+    out.mkdir(parents=True, exist_ok=True)
+    stage = Path(tempfile.mkdtemp(prefix=".camlidar-partial-", dir=out))
+    try:
+        yield stage
+        for item in sorted(stage.iterdir()):
+            target = out / item.name
+            if target.is_dir() and not target.is_symlink():
+                shutil.rmtree(target)
+            os.replace(item, target)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
