@@ -205,13 +205,22 @@ def test_page_shows_warnings_parameters_and_errors(page, report_data):
     assert 'class="w warning"' in page and 'class="verdict warn"' in page
 
 
-def test_write_report_atomic(tmp_path, report_data, monkeypatch):
-    small = make_report_data(n_frames=1, with_truth=False)
+def _minimal_data() -> ReportData:
+    cam = Camera(700.0, 700.0, 620.0, 187.0, width=W, height=H)
+    c = Calibration(cam, make_pose(R_KITTI, np.zeros(3)))
+    return ReportData(dataset="empty", initial=c, final=c)
+
+
+def test_write_report_atomic(tmp_path, monkeypatch):
+    small = _minimal_data()
     out = tmp_path / "sub" / "report.html"
     assert write_report(out, small) == out
     text = out.read_text(encoding="utf-8")
     assert text.startswith("<!DOCTYPE html>") and text.rstrip().endswith("</html>")
     assert sorted(p.name for p in out.parent.iterdir()) == ["report.html"]  # no temp file left
+    umask = os.umask(0)
+    os.umask(umask)
+    assert out.stat().st_mode & 0o777 == 0o666 & ~umask  # shareable, not the temp file's 0600
 
     # A failure at the final rename leaves the previous report untouched and no temporary file behind.
     out.write_text("previous report", encoding="utf-8")
@@ -325,10 +334,7 @@ def test_automatic_checks():
 
 def test_minimal_report_renders(tmp_path):
     """A failed or partial run (no history, frames, residuals or σ) still gives a readable page."""
-    cam = Camera(700.0, 700.0, 620.0, 187.0, width=W, height=H)
-    c = Calibration(cam, make_pose(R_KITTI, np.zeros(3)))
-    d = ReportData(dataset="empty", initial=c, final=c)
-    out = write_report(tmp_path / "r.html", d)
+    out = write_report(tmp_path / "r.html", _minimal_data())
     text = out.read_text(encoding="utf-8")
     assert "No frames were given" in text and "No uncertainties were computed" in text
     assert 'id="iterations"' not in text
@@ -345,3 +351,38 @@ def test_report_data_validation():
         ReportData(dataset="x", initial=c, final=c, std={"focal": 1.0})
     with pytest.raises(ValueError, match="warning level"):
         ReportWarning("x", "fatal")
+
+
+def test_report_from_a_real_joint_solve():
+    """End to end with the real solver on synthetic correspondences: an extrinsic-only solve,
+    then the joint one; the report shows the solver's σ, counts and errors against the truth."""
+    from camlidar.optimize.joint import joint_optimize
+    from camlidar.optimize.synthetic import make_correspondences, perturb_calibration
+    from camlidar.report.model import fields_from_joint_result, ground_truth_errors
+
+    cs = make_correspondences(n_points=3000, n_frames=5, seed=5)
+    init = perturb_calibration(cs.truth, intrinsic_rel=0.03, rotation_deg=1.5, translation_m=0.1, seed=6)
+    history, calib = [], init
+    for i, free in enumerate(("extrinsics", "all"), start=1):
+        t0 = time.perf_counter()
+        res = joint_optimize(cs.points_lidar, cs.pixels, calib, free=free)
+        calib = res.calibration
+        history.append({
+            "iteration": i, "stage": free, "free": list(res.free),
+            "params": dict(zip(ALL_NAMES[:9], calib.camera.params)), "T_cam_lidar": calib.T_cam_lidar.tolist(),
+            "cost_initial": res.summary.initial_cost, "cost_final": res.summary.final_cost,
+            "correspondences": int(res.used.sum()), "inliers": int(res.inliers.sum()),
+            "seconds": time.perf_counter() - t0,
+        })  # fmt: skip
+    fields = fields_from_joint_result(res)
+    assert fields["residuals_px"].shape == (int(res.used.sum()),)
+    data = ReportData(dataset="synthetic correspondences", initial=init, final=calib, iterations=history,
+                      ground_truth=cs.truth, **fields)  # fmt: skip
+    err = ground_truth_errors(data)
+    assert err["final"]["translation_cm"] < 0.5 * err["initial"]["translation_cm"]
+    assert err["final"]["rotation_deg"] < 0.5 * err["initial"]["rotation_deg"]
+    page = render_report(data)
+    assert f'{fmt_value("fx", calib.camera.fx)} <span class="pm">± {fmt_sigma("fx", res.std["fx"])}' in page
+    # The two stages: intrinsics fixed in the first (σ of intrinsics would be 0 there), free in the second.
+    assert intrinsics_fixed(history[0]["free"]) and not intrinsics_fixed(history[1]["free"])
+    assert f"/ {int(res.inliers[res.used].sum())}</div>" in page  # the header card's inlier count

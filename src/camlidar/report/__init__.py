@@ -23,6 +23,13 @@ Usage (the calibration pipeline)::
     )
     write_report("out/report.html", data)    # atomic; render_report(data) returns the string
 
+With a ``camlidar.optimize.joint.JointResult`` ``res`` of the final solve,
+``ReportData(..., **fields_from_joint_result(res))`` fills std, covariance, residuals_px,
+inliers and the solver's observability warnings (append the pipeline's own warnings to
+that list). Conventions are the solver's: σ of the rotation is a left perturbation about
+the camera axes in rad, translation in m, covariance 15x15 in ALL_NAMES order, σ = 0 for
+parameters held fixed (shown as "fixed").
+
 The page, top to bottom: a verdict (colour coded by the worst warning) with the final
 parameters ± 1σ, frame and correspondence counts, run time and — with ground truth —
 errors; the warnings (red "problem", amber "warning", blue "note"); LiDAR-on-image
@@ -46,9 +53,17 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["ReportData", "ReportFrame", "ReportWarning", "automatic_warnings", "render_report", "write_report"]
+__all__ = [
+    "ReportData",
+    "ReportFrame",
+    "ReportWarning",
+    "automatic_warnings",
+    "fields_from_joint_result",
+    "render_report",
+    "write_report",
+]
 
-_MODEL = ("ReportData", "ReportFrame", "ReportWarning", "automatic_warnings")
+_MODEL = ("ReportData", "ReportFrame", "ReportWarning", "automatic_warnings", "fields_from_joint_result")
 _HTML = ("render_report", "write_report")
 
 

@@ -207,7 +207,10 @@ def _unit(name: str) -> str:
 
 def _pm(name: str, value: float, sigma: float | None) -> str:
     s = fmt_value(name, value)
-    if sigma is not None:
+    if sigma == 0.0:
+        # The joint solve reports σ = 0 for parameters it held fixed.
+        s += ' <span class="pm">(fixed)</span>'
+    elif sigma is not None:
         s += f' <span class="pm">± {fmt_sigma(name, sigma)}</span>'
     return s
 

@@ -92,7 +92,10 @@ class ReportData:
         coefficients are strongly correlated, so each one's marginal σ overstates how uncertain
         the lens is; with the covariance the report also shows the joint 1σ pixel effect of the
         distortion and judges "poorly determined" distortion on that instead.
-    residuals_px, inliers: the final joint solve's residual norms (M,) and inlier flags (M,).
+    residuals_px, inliers: the final joint solve's residual norms (M,) (or residual vectors (M,2))
+        and inlier flags (M,); NaN residuals (unused correspondences) are dropped.
+        :func:`fields_from_joint_result` fills these, ``std``, ``covariance`` and the solver's
+        warnings from a ``camlidar.optimize.joint.JointResult``.
     warnings: plain strings (level "warning") or :class:`ReportWarning`.
     metadata: free-form; keys shown specially when present: "frames_used", "stage_seconds"
         ({stage: seconds}), "versions" ({package: version}), "seed", "command". The report
@@ -127,13 +130,17 @@ class ReportData:
         for name, calib in (("initial", self.initial), ("final", self.final)):
             if calib is None or calib.camera is None or calib.T_cam_lidar is None:
                 raise ValueError(f"ReportData.{name} must be a complete Calibration (camera and T_cam_lidar)")
-        self.residuals_px = np.asarray(self.residuals_px, dtype=np.float64).ravel()
+        r = np.asarray(self.residuals_px, dtype=np.float64)
+        if r.ndim == 2 and r.shape[1] == 2:
+            r = np.hypot(r[:, 0], r[:, 1])  # residual vectors (M,2) -> norms
+        r = r.ravel()
         inl = np.asarray(self.inliers, dtype=bool).ravel()
-        if inl.size == 0 and self.residuals_px.size:
-            inl = np.ones(self.residuals_px.size, dtype=bool)
-        if inl.size != self.residuals_px.size:
-            raise ValueError(f"inliers has {inl.size} entries but residuals_px has {self.residuals_px.size}")
-        self.inliers = inl
+        if inl.size == 0 and r.size:
+            inl = np.ones(r.size, dtype=bool)
+        if inl.size != r.size:
+            raise ValueError(f"inliers has {inl.size} entries but residuals_px has {r.size}")
+        keep = np.isfinite(r)  # NaN marks correspondences the solve did not use
+        self.residuals_px, self.inliers = r[keep], inl[keep]
         if self.covariance is not None:
             self.covariance = np.asarray(self.covariance, dtype=np.float64)
             if self.covariance.shape != (len(ALL_NAMES), len(ALL_NAMES)):
@@ -320,16 +327,70 @@ def ground_truth_errors(data: ReportData) -> dict[str, dict[str, float]]:
 
 
 # ---------------------------------------------------------------------- warnings
+# Phrases by which a plain-text warning from another part of camlidar (the initialisation,
+# camlidar.optimize.observability) is recognised, so the report's own check of the same
+# thing is not shown a second time with different numbers.
+_CODE_PHRASES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("lens_folds", ("folds",)),
+    ("poorly_determined", ("poorly determined",)),
+    ("few_correspondences", ("inlier correspondences", "too few correspondences", "few correspondences")),
+    ("outliers", ("outliers",)),
+    ("weak_motion", ("weak motion", "little rotation", "degenerate motion")),
+    ("not_converged", ("converge",)),
+)
+
+
+def infer_code(text: str) -> str:
+    """The kind of problem a plain-text warning describes ("" when not recognised)."""
+    low = text.lower()
+    for code, phrases in _CODE_PHRASES:
+        if any(ph in low for ph in phrases):
+            return code
+    return ""
+
+
 def normalize_warnings(items: list[str | ReportWarning]) -> list[ReportWarning]:
+    """Strings become level-"warning" entries with a code inferred from their words."""
     out = []
     for w in items:
         if isinstance(w, ReportWarning):
             out.append(w)
         elif isinstance(w, dict):
-            out.append(ReportWarning(str(w.get("text", "")), w.get("level", "warning"), w.get("code", "")))
+            text = str(w.get("text", ""))
+            out.append(ReportWarning(text, w.get("level", "warning"), w.get("code") or infer_code(text)))
         else:
-            out.append(ReportWarning(str(w)))
+            out.append(ReportWarning(str(w), "warning", infer_code(str(w))))
     return out
+
+
+def _sentence(text: str) -> str:
+    text = text.strip()
+    if not text:
+        return text
+    text = text[0].upper() + text[1:]
+    return text if text.endswith((".", "!", "?")) else text + "."
+
+
+def fields_from_joint_result(result: Any) -> dict[str, Any]:
+    """ReportData fields from a ``camlidar.optimize.joint.JointResult``.
+
+    Returns {"std", "covariance", "residuals_px", "inliers", "warnings"}: the residual norms
+    and inlier flags of the correspondences the solve used, and its observability warnings
+    as :class:`ReportWarning` (codes inferred). Use as ``ReportData(..., **fields)``; add the
+    pipeline's other warnings to the returned list.
+    """
+    used = np.asarray(result.used, dtype=bool)
+    res = np.asarray(result.residuals, dtype=np.float64)
+    norms = np.hypot(res[:, 0], res[:, 1]) if res.ndim == 2 else res
+    obs = getattr(result, "observability", None) or {}
+    warns = [ReportWarning(_sentence(str(t)), "warning", infer_code(str(t))) for t in obs.get("warnings", [])]
+    return {
+        "std": {k: float(v) for k, v in result.std.items()},
+        "covariance": np.asarray(result.covariance, dtype=np.float64),
+        "residuals_px": norms[used],
+        "inliers": np.asarray(result.inliers, dtype=bool)[used],
+        "warnings": warns,
+    }
 
 
 def automatic_warnings(data: ReportData) -> list[ReportWarning]:
