@@ -104,6 +104,41 @@ def train_cmd(
                f"checkpoints in {out}")
 
 
+@app.command()
+def simulate(
+    out: Path = typer.Argument(..., help="Output folder for the simulated drive."),
+    frames: int = typer.Option(20, "--frames", min=1, help="Number of frames (10 Hz)."),
+    seed: int = typer.Option(0, "--seed", help="World, rig and trajectory seed: same seed, same bytes."),
+    camera: str = typer.Option("kitti", "--camera", help="Camera preset: kitti, wide or pinhole."),
+    camera_yaml: Path | None = typer.Option(None, "--camera-yaml", help="calibration.yaml whose camera is used."),
+    lidar: str = typer.Option("hdl64", "--lidar", help="LiDAR preset: hdl64, vlp32 or os128."),
+    trajectory: str = typer.Option("turns", "--trajectory",
+                                   help="straight, turns, scurve, stop-and-go or random."),
+    depth: bool = typer.Option(False, "--depth", help="Also write depth/NNNNNN.npy (camera Z per pixel)."),
+    fx: float | None = typer.Option(None, "--fx"),
+    fy: float | None = typer.Option(None, "--fy"),
+    cx: float | None = typer.Option(None, "--cx"),
+    cy: float | None = typer.Option(None, "--cy"),
+    k1: float | None = typer.Option(None, "--k1"),
+    k2: float | None = typer.Option(None, "--k2"),
+    p1: float | None = typer.Option(None, "--p1"),
+    p2: float | None = typer.Option(None, "--p2"),
+    k3: float | None = typer.Option(None, "--k3"),
+    width: int | None = typer.Option(None, "--width"),
+    height: int | None = typer.Option(None, "--height"),
+    force: bool = typer.Option(False, "--force", help="Replace an existing output folder."),
+    progress: bool = typer.Option(True, "--progress/--no-progress"),
+) -> None:
+    """Simulate a drive with exact ground truth (ground_truth.yaml, poses.txt; optional depth)."""
+    from camlidar.sim.drive import build_camera, simulate_drive
+
+    cam = build_camera(camera, camera_yaml, dict(fx=fx, fy=fy, cx=cx, cy=cy, k1=k1, k2=k2, p1=p1, p2=p2, k3=k3,
+                                                 width=width, height=height))
+    path = simulate_drive(out, frames=frames, seed=seed, camera=cam, lidar=lidar, trajectory=trajectory,
+                          depth=depth, progress=progress, force=force)
+    typer.echo(f"wrote {frames} frames to {path} (ground truth: {path / 'ground_truth.yaml'})")
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, standalone_mode=False)

@@ -1,0 +1,237 @@
+"""Simulated drives with exact ground truth: presets, the sensor rig, and writing a drive folder.
+
+Output layout (the generic folder format plus evaluation-only ground truth)::
+
+    OUT/images/000000.png …       rendered camera images (RGB)
+    OUT/scans/000000.bin …        float32 x, y, z, intensity in the LiDAR frame
+    OUT/timestamps.txt            "image_time scan_time" per frame, seconds
+    OUT/ground_truth.yaml         the camera and T_cam_lidar (calibration.yaml schema)
+    OUT/poses.txt                 LiDAR pose in the world per frame, [R|t] row-major (12 numbers)
+    OUT/depth/000000.npy …        with depth=True: float32 camera-frame Z per pixel, 0 = nothing hit
+
+Each seed is a different world, rig offset, lighting and trajectory; the same arguments give
+the same bytes (one thread of Embree per query, seeded generators everywhere).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from camlidar.data.calibration import Calibration, atomic_write_text
+from camlidar.data.drive import write_scan
+from camlidar.errors import CamlidarError
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
+from camlidar.sim.lidar import LidarModel, lidar_preset, simulate_scan
+from camlidar.sim.raycast import RayCaster
+from camlidar.sim.render import RenderSettings, render_image
+from camlidar.sim.trajectory import KINDS, Trajectory, make_trajectory
+from camlidar.sim.world import World, build_world
+
+# KITTI raw 2011-09-26 camera 02 (K_02, D_02), cropped from 1392x512 to the 1242x375 of the
+# rectified images (the principal point moves by the crop offset, the lens stays the same).
+CAMERA_PRESETS: dict[str, Camera] = {
+    "kitti": Camera(959.791, 956.9251, 696.0217 - 75.0, 224.1806 - 68.5,
+                    (-0.3691481, 0.1968681, 0.001353473, 0.0005677587, -0.06770705), width=1242, height=375),
+    # A wide automotive lens with strong barrel distortion (~105° horizontal field of view).
+    "wide": Camera(1000.0, 1000.0, 959.5, 599.5, (-0.3, 0.09, 0.0004, -0.0002, -0.01), width=1920, height=1200),
+    # KITTI's rectified camera 02: no distortion.
+    "pinhole": Camera(721.5377, 721.5377, 609.5593, 172.854, width=1242, height=375),
+}
+
+# LiDAR (x forward, y left, z up) to camera (x right, y down, z forward): an axis permutation.
+R_CAM_LIDAR_NOMINAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+LIDAR_HEIGHT = 1.73  # KITTI's Velodyne height above the road
+
+
+def camera_preset(name: str) -> Camera:
+    try:
+        return CAMERA_PRESETS[name]
+    except KeyError:
+        raise CamlidarError(f"unknown camera preset '{name}': choose one of {', '.join(CAMERA_PRESETS)}") from None
+
+
+def default_mounting(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(T_cam_lidar, T_vehicle_lidar) for a seed: KITTI-like, with seed-dependent offsets.
+
+    The camera sits ~0.27 m in front of and ~0.08 m below the LiDAR (KITTI: t = (-0.004,
+    -0.076, -0.272) in the camera frame); the rotation is the nominal axis permutation
+    followed by offsets of about a degree per axis, as on a real rig.
+    """
+    rng = np.random.default_rng([seed, 7])
+    offsets = np.radians(rng.normal(0.0, 0.7, 3)) + np.radians([0.85, 0.0, 0.0]) * rng.uniform(0.5, 1.5)
+    r = rotvec_to_matrix(offsets) @ R_CAM_LIDAR_NOMINAL
+    t_lidar_in_cam = np.array([rng.normal(0.0, 0.03), -0.076 + rng.normal(0.0, 0.02), -0.272 + rng.normal(0.0, 0.03)])
+    T_cam_lidar = make_pose(r, t_lidar_in_cam)  # noqa: N806 - X_cam = R X_lidar + t: t is the LiDAR origin
+    tilt = rotvec_to_matrix(np.radians(rng.normal(0.0, 0.3, 3)) * np.array([1, 1, 0]))
+    T_vehicle_lidar = make_pose(tilt, np.array([0.0, 0.0, LIDAR_HEIGHT]))  # noqa: N806
+    return T_cam_lidar, T_vehicle_lidar
+
+
+@dataclass
+class SimFrame:
+    image: np.ndarray  # (H,W,3) uint8 RGB
+    scan: np.ndarray  # (N,4) float32 x, y, z, intensity (LiDAR frame)
+    depth: np.ndarray  # (H,W) float32 camera Z, 0 where nothing is hit
+
+
+@dataclass
+class Scene:
+    """A world with its ray caster, trajectory and rig: everything ``render_frame`` needs."""
+
+    world: World
+    caster: RayCaster
+    trajectory: Trajectory
+    T_cam_lidar: np.ndarray  # noqa: N815
+    T_vehicle_lidar: np.ndarray  # noqa: N815
+
+    def lidar_pose(self, i: int) -> np.ndarray:
+        return self.trajectory.poses[i] @ self.T_vehicle_lidar
+
+
+def make_scene(seed: int, frames: int, trajectory: str = "turns") -> Scene:
+    """Trajectory, world and rig for a seed (deterministic)."""
+    traj = make_trajectory(trajectory, frames, np.random.default_rng([seed, 0]))
+    world = build_world(traj, seed)
+    t_cl, t_vl = default_mounting(seed)
+    return Scene(world, RayCaster(world.triangles), traj, t_cl, t_vl)
+
+
+def render_frame(world: World, T_world_lidar: np.ndarray, camera: Camera, lidar: LidarModel,  # noqa: N803
+                 T_cam_lidar: np.ndarray, rng: np.random.Generator | int = 0,  # noqa: N803
+                 settings: RenderSettings | None = None, caster: RayCaster | None = None,
+                 exposure: float = 1.0, lidar_noise: bool = True) -> SimFrame:
+    """One synchronised camera image, LiDAR scan and depth image, in memory."""
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng(rng)
+    settings = settings or RenderSettings()
+    caster = caster or RayCaster(world.triangles)
+    T_world_cam = T_world_lidar @ invert(T_cam_lidar)  # noqa: N806
+    image, depth = render_image(world, caster, T_world_cam, camera, settings, rng, exposure * world.lighting.exposure)
+    scan = simulate_scan(world, caster, T_world_lidar, lidar, rng, noise=lidar_noise)
+    return SimFrame(image, scan, depth)
+
+
+def _resolve_camera(camera: str | Camera) -> Camera:
+    cam = camera_preset(camera) if isinstance(camera, str) else camera
+    problems = cam.plausibility()
+    if problems:
+        raise CamlidarError(f"simulated camera is not a plausible lens: {'; '.join(problems)}")
+    return cam
+
+
+def _pose_line(t: np.ndarray) -> str:
+    return " ".join(f"{v:.9e}" for v in t[:3, :4].ravel())
+
+
+def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, camera: str | Camera = "kitti",
+                   lidar: str | LidarModel = "hdl64", trajectory: str = "turns", depth: bool = False,
+                   progress: bool = True, force: bool = False, settings: RenderSettings | None = None) -> Path:
+    """Simulate one drive and write it to ``out`` (see the module docstring). Returns the folder."""
+    out = Path(out)
+    if frames < 1:
+        raise CamlidarError(f"--frames must be at least 1, got {frames}")
+    if trajectory not in KINDS:
+        raise CamlidarError(f"unknown trajectory '{trajectory}': choose one of {', '.join(KINDS)}")
+    cam = _resolve_camera(camera)
+    model = lidar_preset(lidar) if isinstance(lidar, str) else lidar
+    if out.exists() and any(out.iterdir()):
+        if not force:
+            raise CamlidarError(f"{out}: output folder exists and is not empty (use --force to overwrite)")
+    scene = make_scene(seed, frames, trajectory)
+    # Write into a temporary sibling folder and rename at the end: never a half-written drive.
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        (tmp / "images").mkdir()
+        (tmp / "scans").mkdir()
+        if depth:
+            (tmp / "depth").mkdir()
+        exposure_drift = np.exp(0.08 * np.cumsum(np.random.default_rng([seed, 5]).standard_normal(frames)) * 0.3)
+        pose_lines, time_lines = [], []
+        it = range(frames)
+        bar = None
+        if progress and frames > 1:
+            from rich.progress import Progress
+
+            bar = Progress(transient=True)
+            bar.start()
+            task = bar.add_task(f"simulating {frames} frames", total=frames)
+        try:
+            for i in it:
+                t_wl = scene.lidar_pose(i)
+                fr = render_frame(scene.world, t_wl, cam, model, scene.T_cam_lidar,
+                                  np.random.default_rng([seed, 100, i]), settings, scene.caster,
+                                  exposure=float(exposure_drift[i]))
+                name = f"{i:06d}"
+                ok, buf = cv2.imencode(".png", cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR))
+                if not ok:  # pragma: no cover
+                    raise RuntimeError("PNG encoding failed")
+                (tmp / "images" / f"{name}.png").write_bytes(buf.tobytes())
+                write_scan(tmp / "scans" / f"{name}.bin", fr.scan)
+                if depth:
+                    np.save(tmp / "depth" / f"{name}.npy", fr.depth)
+                pose_lines.append(_pose_line(t_wl))
+                ti = float(scene.trajectory.times[i])
+                time_lines.append(f"{ti:.6f} {ti:.6f}")
+                if bar is not None:
+                    bar.advance(task)
+        finally:
+            if bar is not None:
+                bar.stop()
+        atomic_write_text(tmp / "poses.txt", "\n".join(pose_lines) + "\n")
+        atomic_write_text(tmp / "timestamps.txt", "\n".join(time_lines) + "\n")
+        gt = Calibration(cam, scene.T_cam_lidar, extras={
+            "simulation": {"seed": int(seed), "frames": int(frames), "trajectory": trajectory, "lidar": model.name,
+                           "note": "ground truth for evaluation only"}})
+        gt.save(tmp / "ground_truth.yaml")
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def read_poses(path: str | os.PathLike) -> np.ndarray:
+    """poses.txt -> (n,4,4) LiDAR poses in the world."""
+    rows = np.loadtxt(path, ndmin=2)
+    poses = np.tile(np.eye(4), (len(rows), 1, 1))
+    poses[:, :3, :4] = rows.reshape(-1, 3, 4)
+    return poses
+
+
+def build_camera(preset: str = "kitti", camera_yaml: str | os.PathLike | None = None,
+                 overrides: dict[str, float | None] | None = None) -> Camera:
+    """A camera from a preset or the camera section of a calibration.yaml, with single intrinsics overridden.
+
+    ``overrides`` keys: fx, fy, cx, cy, k1, k2, p1, p2, k3, width, height (None: keep).
+    """
+    if camera_yaml is not None:
+        cal = Calibration.load(camera_yaml)
+        if cal.camera is None:
+            raise CamlidarError(f"{camera_yaml}: has no 'camera' section")
+        cam = cal.camera
+    else:
+        cam = camera_preset(preset)
+    ov = {k: v for k, v in (overrides or {}).items() if v is not None}
+    if not ov:
+        return cam
+    p = dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), cam.params.tolist()))
+    unknown = set(ov) - set(p) - {"width", "height"}
+    if unknown:
+        raise CamlidarError(f"unknown camera parameter(s): {', '.join(sorted(unknown))}")
+    p.update({k: float(v) for k, v in ov.items() if k in p})
+    w = int(ov.get("width", cam.width))
+    h = int(ov.get("height", cam.height))
+    if w <= 0 or h <= 0 or p["fx"] <= 0 or p["fy"] <= 0:
+        raise CamlidarError("camera width, height, fx and fy must be positive")
+    return Camera(p["fx"], p["fy"], p["cx"], p["cy"], (p["k1"], p["k2"], p["p1"], p["p2"], p["k3"]), width=w, height=h)

@@ -1,0 +1,120 @@
+"""Spinning multi-beam LiDARs: beam layouts of real sensors, ray casting, noise, dropouts, intensity.
+
+Presets use the published vertical layouts: the HDL-64E of KITTI (upper block of 32 lasers
+from +2° to −8.33° at 1/3°, lower block of 32 from −8.83° to −24.33° at 1/2°), the VLP-32C's
+non-uniform 32 beams (−25° … +15°, dense around the horizon) and the OS1-128's uniform
+128 beams over ±22.5°. A scan is instantaneous (as after motion compensation), so the
+ground truth stays exact.
+
+Returns are lost at random (base rate), more often at grazing incidence, near the maximum
+range, on glass and on black paint. Range noise is Gaussian. Intensity is the material's
+reflectivity times the local texture brightness times a Lambert-like incidence factor, with
+speckle, quantised to 1/100 like KITTI's reflectance.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import numpy as np
+
+from camlidar.errors import CamlidarError
+from camlidar.sim.raycast import RayCaster
+from camlidar.sim.render import sample_albedo
+from camlidar.sim.world import World
+
+
+@dataclass(frozen=True)
+class LidarModel:
+    name: str
+    elevations_deg: tuple[float, ...]
+    azimuth_steps: int  # firings per revolution
+    max_range: float = 120.0
+    min_range: float = 0.9
+    range_noise: float = 0.02  # metres (1 sigma)
+    dropout: float = 0.02  # base probability that a return is lost
+    beam_divergence: float = 0.002  # radians, sets the texture footprint for intensity
+
+    @property
+    def n_beams(self) -> int:
+        return len(self.elevations_deg)
+
+    @property
+    def azimuth_step_deg(self) -> float:
+        return 360.0 / self.azimuth_steps
+
+
+def _hdl64() -> tuple[float, ...]:
+    upper = np.linspace(2.0, -8.33, 32)
+    lower = np.linspace(-8.83, -24.33, 32)
+    return tuple(float(v) for v in np.concatenate([upper, lower]))
+
+
+_VLP32C = (-25.0, -15.639, -11.31, -8.843, -7.254, -6.148, -5.333, -4.667, -4.0, -3.667, -3.333, -3.0, -2.667,
+           -2.333, -2.0, -1.667, -1.333, -1.0, -0.667, -0.333, 0.0, 0.333, 0.667, 1.0, 1.333, 1.667, 2.333, 3.333,
+           4.667, 7.0, 10.333, 15.0)
+
+PRESETS = {
+    # KITTI's HDL-64E at 10 Hz: ~0.09° between firings (4000 per turn), 120 m.
+    "hdl64": LidarModel("hdl64", _hdl64(), 4000, max_range=120.0, range_noise=0.02, dropout=0.02),
+    # Velodyne VLP-32C at 10 Hz: 0.2° azimuth resolution, 200 m nominal (100 m on dark targets).
+    "vlp32": LidarModel("vlp32", _VLP32C, 1800, max_range=120.0, range_noise=0.03, dropout=0.03),
+    # Ouster OS1-128 in 2048x10 mode: 0.176° azimuth, uniform 45° vertical field of view.
+    "os128": LidarModel("os128", tuple(float(v) for v in np.linspace(22.5, -22.5, 128)), 2048, max_range=120.0,
+                        range_noise=0.015, dropout=0.02, beam_divergence=0.0025),
+}
+
+
+def lidar_preset(name: str) -> LidarModel:
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise CamlidarError(f"unknown LiDAR preset '{name}': choose one of {', '.join(PRESETS)}") from None
+
+
+@functools.lru_cache(maxsize=8)
+def beam_directions(model: LidarModel) -> np.ndarray:
+    """Unit directions (azimuth-major: all beams of one firing, then the next) in the LiDAR frame."""
+    el = np.radians(np.asarray(model.elevations_deg))
+    az = np.arange(model.azimuth_steps) * (2 * np.pi / model.azimuth_steps)
+    ce, se = np.cos(el), np.sin(el)
+    d = np.stack([np.cos(az)[:, None] * ce[None, :], np.sin(az)[:, None] * ce[None, :],
+                  np.broadcast_to(se[None, :], (len(az), len(el)))], axis=2).reshape(-1, 3)
+    d.setflags(write=False)
+    return d
+
+
+def simulate_scan(world: World, caster: RayCaster, T_world_lidar: np.ndarray, model: LidarModel,  # noqa: N803
+                  rng: np.random.Generator, noise: bool = True) -> np.ndarray:
+    """One revolution as (N,4) float32 x, y, z, intensity in the LiDAR frame."""
+    d_l = beam_directions(model)
+    rot, org = T_world_lidar[:3, :3], T_world_lidar[:3, 3]
+    d_w = d_l @ rot.T
+    hits = caster.cast(org, d_w)
+    keep = hits.hit & (hits.t >= model.min_range) & (hits.t <= model.max_range)
+    idx = np.nonzero(keep)[0]
+    t = hits.t[idx]
+    nrm = world.normals[hits.face[idx]]
+    cos_i = np.abs(np.einsum("ij,ij->i", nrm, d_w[idx]))
+    mats = world.material_ids[hits.face[idx]]
+    refl = np.array([m.reflectivity for m in world.materials])[mats]
+    mat_drop = np.array([m.dropout for m in world.materials])[mats]
+    footprint = t * model.beam_divergence / np.maximum(cos_i, 0.15)
+    albedo = sample_albedo(world, hits, idx, footprint).mean(axis=1)
+    mat_mean = np.array([float(m.texture.mean()) for m in world.materials])[mats]
+    bright = np.clip(albedo / np.maximum(mat_mean, 1e-3), 0.3, 2.0)
+    intensity = refl * bright * (0.25 + 0.75 * cos_i)
+    if noise:
+        p_drop = (model.dropout + mat_drop + 0.4 * (1 - cos_i) ** 6 + 0.5 * (t / model.max_range) ** 4
+                  + 0.2 * (intensity < 0.03))
+        alive = rng.random(len(idx)) >= np.clip(p_drop, 0, 1)
+        r = t + rng.standard_normal(len(idx)) * model.range_noise
+        intensity = intensity * np.exp(0.1 * rng.standard_normal(len(idx)))
+    else:
+        alive = np.ones(len(idx), bool)
+        r = t
+    intensity = np.round(np.clip(intensity, 0.0, 0.99), 2)
+    pts = d_l[idx] * r[:, None]
+    out = np.concatenate([pts, intensity[:, None]], axis=1)[alive]
+    return out.astype(np.float32)

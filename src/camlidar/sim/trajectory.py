@@ -1,0 +1,184 @@
+"""Road centre lines and the car's motion along them.
+
+A trajectory is generated in two parts: the road (a planar curve given by its curvature as a
+function of arc length) and the car's speed over time. The car drives in the right-hand lane,
+with a little lateral wander and yaw jitter, and its body pitches when it brakes or
+accelerates and rolls in curves (about 0.3–0.5° per m/s², like a passenger car), so even a
+"straight" drive has the small rotations a real one has, while rotation-rich kinds (turns,
+scurve, random) give the motion-based initialization the diversity it needs.
+
+World frame: x east, y north, z up; the vehicle frame is x forward, y left, z up with its
+origin on the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from camlidar.errors import CamlidarError
+from camlidar.geometry.transforms import make_pose
+
+KINDS = ("straight", "turns", "scurve", "stop-and-go", "random")
+DT = 0.1  # 10 Hz, like KITTI
+PRE_ROAD = 40.0  # metres of road behind the first frame
+POST_ROAD = 140.0  # metres of road ahead of the last frame (what the camera can see)
+
+
+@dataclass
+class RoadPath:
+    """A planar curve sampled every ``ds`` metres: positions, unit tangents, left normals, curvature."""
+
+    s: np.ndarray
+    xy: np.ndarray
+    tangent: np.ndarray
+    normal: np.ndarray
+    curvature: np.ndarray
+
+    @classmethod
+    def from_curvature(cls, kappa: np.ndarray, ds: float, start_xy=(0.0, 0.0), start_heading: float = 0.0) -> RoadPath:
+        heading = start_heading + np.concatenate([[0.0], np.cumsum(0.5 * (kappa[1:] + kappa[:-1]) * ds)])
+        tangent = np.stack([np.cos(heading), np.sin(heading)], axis=1)
+        steps = 0.5 * (tangent[1:] + tangent[:-1]) * ds
+        xy = np.asarray(start_xy, float) + np.concatenate([np.zeros((1, 2)), np.cumsum(steps, axis=0)])
+        normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+        s = np.arange(len(kappa)) * ds
+        return cls(s, xy, tangent, normal, np.asarray(kappa, float))
+
+    @property
+    def length(self) -> float:
+        return float(self.s[-1])
+
+    def at(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions, tangents and curvature at arc lengths ``s`` (linear interpolation)."""
+        s = np.clip(np.asarray(s, float), self.s[0], self.s[-1])
+        xy = np.stack([np.interp(s, self.s, self.xy[:, 0]), np.interp(s, self.s, self.xy[:, 1])], -1)
+        t = np.stack([np.interp(s, self.s, self.tangent[:, 0]), np.interp(s, self.s, self.tangent[:, 1])], -1)
+        t /= np.linalg.norm(t, axis=-1, keepdims=True)
+        k = np.interp(s, self.s, self.curvature)
+        return xy, t, k
+
+    def point(self, s: float, lateral: float) -> np.ndarray:
+        xy, t, _ = self.at(np.array([s]))
+        n = np.array([-t[0, 1], t[0, 0]])
+        return xy[0] + lateral * n
+
+
+@dataclass
+class Trajectory:
+    kind: str
+    times: np.ndarray  # (n,) seconds
+    poses: np.ndarray  # (n,4,4) T_world_vehicle
+    road: RoadPath
+    ego_s: np.ndarray  # (n,) arc length of each frame along the road
+    lane_offset: float  # lateral position of the lane centre (negative: right of the centre line)
+
+
+def _smooth_noise(n: int, corr: float, rng: np.random.Generator) -> np.ndarray:
+    """Unit-variance Ornstein-Uhlenbeck noise with correlation length ``corr`` samples."""
+    a = np.exp(-1.0 / max(corr, 1e-6))
+    out = np.empty(n)
+    x = rng.standard_normal()
+    for i in range(n):
+        x = a * x + np.sqrt(1 - a * a) * rng.standard_normal()
+        out[i] = x
+    return out
+
+
+def _grad(x: np.ndarray, dt: float) -> np.ndarray:
+    return np.gradient(x, dt) if len(x) > 1 else np.zeros_like(x)
+
+
+def _speed_profile(kind: str, n: int, rng: np.random.Generator) -> np.ndarray:
+    t = np.arange(n) * DT
+    if kind == "straight":
+        v = rng.uniform(7.0, 10.0) + 0.3 * _smooth_noise(n, 30, rng)
+    elif kind == "turns":
+        v = rng.uniform(5.0, 7.0) + 0.3 * _smooth_noise(n, 30, rng)
+    elif kind == "scurve":
+        v = rng.uniform(6.0, 8.0) + 0.3 * _smooth_noise(n, 30, rng)
+    elif kind == "stop-and-go":
+        # Accelerate, cruise, brake to a halt, wait, and go again (a queue at lights).
+        period = rng.uniform(6.0, 9.0)
+        phase = (t / period + rng.uniform(0, 0.3)) % 1.0
+        vmax = rng.uniform(5.0, 8.0)
+        v = vmax * np.clip(np.sin(np.pi * np.clip(phase / 0.8, 0, 1)) * 1.3, 0, 1)
+        v = np.where(phase > 0.8, 0.0, v)
+    elif kind == "random":
+        v = np.clip(rng.uniform(4.0, 9.0) + 2.0 * _smooth_noise(n, 25, rng), 1.0, 12.0)
+    else:
+        raise CamlidarError(f"unknown trajectory '{kind}': choose one of {', '.join(KINDS)}")
+    return np.clip(v, 0.0, 14.0)
+
+
+def _curvature_profile(kind: str, s: np.ndarray, start: float, rng: np.random.Generator) -> np.ndarray:
+    k = np.zeros_like(s)
+    ds = s[1] - s[0]
+    if kind in ("straight", "stop-and-go"):
+        k += 2e-4 * _smooth_noise(len(s), 200 / ds, rng)
+    elif kind == "turns":
+        # Straights and turns (radius 14-25 m, 45-90 degrees) alternating left and right,
+        # with clothoid-like ramps so the heading rate is continuous.
+        pos = start + rng.uniform(0.0, 8.0)
+        sign = rng.choice([-1.0, 1.0])
+        while pos < s[-1]:
+            radius = rng.uniform(14.0, 25.0)
+            angle = np.radians(rng.uniform(45.0, 90.0))
+            length = radius * angle
+            ramp = min(6.0, length / 3)
+            seg = (s >= pos) & (s < pos + length)
+            u = (s[seg] - pos) / ramp
+            w = np.clip(np.minimum(u, (length - (s[seg] - pos)) / ramp), 0, 1)
+            k[seg] = sign * w / radius
+            pos += length + rng.uniform(8.0, 20.0)
+            sign = -sign if rng.random() < 0.7 else sign
+    elif kind == "scurve":
+        wavelength = rng.uniform(50.0, 80.0)
+        amp = 1.0 / rng.uniform(22.0, 35.0)
+        k = amp * np.sin(2 * np.pi * (s - start) / wavelength + rng.uniform(0, 2 * np.pi))
+    elif kind == "random":
+        k = np.clip(0.025 * _smooth_noise(len(s), 25 / ds, rng), -1 / 15, 1 / 15)
+    return k
+
+
+def make_trajectory(kind: str, n_frames: int, rng: np.random.Generator) -> Trajectory:
+    """The road and the car's poses for ``n_frames`` frames at 10 Hz."""
+    if kind not in KINDS:
+        raise CamlidarError(f"unknown trajectory '{kind}': choose one of {', '.join(KINDS)}")
+    n = max(int(n_frames), 1)
+    v = _speed_profile(kind, n, rng)
+    travel = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * DT)])
+    ds = 0.5
+    s = np.arange(0.0, PRE_ROAD + travel[-1] + POST_ROAD + ds, ds)
+    kappa = _curvature_profile(kind, s, PRE_ROAD, rng)
+    road = RoadPath.from_curvature(kappa, ds, start_heading=rng.uniform(-np.pi, np.pi))
+
+    lane_width = rng.uniform(3.0, 3.5)
+    lane_offset = -lane_width / 2
+    ego_s = PRE_ROAD + travel
+    xy, tan, kap = road.at(ego_s)
+    heading = np.arctan2(tan[:, 1], tan[:, 0])
+    wander = 0.12 * _smooth_noise(n, 40, rng)
+    yaw_jitter = np.radians(0.15) * _smooth_noise(n, 8, rng)
+    # Lateral wander changes the heading consistently (a car steering back to the lane centre).
+    heading = heading + yaw_jitter + _grad(wander, 1.0) / np.maximum(v * DT, 0.05) * 0.2 * (v > 0.2)
+    normal = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
+    pos = xy + (lane_offset + wander)[:, None] * normal
+
+    acc = _grad(v, DT)
+    lat = v * v * kap
+    pitch = np.radians(-0.4) * acc / 1.0 + np.radians(0.08) * _smooth_noise(n, 3, rng)
+    roll = np.radians(0.4) * lat + np.radians(0.08) * _smooth_noise(n, 3, rng)
+    bounce = 0.01 * _smooth_noise(n, 3, rng)
+
+    poses = np.empty((n, 4, 4))
+    for i in range(n):
+        cy, sy = np.cos(heading[i]), np.sin(heading[i])
+        cp, sp = np.cos(pitch[i]), np.sin(pitch[i])
+        cr, sr = np.cos(roll[i]), np.sin(roll[i])
+        rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
+        ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
+        rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
+        poses[i] = make_pose(rz @ ry @ rx, np.array([pos[i, 0], pos[i, 1], bounce[i]]))
+    return Trajectory(kind, np.arange(n) * DT, poses, road, ego_s, lane_offset)
