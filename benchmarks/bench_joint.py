@@ -1,6 +1,7 @@
 """Benchmark and accuracy study of the joint intrinsic+extrinsic solve (issue #4).
 
-Run by hand (2 cores):  .venv/bin/python benchmarks/bench_joint.py [--draws 50] [--repeats 5]
+Run by hand (2 cores):  .venv/bin/python benchmarks/bench_joint.py [--draws 50] [--repeats 5] [--only timing]
+(pyceres is optional: without it that row is left out).
 
 1. Timing on 20,000 correspondences (20 frames, 2-60 m, 1 px noise, 30 % gross outliers,
    start ±10 % intrinsics, 5° / 0.3 m extrinsic): camlidar's numpy LM+IRLS against
@@ -17,9 +18,12 @@ from __future__ import annotations
 
 import os
 
-os.environ.setdefault("OMP_NUM_THREADS", "2")
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "2")
-os.environ.setdefault("MKL_NUM_THREADS", "2")
+# One BLAS thread: the solve's BLAS work is 15x40k products, where a second thread costs
+# more in start-up than it saves (measured: CPU 0.21 s with 1 thread vs 0.39 s with 2 on
+# 20k matches); the second core stays free for the rest of the pipeline.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
 import math  # noqa: E402
@@ -257,34 +261,32 @@ def solve_pyceres(points, pixels, init: Calibration, scale_px: float = 2.0) -> t
 
 
 # ------------------------------------------------------------------ studies
-def timing(cs, init, repeats: int) -> list[tuple[str, float, str, dict]]:
-    rows = []
-    times = []
+def _timed(fn, repeats: int):
+    walls, cpus, out = [], [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = joint_optimize(cs.points_lidar, cs.pixels, init)
-        times.append(time.perf_counter() - t0)
-    rows.append(
-        (
-            "numpy LM + IRLS (camlidar)",
-            float(np.median(times)),
-            f"{res.summary.iterations} it",
-            calibration_errors(cs.truth, res.calibration),
-        )
-    )
-    times = []
-    for _ in range(max(1, repeats // 2)):
-        t0 = time.perf_counter()
-        est, nfev = solve_scipy(cs.points_lidar, cs.pixels, init)
-        times.append(time.perf_counter() - t0)
-    rows.append(("scipy least_squares trf", float(np.median(times)), f"{nfev} fev", calibration_errors(cs.truth, est)))
-    t0 = time.perf_counter()
-    out = solve_pyceres(cs.points_lidar, cs.pixels, init)
-    if out is not None:
-        est, iters = out
-        rows.append(
-            ("pyceres, 1 block/match", time.perf_counter() - t0, f"{iters} it", calibration_errors(cs.truth, est))
-        )
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return min(walls), float(np.median(walls)), min(cpus), out
+
+
+def timing(cs, init, repeats: int) -> list[tuple]:
+    """(backend, wall min, wall median, cpu min, work, errors) per backend. On a shared
+    machine the minimum wall time is the least disturbed by other processes; CPU time
+    (both threads summed) is what the solve itself costs."""
+    rows = []
+    wmin, wmed, cmin, res = _timed(lambda: joint_optimize(cs.points_lidar, cs.pixels, init), repeats)
+    met = calibration_errors(cs.truth, res.calibration)
+    rows.append(("numpy LM + IRLS (camlidar)", wmin, wmed, cmin, f"{res.summary.iterations} it", met))
+    wmin, wmed, cmin, (est, nfev) = _timed(lambda: solve_scipy(cs.points_lidar, cs.pixels, init), max(1, repeats // 3))
+    rows.append(("scipy least_squares trf", wmin, wmed, cmin, f"{nfev} fev", calibration_errors(cs.truth, est)))
+    try:
+        import pyceres  # noqa: F401
+    except ImportError:
+        return rows
+    wmin, wmed, cmin, (est, iters) = _timed(lambda: solve_pyceres(cs.points_lidar, cs.pixels, init), 1)
+    rows.append(("pyceres, 1 block/match", wmin, wmed, cmin, f"{iters} it", calibration_errors(cs.truth, est)))
     return rows
 
 
@@ -292,7 +294,7 @@ def crb_study(cs, init) -> tuple[list, dict]:
     rows = []
     extra = {}
     pp_auto = _PP_PRIOR_FRACTION * max(cs.truth.camera.width, cs.truth.camera.height)
-    for label, pp in (("prior on (σ_pp = %.0f px)" % pp_auto, "auto"), ("prior off (no ppp)", None)):
+    for label, pp in ((f"prior on (σ_pp = {pp_auto:.0f} px)", "auto"), ("prior off (no ppp)", None)):
         res = joint_optimize(cs.points_lidar, cs.pixels, init, pp_prior_sigma_px=pp)
         crb = cramer_rao_bound(cs, pp_prior_sigma_px=pp_auto if pp == "auto" else None)
         sd = np.sqrt(np.diag(crb))
@@ -335,6 +337,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--points", type=int, default=20_000)
     ap.add_argument("--out", default=str(Path(__file__).with_name("results_joint.md")))
+    ap.add_argument("--only", choices=["all", "timing"], default="all")
     args = ap.parse_args()
 
     cs = make_correspondences(n_points=args.points, seed=1)
@@ -354,17 +357,25 @@ def main() -> None:
     )
     lines.append("")
 
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines += [
-        "## 1. Solve time (median of repeats)",
+        f"## 1. Solve time ({args.points} correspondences; load average {load:.1f} on this machine when run)",
         "",
-        "| backend | time [s] | work | t err [cm] | R err [°] | reproj [px] |",
-        "|---|---|---|---|---|---|",
+        "| backend | wall min [s] | wall median [s] | CPU min [s] | work | t err [cm] | R err [°] | reproj [px] |",
+        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, tsec, work, met in timing(cs, init, args.repeats):
+    for name, wmin, wmed, cmin, work, met in timing(cs, init, args.repeats):
         lines.append(
-            f"| {name} | {tsec:.3f} | {work} | {met['translation_cm']:.4f} | {met['rotation_deg']:.4f} | {met['reprojection_px']:.3f} |"
+            f"| {name} | {wmin:.3f} | {wmed:.3f} | {cmin:.3f} | {work} | {met['translation_cm']:.4f} | "
+            f"{met['rotation_deg']:.4f} | {met['reprojection_px']:.3f} |"
         )
     lines.append("")
+    if args.only == "timing":
+        text = "\n".join(lines) + "\n"
+        print(text)
+        if args.out != "-":
+            atomic_write_text(args.out, text)
+        return
 
     rows, _ = crb_study(cs, init)
     lines += ["## 2. Errors against the Cramér–Rao bound (Jacobian at the truth, true inliers, σ = 1 px)", ""]
@@ -411,8 +422,9 @@ def main() -> None:
     lines.append(f"Ratio range: {ratio.min():.2f} – {ratio.max():.2f} (goal: within 1/1.5 = 0.67 … 1.5).")
     text = "\n".join(lines) + "\n"
     print(text)
-    atomic_write_text(args.out, text)
-    print(f"written {args.out}")
+    if args.out != "-":
+        atomic_write_text(args.out, text)
+        print(f"written {args.out}")
 
 
 if __name__ == "__main__":

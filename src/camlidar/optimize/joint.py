@@ -76,6 +76,8 @@ LOSSES = ("cauchy", "huber", "trivial")
 DEFAULT_PP_PRIOR = "auto"
 _PP_PRIOR_FRACTION = 0.10
 
+_COARSE_SUBSET = 5000
+
 # χ²(2) quantile at 0.99: a match is an inlier when ||r||² < 9.21 σ̂².
 _CHI2_2_99 = 9.2103
 
@@ -500,6 +502,15 @@ def joint_optimize(
             sc /= 2.0
         scales.append(loss_scale_px)
 
+    # Coarse stages (scale well above the final one) only need to find the basin: they run
+    # on a fixed random subset, its confidences scaled up so the data keep their total weight
+    # against the prior. This halves the solve time at 20k matches; the last two stages
+    # always see every correspondence.
+    coarse = prob
+    if len(x) > _COARSE_SUBSET:
+        sub = np.sort(np.random.default_rng(0).choice(len(x), _COARSE_SUBSET, replace=False))
+        coarse = _Problem(x[sub], uv[sub], conf[sub] * (len(x) / _COARSE_SUBSET), w, h)
+
     iterations = 0
     lam = 1e-3
     term = "max_iterations"
@@ -510,7 +521,7 @@ def joint_optimize(
             term = "max_iterations"
             break
         st, it, term, lam = _lm_stage(
-            prob,
+            coarse if sc > 4.0 * loss_scale_px else prob,
             st,
             sc,
             loss,
