@@ -205,6 +205,13 @@ def _unit(name: str) -> str:
     return f' <span class="unit">{u}</span>' if u else ""
 
 
+def _sigma_text(name: str, sigma: float | None) -> str:
+    if sigma is None:
+        return ""
+    # The joint solve reports σ = 0 for parameters it held fixed.
+    return "(fixed)" if sigma == 0.0 else f"± {fmt_sigma(name, sigma)}"
+
+
 def _pm(name: str, value: float, sigma: float | None) -> str:
     s = fmt_value(name, value)
     if sigma == 0.0:
@@ -254,57 +261,66 @@ def _header(data: ReportData, warns: list[ReportWarning], gt_err: dict[str, dict
         sub_html = f'<div class="sub">{sub}</div>' if sub else ""
         return f'<div class="card"><div class="label">{label}</div><div class="value">{value}</div>{sub_html}</div>'
 
-    def trio(names: tuple[str, ...]) -> str:
-        return ", ".join(_pm(k, vals[k], sig.get(k)) for k in names)
+    def param_card(label: str, names: tuple[str, ...], lead: str = "") -> str:
+        rows = "".join(
+            f"<tr><th>{k}</th><td>{fmt_value(k, vals[k])}</td><td class='pm'>{_sigma_text(k, sig.get(k))}</td></tr>"
+            for k in names
+        )
+        lead_html = f'<div class="value">{lead}</div>' if lead else ""
+        return f'<div class="card"><div class="label">{label}</div>{lead_html}<table class="mini">{rows}</table></div>'
 
     rot_change = float(np.linalg.norm([vals["rx"], vals["ry"], vals["rz"]]))
-    cards = [
-        card("Focal length fx, fy <span class='unit'>px</span>", trio(("fx", "fy"))),
-        card("Principal point cx, cy <span class='unit'>px</span>", trio(("cx", "cy"))),
-        card(
-            "Distortion k1, k2 / p1, p2 / k3",
-            f"{fmt_value('k1', vals['k1'])}, {fmt_value('k2', vals['k2'])}",
-            f"p1 {fmt_value('p1', vals['p1'])}, p2 {fmt_value('p2', vals['p2'])}, k3 {fmt_value('k3', vals['k3'])}",
+    result_cards = [
+        param_card("Intrinsics <span class='unit'>px</span>", INTRINSIC_NAMES[:4]),
+        param_card("Distortion", DISTORTION_NAMES),
+        param_card(
+            "Rotation: change from the initial guess <span class='unit'>deg</span>",
+            EXTRINSIC_NAMES[:3],
+            f"{rot_change:.3f}° <span class='unit'>in total</span>",
         ),
-        card("Translation tx, ty, tz <span class='unit'>cm</span>", trio(("tx", "ty", "tz"))),
+        param_card("Translation <span class='unit'>cm</span>", EXTRINSIC_NAMES[3:]),
+    ]
+    quality_cards = [
         card(
-            "Rotation change from initial <span class='unit'>deg</span>",
-            f"{rot_change:.3f}°",
-            "δ = " + trio(("rx", "ry", "rz")),
-        ),
-        card(
-            "Frames / correspondences",
+            "Frames used / inlier correspondences",
             f"{_num(n_frames, '{:.0f}')} / {_num(m, '{:.0f}')}",
-            f"inliers of {_num(n, '{:.0f}')} in the final solve" if n is not None else "",
-        ),
+            f"of {_num(n, '{:.0f}')} correspondences in the final solve" if n is not None else "",
+        )
     ]
     if data.residuals_px.size and data.inliers.any():
         r = data.residuals_px[data.inliers]
-        cards.append(
+        quality_cards.append(
             card(
-                "Inlier residual median / 90% <span class='unit'>px</span>",
+                "Inlier residuals: median / 90 % <span class='unit'>px</span>",
                 f"{np.median(r):.2f} / {np.percentile(r, 90):.2f}",
+                f"{100.0 * (1.0 - data.inliers.mean()):.0f} % outliers",
             )
         )
     total_s = _total_seconds(data)
     if total_s is not None:
-        cards.append(card("Run time", _duration(total_s)))
+        quality_cards.append(card("Run time", _duration(total_s)))
     if "final" in gt_err:
-        e = gt_err["final"]
-        e0 = gt_err.get("initial")
-
-        def err_line(key: str, unit: str) -> str:
-            cur = _num(e.get(key), "{:.3g}")
-            was = f" <span class='sub'>(initial {_num(e0.get(key), '{:.3g}')})</span>" if e0 else ""
-            return f"{cur} {unit}{was}"
-
-        cards.append(
-            card(
-                "Error vs ground truth",
-                err_line("translation_cm", "cm"),
-                err_line("rotation_deg", "deg") + " · " + err_line("reprojection_px", "px"),
+        e, e0 = gt_err["final"], gt_err.get("initial", {})
+        rows = "".join(
+            f"<tr><th>{label}</th><td>{_num(e.get(key), '{:.3g}')} {unit}</td>"
+            + (f"<td class='pm'>initial {_num(e0.get(key), '{:.3g}')}</td>" if e0 else "")
+            + "</tr>"
+            for key, label, unit in (
+                ("translation_cm", "translation", "cm"),
+                ("rotation_deg", "rotation", "deg"),
+                ("reprojection_px", "re-projection", "px"),
             )
         )
+        quality_cards.append(
+            f'<div class="card"><div class="label">Error against ground truth</div><table class="mini">{rows}</table>'
+            "</div>"
+        )
+    cards_html = (
+        '<div class="cards-title">Final calibration (± 1σ)</div>'
+        f'<div class="cards">{"".join(result_cards)}</div>'
+        '<div class="cards-title">Data and fit</div>'
+        f'<div class="cards">{"".join(quality_cards)}</div>'
+    )
     when = data.metadata.get("date") or _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     return f"""
 <header>
@@ -314,7 +330,7 @@ def _header(data: ReportData, warns: list[ReportWarning], gt_err: dict[str, dict
       · camera {cam.width}×{cam.height}</div></div>
   </div>
   <div class="verdict {cls}">{verdict_html}</div>
-  <div class="cards">{"".join(cards)}</div>
+  {cards_html}
 </header>"""
 
 
@@ -335,11 +351,11 @@ def _overlays(data: ReportData) -> str:
     for name, img0, img1, n0, n1 in overlay_images(data):
         rows.append(f"""
 <div class="overlay-row">
-  <figure><figcaption><span class="badge initial">initial</span> {_ESC(name)}
+  <figure class="initial"><figcaption><span class="badge initial">initial</span> {_ESC(name)}
     <span class="muted">· {n0} points</span></figcaption>{
             _b64_img(encode_jpeg(img0), "image/jpeg", f"{name} initial overlay")
         }</figure>
-  <figure><figcaption><span class="badge final">final</span> {_ESC(name)}
+  <figure class="final"><figcaption><span class="badge final">final</span> {_ESC(name)}
     <span class="muted">· {n1} points</span></figcaption>{
             _b64_img(encode_jpeg(img1), "image/jpeg", f"{name} final overlay")
         }</figure>
@@ -350,12 +366,26 @@ def _overlays(data: ReportData) -> str:
         _b64_img(encode_png(depth_legend(md)), "image/png", "depth colour bar")
     }
 <div class="ticks">{"".join(f"<span>{md * k / 4:.0f}</span>" for k in range(5))}</div></div><span>m</span></div>"""
-    note = (
-        "LiDAR points projected with the initial guess (left) and the final calibration (right), coloured by "
-        "depth. With a good calibration, depth edges (poles, car outlines, building edges) line up with the "
-        "image edges."
+    # Layout switch without any script: radio buttons + CSS sibling selectors. "Blink" stacks
+    # the two overlays in one place and shows the initial one while the pointer is over it,
+    # which makes a small misalignment much easier to see than two images side by side.
+    switch = (
+        """
+<input type="radio" name="ov-layout" id="ov-side" checked><input type="radio" name="ov-layout" id="ov-stack">
+<input type="radio" name="ov-layout" id="ov-blink">
+<div class="toolbar">"""
+        + legend
+        + """<div class="switch">layout
+  <label for="ov-side">side by side</label><label for="ov-stack">stacked</label>
+  <label for="ov-blink">blink (hover shows initial)</label></div></div>"""
     )
-    return _section("overlays", "LiDAR on image: initial vs final", legend + "".join(rows), note)
+    note = (
+        "LiDAR points projected with the initial guess and with the final calibration, coloured by depth. With a "
+        "good calibration, depth edges (poles, car outlines, building edges) line up with the image edges; "
+        "“blink” shows both in one place (the initial one while the pointer is over the image)."
+    )
+    body = switch + '<div class="overlay-rows">' + "".join(rows) + "</div>"
+    return _section("overlays", "LiDAR on image: initial vs final", body, note)
 
 
 def _parameter_table(data: ReportData) -> str:
@@ -635,7 +665,13 @@ h1 { margin:0; font-size:22px; }
 .verdict.warn { background:var(--warn-bg); border-color:var(--warn); color:#7b4f0f; }
 .verdict.bad { background:var(--bad-bg); border-color:var(--bad); color:#8b1e14; }
 .verdict .count { font-weight:400; }
-.cards { display:grid; grid-template-columns:repeat(auto-fill, minmax(300px, 1fr)); gap:10px; }
+.cards { display:grid; grid-template-columns:repeat(4, minmax(0, 1fr)); gap:10px; }
+.cards-title { font-size:12px; font-weight:600; color:var(--muted); letter-spacing:.02em;
+  margin:12px 0 5px; }
+table.mini th, table.mini td { border:none; padding:1px 8px 1px 0; background:none; font-size:13.5px; }
+table.mini th { font-weight:600; color:var(--fg); text-align:left; width:34px; }
+table.mini td { text-align:right; } table.mini td.pm { text-align:left; color:var(--muted); }
+.card .value + table.mini { margin-top:2px; }
 .card { border:1px solid var(--line); border-radius:6px; padding:8px 12px; background:#fbfcfd; }
 .card .label { color:var(--muted); font-size:12px; }
 .card .value { font-size:16px; font-weight:600; font-variant-numeric:tabular-nums; }
@@ -654,6 +690,18 @@ h2 { font-size:17px; margin:0 0 6px; }
 .note { color:var(--muted); margin:0 0 10px; font-size:13px; }
 .muted { color:var(--muted); }
 .overlay-row { display:grid; grid-template-columns:1fr 1fr; gap:12px; margin-bottom:12px; }
+#overlays input[type=radio] { position:absolute; opacity:0; pointer-events:none; }
+.toolbar { display:flex; justify-content:space-between; align-items:flex-start; flex-wrap:wrap; gap:10px; }
+.switch { font-size:12px; color:var(--muted); }
+.switch label { display:inline-block; margin-left:6px; padding:2px 10px; border:1px solid var(--line);
+  border-radius:12px; cursor:pointer; color:var(--fg); background:#fff; }
+#ov-side:checked ~ .toolbar label[for=ov-side], #ov-stack:checked ~ .toolbar label[for=ov-stack],
+#ov-blink:checked ~ .toolbar label[for=ov-blink] { background:var(--final); border-color:var(--final); color:#fff; }
+#ov-stack:checked ~ .overlay-rows .overlay-row, #ov-blink:checked ~ .overlay-rows .overlay-row {
+  grid-template-columns:1fr; }
+#ov-blink:checked ~ .overlay-rows figure { grid-area:1 / 1; }
+#ov-blink:checked ~ .overlay-rows figure.initial { z-index:1; opacity:0; background:#fff; }
+#ov-blink:checked ~ .overlay-rows .overlay-row:hover figure.initial { opacity:1; }
 figure { margin:0; }
 figure img { width:100%; height:auto; display:block; border-radius:4px; border:1px solid var(--line); }
 figcaption { font-size:12px; margin-bottom:3px; }
@@ -685,7 +733,7 @@ code { background:#f0f3f6; padding:1px 5px; border-radius:3px; white-space:pre-w
 details { margin-top:12px; } summary { cursor:pointer; font-weight:600; }
 pre { background:#f6f8fa; border:1px solid var(--line); border-radius:6px; padding:10px; overflow-x:auto; }
 footer { color:var(--muted); font-size:12px; text-align:center; margin-top:18px; }
-@media (max-width: 900px) { .overlay-row, .plot-row { grid-template-columns:1fr; } }
+@media (max-width: 900px) { .overlay-row, .plot-row, .cards { grid-template-columns:1fr; } }
 """
 
 
@@ -735,9 +783,4 @@ def write_report(path: str | os.PathLike, data: ReportData) -> Path:
     text = render_report(data)
     path = Path(path)
     atomic_write_text(path, text)
-    # The temporary file behind atomic_write_text is created 0600; a report is meant to be
-    # shared, so give it the usual permissions of a new file (0666 minus the umask).
-    umask = os.umask(0)
-    os.umask(umask)
-    path.chmod(0o666 & ~umask)
     return path
