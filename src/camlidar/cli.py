@@ -139,6 +139,75 @@ def simulate(
     typer.echo(f"wrote {frames} frames to {path} (ground truth: {path / 'ground_truth.yaml'})")
 
 
+@app.command()
+def convert(
+    calibration: str = typer.Argument(
+        ..., help="A calibration.yaml, or a ground-truth spec such as kitti:DAY_DIR:image_02[:raw]."
+    ),
+    to: str = typer.Option(..., "--to", help="Output format: opencv | ros | kitti."),
+    out: Path = typer.Option(..., "--out", help="Output file (opencv, ros) or folder (kitti)."),
+    camera: str = typer.Option("image_02", help="Camera name written (ROS camera_name; KITTI camera slot)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite existing files."),
+) -> None:
+    """Write a calibration in OpenCV, ROS camera_info or KITTI raw format."""
+    from camlidar.data.formats import export_calibration
+    from camlidar.data.kitti import load_ground_truth
+
+    calib = load_ground_truth(calibration)
+    for path in export_calibration(calib, to, out, force=force, camera=camera):
+        typer.echo(f"wrote {path}")
+
+
+@app.command("joint-solve")
+def joint_solve_cmd(
+    correspondences: Path = typer.Argument(
+        ..., help="Correspondences: .npz (points, pixels[, weights]) or text lines 'x y z u v [w]'."
+    ),
+    init: Path = typer.Argument(..., help="Initial calibration.yaml (camera and lidar_to_camera)."),
+    out: Path = typer.Option(..., "--out", help="Output calibration.yaml."),
+    free: str = typer.Option("all", "--free", help="all | extrinsics | intrinsics | comma list (fx,cx,rotation,...)."),
+    loss_scale: float = typer.Option(2.0, "--loss-scale", help="Cauchy scale in pixels."),
+    pp_prior: float = typer.Option(
+        None, "--pp-prior", help="σ of the principal-point prior in px (default 10 % of the image width)."
+    ),
+    no_pp_prior: bool = typer.Option(False, "--no-pp-prior", help="No principal-point prior (the paper's 'no ppp')."),
+    max_iterations: int = typer.Option(100, "--max-iterations", min=1),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
+) -> None:
+    """Jointly refine intrinsics and extrinsics from pixel-point correspondences (robust, Cauchy)."""
+    import math
+
+    from camlidar.data.calibration import Calibration
+    from camlidar.errors import InputError
+    from camlidar.optimize.correspondence_file import load_correspondences
+    from camlidar.optimize.joint import joint_optimize
+
+    if out.exists() and not force:
+        raise InputError(out, "exists already (use --force to overwrite)")
+    points, pixels, weights = load_correspondences(correspondences)
+    calib = Calibration.load(init).require_complete(str(init))
+    free_arg = free if "," not in free else [f.strip() for f in free.split(",") if f.strip()]
+    prior = None if no_pp_prior else ("auto" if pp_prior is None else pp_prior)
+    res = joint_optimize(
+        points, pixels, calib, weights=weights, free=free_arg, loss_scale_px=loss_scale,
+        pp_prior_sigma_px=prior, max_iterations=max_iterations,
+    )
+    typer.echo(res.report())
+    result = res.calibration
+    result.extras["joint_solve"] = {
+        "std": {k: v for k, v in res.std_human().items() if k in res.free},
+        "sigma_px": float(res.summary.sigma_px) if math.isfinite(res.summary.sigma_px) else None,
+        "inliers": int(res.inliers.sum()),
+        "used": int(res.used.sum()),
+        "correspondences": int(len(res.used)),
+        "iterations": res.summary.iterations,
+        "termination": res.summary.termination,
+        "warnings": list(res.observability["warnings"]),
+    }
+    result.save(out)
+    typer.echo(f"wrote {out}")
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, standalone_mode=False)

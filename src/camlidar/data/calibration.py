@@ -187,7 +187,8 @@ class Calibration:
         path = Path(path)
         if not isinstance(data, dict):
             raise InputError(path, "not a calibration file (expected a YAML mapping at the top level)")
-        if "camera" not in data and "lidar_to_camera" not in data:
+        # "camera: null" alone is as empty as no section at all.
+        if data.get("camera") is None and data.get("lidar_to_camera") is None:
             raise InputError(path, "has neither a 'camera' nor a 'lidar_to_camera' section")
         camera = camera_from_dict(data["camera"], path) if data.get("camera") is not None else None
         t = extrinsic_from_dict(data["lidar_to_camera"], path) if data.get("lidar_to_camera") is not None else None

@@ -350,12 +350,8 @@ def load_ground_truth(spec: str | os.PathLike) -> Calibration:
         cam = "image_02"
         if len(parts) > 1 and parts[-1].lower() in ("raw", "rect", "rectified"):
             rectified = parts.pop().lower() != "raw"
-        if len(parts) > 1:
-            try:
-                camera_index(parts[-1])
-                cam = parts.pop()
-            except ValueError:
-                pass
+        if len(parts) > 1 and re.fullmatch(r"(?i)image_?\d+|\d{1,2}", parts[-1]):
+            cam = parts.pop()
         path = ":".join(parts)
         if not path:
             raise InputError(text, "expected 'kitti:DAY_DIR[:image_0X][:raw]'")
