@@ -279,3 +279,27 @@ def test_shipped_weights_load_if_present():
     assert ranges == sorted(ranges, reverse=True)  # coarse to fine
     total = sum(s.path.stat().st_size for s in stages)
     assert total < 30e6
+
+
+# ---------------------------------------------------------------------------- real data
+def test_kitti_raw_source_and_samples(kitti_day):
+    """The KITTI loader caches frames with their ground truth; samples from them carry exact flows."""
+    from camlidar.matching.datasets import load_source
+
+    drive = kitti_day / "2011_09_26_drive_0000_sync"
+    frames = load_source({"type": "kitti_raw", "path": str(drive), "camera": "image_02", "frames": "3"})
+    assert len(frames) == 1 and frames[0].name.endswith("0000000003")
+    f = frames[0]
+    assert f.image.shape == (375, 1242, 3)
+    assert f.camera.fx == pytest.approx(721.5377) and f.camera.cx == pytest.approx(609.5593)
+    # The frustum cut keeps the points in front of the camera: a 64-beam scan gives >10k of them.
+    assert len(f.points_cam) > 10000 and f.points_cam[:, 2].min() > 0.5
+    uv, ok = f.camera.project(f.points_cam.astype(np.float64), in_image=True)
+    assert ok.sum() > 10000
+    s = make_sample(np.random.default_rng(0), f.image, f.points_cam, f.camera, Perturbation(2.0, 0.2, 0.03),
+                    Augment(remap_prob=1.0))
+    m = s.mask
+    assert m.sum() > 1000
+    tc = s.meta["true_camera"]
+    true_uv, _ = tc.project(s.meta["points_cam"][s.index[m]])
+    np.testing.assert_allclose(s.uv[m] + s.flow[m], true_uv, atol=2e-3)

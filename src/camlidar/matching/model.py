@@ -96,16 +96,22 @@ class Encoder(nn.Module):
 
 
 class CorrPyramid:
-    """All-pairs correlation between LiDAR (query) and RGB features, pooled over the RGB side."""
+    """All-pairs correlation between LiDAR (query) and RGB features, pooled over the RGB side (RAFT)."""
 
     def __init__(self, f_query: torch.Tensor, f_target: torch.Tensor, levels: int, radius: int):
         b, c, h, w = f_query.shape
-        corr = torch.einsum("bchw,bcuv->bhwuv", f_query, f_target) / math.sqrt(c)
-        corr = corr.reshape(b * h * w, 1, h, w)
-        self.pyramid = [corr]
-        for _ in range(levels - 1):
-            corr = F.avg_pool2d(corr, 2, stride=2, ceil_mode=True)
-            self.pyramid.append(corr)
+        q = f_query.flatten(2).transpose(1, 2) / math.sqrt(c)  # (B, HW, C)
+        # Average-pooling the volume over the target side equals correlating with average-pooled
+        # target features (the correlation is linear in them): one small matmul per level instead
+        # of pooling an HW x HW volume, which dominated the CPU time at full resolution.
+        self.pyramid = []
+        target = f_target
+        for lvl in range(levels):
+            if lvl > 0:
+                target = F.avg_pool2d(target, 2, stride=2, ceil_mode=True)
+            hl, wl = target.shape[-2:]
+            corr = torch.matmul(q, target.flatten(2))  # (B, HW, hl*wl)
+            self.pyramid.append(corr.reshape(b * h * w, 1, hl, wl))
         self.radius = radius
         self.shape = (b, h, w)
         r = torch.arange(-radius, radius + 1, dtype=f_query.dtype, device=f_query.device)
