@@ -67,7 +67,7 @@ def _image(rng: np.random.Generator, calib: Calibration, points: np.ndarray) -> 
 
 
 def make_report_data(seed: int = 0, n_frames: int = 3, with_truth: bool = True) -> ReportData:
-    """A plausible report: a KITTI-sized camera, an 11-iteration history (3 extrinsic-only, 8 joint)."""
+    """A plausible report: a KITTI-sized camera, an 11-iteration history (5 joint, then 6 extrinsic-only)."""
     rng = np.random.default_rng(seed)
     cam_final = Camera(721.5, 718.9, 609.6, 172.9, (-0.052, 0.021, 4e-4, -3e-4, 0.0), width=W, height=H)
     cam_init = Camera(700.0, 700.0, 621.0, 187.5, (0.0, 0.0, 0.0, 0.0, 0.0), width=W, height=H)
@@ -84,14 +84,15 @@ def make_report_data(seed: int = 0, n_frames: int = 3, with_truth: bool = True) 
     p0, p1 = cam_init.params, cam_final.params
     for i in range(1, n_it + 1):
         a = (1 - 0.45**i) / (1 - 0.45**n_it)  # geometric convergence that ends exactly at the final values
-        joint = i > 3
-        a_intr = (1 - 0.5 ** (i - 3)) / (1 - 0.5 ** (n_it - 3)) if joint else 0.0
+        # As in camlidar.pipeline: intrinsics free for the first 5 iterations, then fixed.
+        joint = i <= 5
+        a_intr = (1 - 0.5**i) / (1 - 0.5**5) if joint else 1.0
         params = dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), p0 + a_intr * (p1 - p0)))
         n_corr = int(5200 - 150 * i + rng.integers(-50, 50))
         iterations.append({
             "iteration": i,
-            "stage": "joint" if joint else "extrinsic",
-            "free": "all" if joint else "extrinsic",
+            "stage": 1 if i <= 3 else 2,
+            "free": "all" if joint else "extrinsics",
             "params": params,
             "T_cam_lidar": interpolate_pose(t_init, t_final, a).tolist(),
             "cost_initial": 2000.0 * 0.55**i + 180.0,
@@ -254,8 +255,11 @@ def test_iteration_states_and_rotation_convention(report_data):
     assert len(states) == 12 and states[0].iteration == 0 and states[-1].iteration == 11
     np.testing.assert_allclose(states[-1].camera.params, report_data.final.camera.params, atol=1e-9)
     np.testing.assert_allclose(states[-1].T_cam_lidar, report_data.final.T_cam_lidar, atol=1e-9)
-    # Extrinsic-only iterations keep the initial intrinsics.
-    np.testing.assert_allclose(states[3].camera.params, report_data.initial.camera.params)
+    # Once the intrinsics are fixed (iterations 6-11) they stay at their value after iteration 5.
+    assert [intrinsics_fixed(r["free"]) for r in report_data.iterations] == [False] * 5 + [True] * 6
+    for st in states[6:]:
+        np.testing.assert_allclose(st.camera.params, states[5].camera.params)
+    assert not np.allclose(states[4].camera.params, states[5].camera.params)
     # δ = log(R R_ref^T): a known left perturbation is recovered in degrees.
     ref = make_pose(R_KITTI, np.zeros(3))
     pert = make_pose(rotvec_to_matrix(np.radians([0.4, -0.2, 0.1])) @ R_KITTI, np.array([0.01, 0.02, 0.03]))

@@ -178,13 +178,17 @@ def depth_legend(max_depth: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- small html helpers
-def _table(header: list[str], rows: list[list[str]], cls: str = "", row_classes: list[str] | None = None) -> str:
-    """Cells are inserted as given (callers escape text); numbers are right-aligned via CSS."""
+def _table(header: list[str], rows: list[list[str] | str], cls: str = "", row_classes: list[str] | None = None) -> str:
+    """Cells are inserted as given (callers escape text); numbers are right-aligned via CSS.
+    A row given as one string spans the whole table (a group heading)."""
     th = "".join(f"<th>{h}</th>" for h in header)
     body = []
     for i, r in enumerate(rows):
         rc = f' class="{row_classes[i]}"' if row_classes and row_classes[i] else ""
-        body.append(f"<tr{rc}>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>")
+        if isinstance(r, str):
+            body.append(f'<tr{rc}><td colspan="{len(header)}">{r}</td></tr>')
+        else:
+            body.append(f"<tr{rc}>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>")
     return f'<table class="{cls}"><thead><tr>{th}</tr></thead><tbody>{"".join(body)}</tbody></table>'
 
 
@@ -400,7 +404,8 @@ def _parameter_table(data: ReportData) -> str:
     header = ["parameter", "final ± 1σ", "initial", "change", "1σ effect <span class='unit'>px</span>"]
     if vg is not None:
         header += ["truth", "final − truth"]
-    rows, classes = [], []
+    rows: list[list[str] | str] = []
+    classes: list[str] = []
     groups = [
         ("Intrinsics", INTRINSIC_NAMES[:4]),
         ("Distortion", DISTORTION_NAMES),
@@ -408,11 +413,13 @@ def _parameter_table(data: ReportData) -> str:
         ("Translation (LiDAR origin in the camera frame)", EXTRINSIC_NAMES[3:]),
     ]
     for title, names in groups:
-        group_cells = [""] * (len(header) - 1)
+        extra = ""
         if names == DISTORTION_NAMES and joint is not None:
             # The coefficients are correlated: their joint effect is the number to judge the lens by.
-            group_cells[3] = f"<span class='unit'>all five jointly</span> <b>{joint:.2f}</b>"
-        rows.append([f'<span class="group">{_ESC(title)}</span>'] + group_cells)
+            extra = (
+                f' <span class="joint">— all five together: 1σ moves the image border by <b>{joint:.2f} px</b></span>'
+            )
+        rows.append(f'<span class="group">{_ESC(title)}</span>{extra}')
         classes.append(
             "group-row poor" if names == DISTORTION_NAMES and joint is not None and joint > _POOR_PX else "group-row"
         )
@@ -432,8 +439,8 @@ def _parameter_table(data: ReportData) -> str:
             judged_jointly = joint is not None and k in DISTORTION_NAMES
             classes.append("poor" if eff is not None and eff > _POOR_PX and not judged_jointly else "")
     joint_note = (
-        "; the distortion coefficients are correlated, so the distortion is judged by the joint effect of all "
-        "five (its group row), not by each coefficient's"
+        "; the distortion coefficients are correlated, so the lens is judged by the joint effect of all five "
+        "(in the Distortion heading), not by each coefficient's own"
         if joint is not None
         else ""
     )
@@ -723,6 +730,7 @@ table.iters td:nth-child(2), table.iters td:nth-child(3), table.iters th:nth-chi
 table.iters th:nth-child(3) { text-align:left; }
 tr.group-row td { background:#fafbfc; text-align:left; padding-top:8px; }
 .group { font-weight:600; color:var(--muted); font-size:12px; }
+.joint { font-size:12px; color:var(--fg); }
 tr.poor td { background:var(--warn-bg); }
 table.narrow { min-width:380px; }
 table.kv th { text-align:left; vertical-align:top; width:190px; background:none; border-bottom:1px solid var(--line); }
