@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from camlidar.geometry.camera import Camera, max_valid_radius
-from camlidar.geometry.remap import remap_image, remap_maps
+from camlidar.geometry.remap import remap_image, remap_maps, undistort_image
 
 # KITTI 2011-09-26 raw camera 03 (reference.md §3, calib_cam_to_cam.txt K_03 / D_03 / S_03).
 KITTI_03 = Camera(
@@ -196,17 +196,25 @@ def test_unproject_flags_pixels_beyond_the_fold():
 
 
 # ---------------------------------------------------------------------------- r_max
-def brute_force_fold(k1: float, k2: float, k3: float, r_hi: float = 20.0, n: int = 2_000_001) -> float:
+def brute_force_fold(k1: float, k2: float, k3: float, r_hi: float = 10.0, n: int = 1_000_001) -> float:
+    """First r where d r_d / d r <= 0 on a grid of step r_hi/(n-1), then on a 1e-4 finer grid."""
+
+    def first_bad(r: np.ndarray) -> int | None:
+        s = r * r
+        bad = np.nonzero(1 + 3 * k1 * s + 5 * k2 * s * s + 7 * k3 * s**3 <= 0)[0]
+        return int(bad[0]) if bad.size else None
+
     r = np.linspace(0.0, r_hi, n)
-    s = r * r
-    deriv = 1 + 3 * k1 * s + 5 * k2 * s * s + 7 * k3 * s**3
-    bad = np.nonzero(deriv <= 0)[0]
-    return float(r[bad[0]]) if bad.size else math.inf
+    i = first_bad(r)
+    if i is None:
+        return math.inf
+    fine = np.linspace(r[i - 1], r[i], 10_001)
+    return float(fine[first_bad(fine)])
 
 
 def test_r_max_matches_brute_force():
     rng = np.random.default_rng(3)
-    step = 20.0 / 2_000_000
+    step = 10.0 / 1_000_000 / 10_000
     worst = 0.0
     n_inf = n_fin = 0
     cases = [tuple(rng.uniform([-0.6, -0.3, -0.2], [0.3, 0.4, 0.2])) for _ in range(60)]
@@ -215,8 +223,8 @@ def test_r_max_matches_brute_force():
         r = max_valid_radius(k1, k2, k3)
         bf = brute_force_fold(k1, k2, k3)
         if math.isinf(bf):
-            # No fold up to r = 20: the analytic fold (if any) must lie beyond the grid.
-            assert r > 20.0
+            # No fold up to r = 10: the analytic fold (if any) must lie beyond the grid.
+            assert r > 10.0
             n_inf += math.isinf(r)
         else:
             n_fin += 1
@@ -328,6 +336,26 @@ def test_remap_maps_are_the_projection_chain():
     v = valid.ravel()
     assert v.mean() > 0.8
     assert np.abs(got[v] - ref[v]).max() < 1e-3  # float32 maps
+    # With a rotation: target rays are rotated into the source frame before projecting.
+    c, s = math.cos(0.03), math.sin(0.03)
+    rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    mx, my, valid = remap_maps(source, target, rotation=rot)
+    ref, ok_ref = source.project(target.unproject(uv) @ rot.T)
+    got = np.stack([mx.ravel(), my.ravel()], axis=1)
+    v = valid.ravel()
+    assert v.mean() > 0.7 and np.abs(got[v] - ref[v]).max() < 1e-3
+    # Valid exactly where the source pixel is a real one inside the source image.
+    assert np.array_equal(v, ok_ref & source.in_image(ref))
+
+
+def test_undistort_image_keeps_k():
+    lens = Camera(520, 515, 322, 241, (-0.28, 0.09, 8e-4, -4e-4, -0.01), 640, 480)
+    img = smooth_texture(480, 640)
+    out, valid, pinhole = undistort_image(img, lens)
+    assert pinhole.distortion == (0.0,) * 5 and np.array_equal(pinhole.K, lens.K)
+    assert out.shape == img.shape and valid.shape == (480, 640)
+    # The principal point is a fixed point of the undistortion.
+    assert abs(float(out[241, 322]) - float(img[241, 322])) < 0.5
 
 
 def test_remap_round_trip_recovers_the_image():
