@@ -142,3 +142,12 @@ def test_cli_inspect_good_file(tmp_path, capsys):
     assert main(["inspect", str(p)]) == 0
     out = capsys.readouterr().out
     assert "fx=721.538" in out and "plausible" in out and "lidar_to_camera" in out
+
+
+@pytest.mark.parametrize("args", [["bogus"], ["convert", "x.yaml"], ["inspect"]])
+def test_cli_usage_errors_exit_2_without_traceback(args, capsys):
+    from camlidar.cli import main
+
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "Error" in err and "Traceback" not in err

@@ -220,15 +220,43 @@ def main(argv: list[str] | None = None) -> int:
     except typer.Exit as exc:
         return exc.exit_code
     except Exception as exc:  # click's usage errors
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
+        if isinstance(exc, _click_exception_types()):
             exc.show()
             return exc.exit_code
-        if isinstance(exc, click.exceptions.Abort):
+        if isinstance(exc, _abort_types()):
             return 1
         raise
     return 0
+
+
+def _click_exception_types() -> tuple[type, ...]:
+    """ClickException from wherever typer takes click: typer >= 0.2x vendors it as typer._click
+    (plain ``import click`` then fails, and a usage error became a traceback)."""
+    types: list[type] = []
+    try:
+        from typer._click.exceptions import ClickException as VendoredClickException
+
+        types.append(VendoredClickException)
+    except ImportError:
+        pass
+    try:
+        from click.exceptions import ClickException
+
+        types.append(ClickException)
+    except ImportError:
+        pass
+    return tuple(types)
+
+
+def _abort_types() -> tuple[type, ...]:
+    types: list[type] = [typer.Abort]
+    try:
+        from click.exceptions import Abort
+
+        types.append(Abort)
+    except ImportError:
+        pass
+    return tuple(types)
 
 
 if __name__ == "__main__":
