@@ -303,3 +303,34 @@ def test_kitti_raw_source_and_samples(kitti_day):
     tc = s.meta["true_camera"]
     true_uv, _ = tc.project(s.meta["points_cam"][s.index[m]])
     np.testing.assert_allclose(s.uv[m] + s.flow[m], true_uv, atol=2e-3)
+
+
+def test_kitti_odometry_layout_loader(tmp_path):
+    """A KITTI odometry sequence (image_2/, velodyne/, calib.txt with P2 and Tr) loads with its ground truth."""
+    from camlidar.matching.datasets import load_source
+
+    drive = write_synthetic_drive(tmp_path / "drive", n=1)
+    gt = Calibration.load(drive / "ground_truth.yaml")
+    seq = tmp_path / "sequences" / "05"
+    (seq / "image_2").mkdir(parents=True)
+    (seq / "velodyne").mkdir()
+    (drive / "images" / "000000.png").rename(seq / "image_2" / "000000.png")
+    (drive / "scans" / "000000.bin").rename(seq / "velodyne" / "000000.bin")
+    cam = gt.camera
+    # Camera 2 of the odometry layout is offset from camera 0 by t_b = K^-1 P2[:, 3].
+    t_b = np.array([0.06, 0.0, 0.0])
+    p2 = np.column_stack([cam.K, cam.K @ t_b])
+    tr = invert(make_pose(np.eye(3), t_b)) @ gt.T_cam_lidar
+    (seq / "calib.txt").write_text(
+        "P0: " + " ".join(f"{v:.12e}" for v in np.column_stack([cam.K, np.zeros(3)]).ravel()) + "\n"
+        + "P2: " + " ".join(f"{v:.12e}" for v in p2.ravel()) + "\n"
+        + "Tr: " + " ".join(f"{v:.12e}" for v in tr[:3].ravel()) + "\n")
+    frames = load_source({"type": "kitti_odometry", "path": str(seq), "camera": 2})
+    assert len(frames) == 1
+    f = frames[0]
+    assert f.camera.fx == pytest.approx(cam.fx) and f.camera.width == cam.width
+    scan = np.fromfile(seq / "velodyne" / "000000.bin", np.float32).reshape(-1, 4)[:, :3].astype(np.float64)
+    expect = scan @ gt.T_cam_lidar[:3, :3].T + gt.T_cam_lidar[:3, 3]
+    # the cached points are the scan in camera 2, cut to the frustum: each is one of the expected points
+    d = np.abs(expect[:, None, :] - f.points_cam[None, :20].astype(np.float64)).max(axis=2).min(axis=0)
+    assert d.max() < 1e-4
