@@ -250,6 +250,14 @@ def test_overlays_align_only_with_final(report_data):
     assert not np.array_equal(img0, img1)
 
 
+def test_overlay_frames_are_thinned_evenly(report_data, monkeypatch):
+    import camlidar.report.html as rh
+
+    monkeypatch.setattr(rh, "MAX_OVERLAY_FRAMES", 2)
+    names = [o[0] for o in overlay_images(report_data)]
+    assert names == [report_data.frames[0].name, report_data.frames[-1].name]
+
+
 def test_iteration_states_and_rotation_convention(report_data):
     states = iteration_states(report_data)
     assert len(states) == 12 and states[0].iteration == 0 and states[-1].iteration == 11

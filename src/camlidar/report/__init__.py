@@ -30,10 +30,12 @@ that list). Conventions are the solver's: σ of the rotation is a left perturbat
 the camera axes in rad, translation in m, covariance 15x15 in ALL_NAMES order, σ = 0 for
 parameters held fixed (shown as "fixed").
 
-The page, top to bottom: a verdict (colour coded by the worst warning) with the final
-parameters ± 1σ, frame and correspondence counts, run time and — with ground truth —
-errors; the warnings (red "problem", amber "warning", blue "note"); LiDAR-on-image
-overlays coloured by depth, initial vs final, per frame; small multiples of every
+The page, top to bottom: a verdict (colour coded by the worst warning), the warnings
+(red "problem", amber "warning", blue "note"), cards with the final parameters ± 1σ,
+frame and correspondence counts, residuals, run time and — with ground truth — errors;
+LiDAR-on-image overlays coloured by depth, initial vs final, per frame (at most
+``html.MAX_OVERLAY_FRAMES``, thinned evenly; a script-free switch shows them side by side,
+stacked, or "blink": both in one place, the initial one under the pointer); small multiples of every
 parameter over the iterations (iterations with fixed intrinsics shaded); the residual
 histogram (inliers vs outliers), cost and correspondences per iteration; the errors
 table (ground truth only); the parameter table (final ± σ, initial, change, the pixel

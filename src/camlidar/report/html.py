@@ -45,6 +45,7 @@ from camlidar.report.model import POOR_PX as _POOR_PX
 
 JPEG_QUALITY = 85
 OVERLAY_MAX_WIDTH = 1280  # wider images are downscaled after drawing to keep the page small
+MAX_OVERLAY_FRAMES = 6  # more frames are thinned evenly: each pair of overlays adds ~0.5 MB to the page
 MAX_OVERLAY_POINTS = 120_000  # per frame; a random subset beyond this (a dense scan adds nothing visible)
 
 _ESC = html.escape
@@ -150,7 +151,10 @@ def overlay_images(data: ReportData, seed: int = 0) -> list[tuple[str, np.ndarra
     project, draw = _overlay_functions()
     rng = np.random.default_rng(seed)
     out = []
-    for fr in data.frames:
+    frames = data.frames
+    if len(frames) > MAX_OVERLAY_FRAMES:
+        frames = [frames[int(round(i))] for i in np.linspace(0, len(frames) - 1, MAX_OVERLAY_FRAMES)]
+    for fr in frames:
         img = np.asarray(fr.image)
         if img.ndim == 2:
             img = np.repeat(img[:, :, None], 3, axis=2)
@@ -334,6 +338,7 @@ def _header(data: ReportData, warns: list[ReportWarning], gt_err: dict[str, dict
       · camera {cam.width}×{cam.height}</div></div>
   </div>
   <div class="verdict {cls}">{verdict_html}</div>
+  {_warnings_box(warns)}
   {cards_html}
 </header>"""
 
@@ -685,7 +690,7 @@ table.mini td { text-align:right; } table.mini td.pm { text-align:left; color:va
 .card .sub { color:var(--muted); font-size:12px; font-variant-numeric:tabular-nums; }
 .pm { color:var(--muted); font-weight:400; }
 .unit { color:var(--muted); font-weight:400; font-size:11px; }
-.warnings { margin-top:14px; display:flex; flex-direction:column; gap:6px; }
+.warnings { margin:0 0 4px; display:flex; flex-direction:column; gap:6px; }
 .w { padding:9px 12px; border-radius:6px; border-left:6px solid; background:#fff; }
 .w .tag { display:inline-block; min-width:78px; font-weight:700; font-size:11px; letter-spacing:.04em; }
 .w.error { background:var(--bad-bg); border-color:var(--bad); } .w.error .tag { color:var(--bad); }
@@ -762,7 +767,6 @@ def render_report(data: ReportData) -> str:
     nav = "".join(f'<a href="#{a}">{t}</a>' for a, t in filter(None, links))
     body = [
         _header(data, warns, gt_err),
-        _warnings_box(warns),
         _overlays(data),
         _plots(data),
         _errors_table(gt_err),

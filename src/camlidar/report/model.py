@@ -349,6 +349,14 @@ def infer_code(text: str) -> str:
     return ""
 
 
+def _sentence(text: str) -> str:
+    text = text.strip()
+    if not text:
+        return text
+    text = text[0].upper() + text[1:]
+    return text if text.endswith((".", "!", "?")) else text + "."
+
+
 def normalize_warnings(items: list[str | ReportWarning]) -> list[ReportWarning]:
     """Strings become level-"warning" entries with a code inferred from their words."""
     out = []
@@ -359,16 +367,10 @@ def normalize_warnings(items: list[str | ReportWarning]) -> list[ReportWarning]:
             text = str(w.get("text", ""))
             out.append(ReportWarning(text, w.get("level", "warning"), w.get("code") or infer_code(text)))
         else:
-            out.append(ReportWarning(str(w), "warning", infer_code(str(w))))
+            # Other modules write lower-case clauses ("only 40 inlier correspondences ..."); a box on
+            # the page reads better as a sentence.
+            out.append(ReportWarning(_sentence(str(w)), "warning", infer_code(str(w))))
     return out
-
-
-def _sentence(text: str) -> str:
-    text = text.strip()
-    if not text:
-        return text
-    text = text[0].upper() + text[1:]
-    return text if text.endswith((".", "!", "?")) else text + "."
 
 
 def fields_from_joint_result(result: Any) -> dict[str, Any]:
