@@ -52,6 +52,16 @@ def test_raw_and_rectified_chains_agree(kitti_day):
           f"range to points differs by at most {1000 * depth_diff:.3f} mm")
     assert d_centre < 3e-3
     assert depth_diff <= d_centre + 1e-12
+    # The exact split of P_rect (t_b = K^-1 P[:, 3]) is what makes them agree this well; the
+    # shortcut t_b = (P03/fx, P13/fy, P23) drops the cx*tz, cy*tz terms and moves the camera.
+    c2c = _calib_text(kitti_day / "calib_cam_to_cam.txt")
+    p = c2c["P_rect_02"].reshape(3, 4)
+    shortcut = rect.T_cam_lidar.copy()
+    exact_tb = np.linalg.solve(p[:, :3], p[:, 3])
+    shortcut[:3, 3] += np.array([p[0, 3] / p[0, 0], p[1, 3] / p[1, 1], p[2, 3]]) - exact_tb
+    d_short = np.linalg.norm(c_raw - invert(shortcut)[:3, 3])
+    print(f"  (with the shortcut t_b the centres would be {1000 * d_short:.3f} mm apart)")
+    assert d_centre < 1e-3 < 2e-3 < d_short
     # Rectification rotates the camera by a small angle (R_rect_00 R_02^T): about 1 degree here.
     r_rel = rect.T_cam_lidar[:3, :3] @ raw.T_cam_lidar[:3, :3].T
     angle = math.degrees(math.acos(np.clip((np.trace(r_rel) - 1) / 2, -1, 1)))
