@@ -398,3 +398,21 @@ def test_report_from_a_real_joint_solve():
     # The two stages: intrinsics fixed in the first (σ of intrinsics would be 0 there), free in the second.
     assert intrinsics_fixed(history[0]["free"]) and not intrinsics_fixed(history[1]["free"])
     assert f"/ {int(res.inliers[res.used].sum())}</div>" in page  # the header card's inlier count
+
+
+def test_sparse_history_and_partial_sigma_render(tmp_path):
+    """Iteration records with missing keys, NaN costs, σ for the extrinsic only (intrinsics fixed, σ = 0)."""
+    d = _minimal_data()
+    t1 = make_pose(rotvec_to_matrix(np.radians([0.3, 0.0, 0.0])) @ R_KITTI, np.array([0.0, -0.1, -0.3]))
+    d.final = Calibration(d.initial.camera, t1)
+    d.iterations = [{}, {"free": "extrinsics", "cost_initial": float("nan"), "T_cam_lidar": t1}]
+    d.std = {"fx": 0.0, "rx": math.radians(0.01), "tz": 0.004}
+    d.residuals_px = np.array([0.5, np.nan, 1.0, 7.0])
+    d.inliers = np.array([True, False, True, False])
+    d.__post_init__()
+    assert d.residuals_px.tolist() == [0.5, 1.0, 7.0] and d.inliers.tolist() == [True, True, False]
+    page = render_report(d)
+    assert "(fixed)" in page and "± 0.010" in page and "± 0.40" in page
+    states = iteration_states(d)
+    np.testing.assert_allclose(states[1].T_cam_lidar, d.initial.T_cam_lidar)  # {} keeps the previous state
+    np.testing.assert_allclose(states[2].T_cam_lidar, t1)
