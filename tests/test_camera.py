@@ -276,9 +276,10 @@ def test_kitti_camera_03_from_the_real_calibration_file(kitti_day):
     assert cam == KITTI_03
     assert cam.r_max == pytest.approx(1.265, abs=5e-4)
     assert not cam.is_plausible()
-    # Camera 02 of the same day does not fold inside its image.
-    cam2 = kitti_raw_calibration(kitti_day, "image_02", rectified=False).camera
-    assert math.isfinite(cam2.r_max)
+    # The day's other raw lenses fold too, but outside their images.
+    for other in ("image_00", "image_01", "image_02"):
+        cam = kitti_raw_calibration(kitti_day, other, rectified=False).camera
+        assert 1.1 < cam.r_max < 1.3 and cam.is_plausible(), other
 
 
 def test_plausibility_of_ordinary_lenses():
