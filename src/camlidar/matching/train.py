@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -298,8 +299,10 @@ def train(cfg: TrainConfig, out: str | Path, resume: str | Path | None = None, d
         if int(ck.get("train_config", {}).get("steps", -1)) == cfg.steps:
             sched.load_state_dict(ck["scheduler"])
         else:  # the run was extended or shortened: follow the new schedule from the resume step
-            for _ in range(min(start, cfg.steps)):
-                sched.step()
+            with warnings.catch_warnings():  # stepping the schedule alone is intended here
+                warnings.simplefilter("ignore", UserWarning)
+                for _ in range(min(start, cfg.steps)):
+                    sched.step()
     net = model
     if distributed:
         from torch.nn.parallel import DistributedDataParallel
