@@ -242,3 +242,46 @@ def test_rotation_update_is_a_left_perturbation():
     new = st.step(delta, np.arange(15))
     assert np.allclose(new.r, rotvec_to_matrix(delta[9:12]) @ st.r)
     assert np.allclose(make_pose(new.r, new.t)[:3, 3], st.t)
+
+
+def test_cli_joint_solve(tmp_path, capsys):
+    from camlidar.cli import main
+
+    cs = make_correspondences(n_points=2000, seed=40)
+    init = perturb_calibration(cs.truth, seed=41)
+    corr = tmp_path / "corr.npz"
+    np.savez(corr, points=cs.points_lidar, pixels=cs.pixels)
+    init_path = tmp_path / "init.yaml"
+    init.save(init_path)
+    out = tmp_path / "out.yaml"
+    assert main(["joint-solve", str(corr), str(init_path), "--out", str(out)]) == 0
+    est = Calibration.load(out)
+    e = calibration_errors(cs.truth, est)
+    assert e["translation_cm"] < 1.0 and e["rotation_deg"] < 0.1 and e["reprojection_px"] < 1.5
+    assert est.extras["joint_solve"]["inliers"] > 1300
+    # No silent overwrite; a clear one-line error for a broken correspondence file.
+    assert main(["joint-solve", str(corr), str(init_path), "--out", str(out)]) == 2
+    assert "exists already" in capsys.readouterr().err
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1 2 3 4\n")
+    assert main(["joint-solve", str(bad), str(init_path), "--out", str(tmp_path / "o2.yaml")]) == 2
+    assert "line 1: expected 5 or 6 columns" in capsys.readouterr().err
+    # Text format with weights, extrinsics only.
+    txt = tmp_path / "corr.txt"
+    np.savetxt(txt, np.column_stack([cs.points_lidar, cs.pixels, np.ones(2000)]))
+    assert (
+        main(
+            [
+                "joint-solve",
+                str(txt),
+                str(init_path),
+                "--out",
+                str(tmp_path / "o3.yaml"),
+                "--free",
+                "extrinsics",
+                "--no-pp-prior",
+            ]
+        )
+        == 0
+    )
+    assert np.allclose(Calibration.load(tmp_path / "o3.yaml").camera.params, init.camera.params)

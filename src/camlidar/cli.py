@@ -208,6 +208,58 @@ def joint_solve_cmd(
     typer.echo(f"wrote {out}")
 
 
+@app.command()
+def calibrate(
+    dataset: Path = typer.Argument(..., help="A drive: generic folder (images/ + scans/) or a KITTI raw *_sync folder."),
+    out: Path = typer.Option(..., "--out", "-o", help="Folder for the results."),
+    init: Path | None = typer.Option(None, "--init", help="calibration.yaml whose sections replace the initialization."),
+    camera: str = typer.Option("image_02", "--camera", help="KITTI raw camera folder."),
+    frames: str | None = typer.Option(None, "--frames", help="Frames to refine on: 'a:b[:step]' or 'i,j,k'."),
+    n_frames: int = typer.Option(12, "--n-frames", help="Frames spread over the drive when --frames is not given."),
+    seed: int = typer.Option(0, "--seed"),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    no_pp_prior: bool = typer.Option(False, "--no-pp-prior", help="No prior on the principal point (ablation)."),
+    iterations: int = typer.Option(11, "--iterations", help="Total refinement iterations (N_total)."),
+    intrinsic_iterations: int = typer.Option(5, "--intrinsic-iterations", help="Iterations with free intrinsics."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an earlier result in --out."),
+) -> None:
+    """Calibrate camera intrinsics and LiDAR-to-camera extrinsics jointly, with no target and no guess."""
+    from camlidar.data.calibration import Calibration
+    from camlidar.pipeline import CalibrateConfig, RefineConfig, calibrate as run_calibrate, parse_frames
+
+    init_calib = Calibration.load(init) if init is not None else None
+    cfg = CalibrateConfig(n_frames=n_frames, device=device,
+                          refine=RefineConfig(n_total=iterations, n_intr=intrinsic_iterations))
+    res = run_calibrate(
+        dataset, out, init=init_calib, camera=camera, frames=parse_frames(frames), seed=seed, device=device,
+        pp_prior=not no_pp_prior, force=force, config=cfg, command="camlidar " + " ".join(sys.argv[1:]),
+    )
+    _print_result(res)
+
+
+def _print_result(res, errors: dict | None = None) -> None:
+    from camlidar.pipeline import summary_table
+
+    typer.echo(summary_table(res.calibration, res.refine.std, errors))
+    for w in res.warnings:
+        typer.echo(f"warning: {w}")
+    typer.echo(f"report: {res.out_dir / 'report.html'}")
+
+
+@app.command()
+def demo(
+    out: Path | None = typer.Option(None, "--out", "-o", help="Folder for the demo (default: ./camlidar-demo)."),
+    frames: int = typer.Option(24, "--frames", help="Frames to simulate."),
+    seed: int = typer.Option(0, "--seed"),
+    force: bool = typer.Option(False, "--force", help="Overwrite an earlier demo in --out."),
+) -> None:
+    """Simulate a drive (the embedded default), calibrate it with no initial guess, compare with the truth."""
+    from camlidar.pipeline import run_demo
+
+    res, errors = run_demo(out, frames=frames, seed=seed, force=force)
+    _print_result(res, errors)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, standalone_mode=False)

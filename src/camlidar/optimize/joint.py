@@ -160,7 +160,7 @@ class JointResult:
     calibration: Calibration
     covariance: np.ndarray
     std: dict[str, float]
-    residuals: np.ndarray  # (N,2) predicted − observed pixels at the solution (NaN where unused)
+    residuals: np.ndarray  # (N,2) predicted − observed pixels at the solution (NaN behind / beyond r_max)
     inliers: np.ndarray  # (N,) bool
     used: np.ndarray  # (N,) bool: in front of the camera and within r_max at the solution
     summary: ConvergenceSummary
@@ -518,7 +518,7 @@ def joint_optimize(
         last = k == len(scales) - 1
         budget = max_iterations - iterations
         if budget <= 0:
-            term = "max_iterations"
+            term = f"max_iterations (stopped at loss scale {scales[k - 1]:.3g} px, before the final one)"
             break
         st, it, term, lam = _lm_stage(
             coarse if sc > 4.0 * loss_scale_px else prob,
@@ -534,8 +534,6 @@ def joint_optimize(
         )
         iterations += it
         lam = max(lam, 1e-4)  # a new scale changes the landscape: do not start over-confident
-    if term == "max_iterations" and iterations < max_iterations:
-        term = "stopped before the final scale"
 
     # ---------------------------------------------------------------- at the solution
     all_idx = np.arange(len(x))
@@ -593,10 +591,12 @@ def _covariance(
     """15×15 covariance (zeros for fixed parameters) and the free-parameter information.
 
     (JᵀWJ)⁻¹σ̂² over the inliers with W the confidences, corrected for the efficiency of
-    the robust loss by the M-estimator sandwich H⁻¹ (b JᵀWJ) H⁻¹ with H = a JᵀWJ + prior
-    (a, b from :func:`loss_efficiency`; a = 1, b = σ̂² for least squares, which gives
-    back (JᵀWJ/σ̂² + prior)⁻¹). The returned information matrix (free block) is
-    H b⁻¹ H-like: the inverse of the covariance, used for the conditioning analysis.
+    the robust loss by the M-estimator sandwich H⁻¹ (b JᵀW²J) H⁻¹ with H = a JᵀWJ + prior
+    (a, b from :func:`loss_efficiency`; for least squares without prior a = 1, b = σ̂²
+    and W = 1 this is (JᵀJ)⁻¹σ̂²). It is the covariance of this estimator as defined,
+    prior included: the prior enters H only, being fixed information, not noise. The
+    returned information matrix (free block) is the inverse of that covariance, used for
+    the conditioning analysis.
     """
     m = len(free_idx)
     cov = np.zeros((15, 15))
@@ -606,6 +606,9 @@ def _covariance(
     wc = conf[inliers]
     jw = (j * np.sqrt(wc)[:, None, None]).reshape(-1, m)
     jtj = jw.T @ jw
+    # Confidences that are not inverse variances enter the score's covariance squared.
+    jw2 = (j * wc[:, None, None]).reshape(-1, m)
+    jtj2 = jw2.T @ jw2
     a, b = loss_efficiency(c, sigma, kind)
     hess = a * jtj
     if pp_sigma is not None:
@@ -622,7 +625,7 @@ def _covariance(
         hs_inv = np.linalg.pinv(hs)
     h_inv = hs_inv / d[:, None] / d[None, :]
     # The prior is exact information, not noise: it enters H only, not the middle term.
-    cov_free = h_inv @ (b * jtj) @ h_inv
+    cov_free = h_inv @ (b * jtj2) @ h_inv
     cov_free = 0.5 * (cov_free + cov_free.T)
     cov[np.ix_(free_idx, free_idx)] = cov_free
     try:
