@@ -210,9 +210,9 @@ def joint_solve_cmd(
 
 @app.command()
 def calibrate(
-    dataset: Path = typer.Argument(..., help="A drive: generic folder (images/ + scans/) or a KITTI raw *_sync folder."),
+    dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the results."),
-    init: Path | None = typer.Option(None, "--init", help="calibration.yaml whose sections replace the initialization."),
+    init: Path | None = typer.Option(None, "--init", help="calibration.yaml: its sections replace the init."),
     camera: str = typer.Option("image_02", "--camera", help="KITTI raw camera folder."),
     frames: str | None = typer.Option(None, "--frames", help="Frames to refine on: 'a:b[:step]' or 'i,j,k'."),
     n_frames: int = typer.Option(12, "--n-frames", help="Frames spread over the drive when --frames is not given."),
@@ -225,7 +225,8 @@ def calibrate(
 ) -> None:
     """Calibrate camera intrinsics and LiDAR-to-camera extrinsics jointly, with no target and no guess."""
     from camlidar.data.calibration import Calibration
-    from camlidar.pipeline import CalibrateConfig, RefineConfig, calibrate as run_calibrate, parse_frames
+    from camlidar.pipeline import CalibrateConfig, RefineConfig, parse_frames
+    from camlidar.pipeline import calibrate as run_calibrate
 
     init_calib = Calibration.load(init) if init is not None else None
     cfg = CalibrateConfig(n_frames=n_frames, device=device,

@@ -63,11 +63,13 @@ class CalibrateConfig:
 class RefineResult:
     calibration: Calibration
     std: dict[str, float]
+    covariance: np.ndarray
     iterations: list[dict[str, Any]]
     residuals_px: np.ndarray
     inliers: np.ndarray
     warnings: list[str]
     converged_early: bool
+    joint: Any = None  # the last JointResult
 
 
 def calibration_params(calib: Calibration) -> dict[str, float]:
@@ -186,11 +188,13 @@ def refine(
     return RefineResult(
         calibration=calib,
         std=dict(result.std),
+        covariance=np.asarray(result.covariance),
         iterations=iterations,
         residuals_px=np.linalg.norm(result.residuals, axis=1),
         inliers=np.asarray(result.inliers),
         warnings=warnings,
         converged_early=converged_early,
+        joint=result,
     )
 
 
@@ -221,3 +225,312 @@ def environment() -> dict[str, str]:
 def _check_drive(drive: Drive, n_min: int = 3) -> None:
     if len(drive) < n_min:
         raise CamlidarError(f"{drive.root}: only {len(drive)} frames; calibration needs at least {n_min}")
+
+
+# ---------------------------------------------------------------------------- the calibrate job
+@dataclass
+class CalibrateOutcome:
+    calibration: Calibration
+    initial: Calibration
+    out_dir: Path
+    warnings: list[str]
+    log: dict[str, Any]
+    refine: RefineResult
+
+
+def make_predictor(stages, device: str = "cpu", batch: int = 4) -> Predictor:
+    """A predictor over the loaded cascade, batching frames through the network."""
+    from camlidar.matching.infer import predict_correspondences_batch
+
+    def predict(images, scans, calib, stage):
+        out = []
+        for i in range(0, len(images), batch):
+            ims = list(images[i:i + batch])
+            scs = list(scans[i:i + batch])
+            out += predict_correspondences_batch(stages[stage], ims, scs, [calib] * len(ims), device=device)
+        return out
+
+    return predict
+
+
+def stage_ranges(stages) -> list[tuple[float, float]]:
+    """(rotation deg, translation m) training range of each stage, coarse to fine."""
+    out = []
+    for s in stages:
+        p = s.perturbation
+        out.append((float(p.get("rotation_deg", 10.0)), float(p.get("translation_m", 0.5))))
+    return out
+
+
+def _complete_init(
+    drive: Drive, init: Calibration | None, n_init: int, progress: bool
+) -> tuple[Calibration, dict, list[str]]:
+    """The initial calibration: the user's sections where given, SfM + motion alignment for the rest."""
+    from camlidar.init.initialize import initialize
+
+    if init is not None and init.camera is not None and init.T_cam_lidar is not None:
+        return Calibration(init.camera, init.T_cam_lidar.copy()), {"source": "--init (complete)"}, []
+    res = initialize(
+        drive,
+        n_init=n_init,
+        progress=progress,
+        camera=None if init is None else init.camera,
+        T_init=None if init is None else init.T_cam_lidar,
+    )
+    cam = res.calibration.camera if init is None or init.camera is None else init.camera
+    t = res.calibration.T_cam_lidar if init is None or init.T_cam_lidar is None else init.T_cam_lidar
+    report = dict(res.report)
+    report["source"] = "initialize" if init is None else "initialize + --init sections"
+    return Calibration(cam, np.asarray(t, dtype=np.float64).copy()), report, list(res.warnings)
+
+
+def calibrate(
+    dataset: str | Path,
+    out: str | Path,
+    *,
+    init: Calibration | None = None,
+    camera: str = "image_02",
+    frames: Sequence[int] | None = None,
+    seed: int = 0,
+    device: str = "cpu",
+    pp_prior: bool = True,
+    force: bool = False,
+    config: CalibrateConfig | None = None,
+    ground_truth: Calibration | None = None,
+    progress: bool = True,
+    write_html: bool = True,
+    command: str = "",
+) -> CalibrateOutcome:
+    """Calibrate a drive with no target: initialize, refine coupled, write every output.
+
+    ``ground_truth`` is used only for the report's error table (demo, evaluation): it never
+    enters the estimation.
+    """
+    from rich.console import Console
+
+    from camlidar.data.drive import open_dataset
+    from camlidar.data.formats import to_kitti_text, to_opencv_yaml, to_ros_camera_info
+    from camlidar.matching.infer import load_cascade
+    from camlidar.outputs import check_output_dir, staged_output
+
+    cfg = config or CalibrateConfig()
+    rcfg = RefineConfig(**{**asdict(cfg.refine), "seed": seed})
+    if not pp_prior:
+        rcfg.pp_prior_sigma_px = None
+    out = Path(out)
+    check_output_dir(out, PRODUCTS, force)  # fail before any heavy work
+    console = Console(stderr=True, quiet=not progress)
+    t_start = time.perf_counter()
+    times: dict[str, float] = {}
+
+    drive = open_dataset(dataset, camera=camera)
+    _check_drive(drive)
+    width, height = drive.image_size()
+    if init is not None and init.camera is not None and (init.camera.width, init.camera.height) != (width, height):
+        raise CamlidarError(
+            f"--init camera is {init.camera.width}x{init.camera.height} but the images of {drive.root} are "
+            f"{width}x{height}"
+        )
+
+    t0 = time.perf_counter()
+    initial, init_report, warnings = _complete_init(drive, init, cfg.n_init, progress)
+    times["initialization"] = time.perf_counter() - t0
+    lens_problems = initial.camera.plausibility()
+    if lens_problems:
+        warnings.append("the initial lens is implausible: " + "; ".join(lens_problems))
+
+    t0 = time.perf_counter()
+    stages = load_cascade(device=device)
+    ranges = stage_ranges(stages)
+    times["load_network"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    idx = list(frames) if frames is not None else select_frames(len(drive), cfg.n_frames)
+    for i in idx:
+        if not 0 <= i < len(drive):
+            raise CamlidarError(f"--frames: frame {i} is outside the drive (0..{len(drive) - 1})")
+    images, scans = [], []
+    from rich.progress import Progress
+
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("loading frames", total=len(idx))
+        for i in idx:
+            img = drive[i].load_image()
+            if (img.shape[1], img.shape[0]) != (width, height):
+                raise CamlidarError(f"{drive[i].image_path}: image size differs from the first frame's")
+            images.append(img)
+            scans.append(drive[i].load_scan()[:, :3].astype(np.float64))
+            bar.advance(task)
+    times["load_frames"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    predictor = make_predictor(stages, device=device)
+    with Progress(console=console, transient=True) as bar:
+        task = bar.add_task("coupled refinement", total=rcfg.n_total)
+
+        def step(msg: str) -> None:
+            bar.advance(task)
+            bar.update(task, description=msg)
+
+        ref = refine(images, scans, initial, predictor, ranges, rcfg, progress=step)
+    times["refinement"] = time.perf_counter() - t0
+    if ref.converged_early:
+        console.print(f"converged after {len(ref.iterations)} iterations")
+    warnings += ref.warnings
+    final_problems = ref.calibration.camera.plausibility()
+    if final_problems:
+        warnings.append("the final lens is implausible: " + "; ".join(final_problems))
+
+    final = Calibration(ref.calibration.camera, ref.calibration.T_cam_lidar)
+    final.extras = {
+        "uncertainty_1sigma": {
+            "units": "fx..cy px; k1..k3 unitless; rx, ry, rz rad (left perturbation); tx, ty, tz m",
+            **{k: float(v) for k, v in ref.std.items()},
+        },
+        "camlidar": {"version": environment()["camlidar"], "frames": idx, "iterations": len(ref.iterations)},
+    }
+    times["total"] = time.perf_counter() - t_start
+    log = {
+        "dataset": str(dataset),
+        "command": command,
+        "seed": seed,
+        "frames": idx,
+        "pp_prior_sigma_px": rcfg.pp_prior_sigma_px,
+        "config": asdict(cfg),
+        "initialization": init_report,
+        "initial": calibration_params(initial),
+        "iterations": ref.iterations,
+        "final": calibration_params(final),
+        "std": ref.std,
+        "converged_early": ref.converged_early,
+        "warnings": warnings,
+        "seconds": times,
+        "environment": environment(),
+        "stages": [str(s.path.name) for s in stages],
+    }
+    if ground_truth is not None:
+        from camlidar.metrics import calibration_errors
+
+        log["errors_vs_ground_truth"] = {
+            "initial": calibration_errors(ground_truth, initial),
+            "final": calibration_errors(ground_truth, final),
+        }
+
+    with staged_output(out, force=True, products=PRODUCTS) as stage_dir:
+        final.save(stage_dir / "calibration.yaml")
+        atomic_write_text(stage_dir / "calibration_opencv.yaml", to_opencv_yaml(final))
+        atomic_write_text(stage_dir / "camera_info.yaml", to_ros_camera_info(final))
+        cam_txt, velo_txt = to_kitti_text(final, camera=camera if camera.startswith("image_0") else "image_02")
+        atomic_write_text(stage_dir / "kitti" / "calib_cam_to_cam.txt", cam_txt)
+        atomic_write_text(stage_dir / "kitti" / "calib_velo_to_cam.txt", velo_txt)
+        write_json(stage_dir / "log.json", log)
+        if write_html:
+            t0 = time.perf_counter()
+            _write_report(stage_dir / "report.html", drive, initial, final, ref, images, scans, idx, warnings,
+                          log, ground_truth)
+            times["report"] = time.perf_counter() - t0
+    return CalibrateOutcome(final, initial, out, warnings, log, ref)
+
+
+def _write_report(path, drive, initial, final, ref, images, scans, idx, warnings, log, ground_truth) -> None:
+    from camlidar.report import ReportData, ReportFrame, write_report
+    from camlidar.report.model import fields_from_joint_result
+
+    fields = fields_from_joint_result(ref.joint)
+    fields["warnings"] = list(warnings) + [w for w in fields["warnings"] if str(w.text) not in warnings]
+    picks = select_frames(len(images), min(4, len(images)))
+    frames = [ReportFrame(f"frame {idx[i]}", images[i], scans[i]) for i in picks]
+    data = ReportData(
+        dataset=str(drive.root),
+        initial=initial,
+        final=final,
+        iterations=ref.iterations,
+        frames=frames,
+        metadata={
+            "frames_used": idx,
+            "stage_seconds": {k: round(v, 2) for k, v in log["seconds"].items()},
+            "seed": log["seed"],
+            "command": log["command"],
+        },
+        ground_truth=ground_truth,
+        **fields,
+    )
+    write_report(path, data)
+
+
+def parse_frames(spec: str | None) -> list[int] | None:
+    """'a:b[:step]' (b exclusive) or 'i,j,k' -> frame indices; None -> chosen automatically."""
+    if spec is None or not spec.strip():
+        return None
+    try:
+        if ":" in spec:
+            parts = [int(p) for p in spec.split(":")]
+            if len(parts) not in (2, 3):
+                raise ValueError
+            out = list(range(*parts))
+        else:
+            out = [int(p) for p in spec.split(",") if p.strip()]
+    except ValueError:
+        raise CamlidarError(f"--frames '{spec}': expected 'a:b[:step]' or 'i,j,k' (frame numbers)") from None
+    if len(out) < 1:
+        raise CamlidarError(f"--frames '{spec}' selects no frame")
+    return out
+
+
+def summary_table(calib: Calibration, std: dict[str, float], errors: dict[str, dict[str, float]] | None = None) -> str:
+    """Plain-text table of the result (and of the errors, when ground truth is known)."""
+    cam = calib.camera
+    lines = [f"camera {cam.width}x{cam.height}"]
+    for name, value in zip(PARAM_NAMES, cam.params):
+        s = std.get(name, 0.0)
+        fmt = "{:10.3f}" if name in ("fx", "fy", "cx", "cy") else "{:10.5f}"
+        lines.append(f"  {name:>3} = {fmt.format(value)}  ± {fmt.format(s).strip()}")
+    rv = np.degrees(matrix_to_rotvec(calib.T_cam_lidar[:3, :3]))
+    t = calib.T_cam_lidar[:3, 3]
+    lines.append(f"lidar_to_camera rotation vector [deg] = [{rv[0]:.3f}, {rv[1]:.3f}, {rv[2]:.3f}]  "
+                 f"(1σ {', '.join(f'{math.degrees(std.get(k, 0.0)):.3f}' for k in ('rx', 'ry', 'rz'))})")
+    lines.append(f"lidar_to_camera translation [m] = [{t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}]  "
+                 f"(1σ {', '.join(f'{std.get(k, 0.0):.4f}' for k in ('tx', 'ty', 'tz'))})")
+    if errors:
+        lines.append("")
+        lines.append(f"{'error vs ground truth':<24}{'translation [cm]':>18}{'rotation [deg]':>16}{'reproj. [px]':>14}")
+        for key, e in errors.items():
+            lines.append(f"{key:<24}{e['translation_cm']:>18.2f}{e['rotation_deg']:>16.3f}{e['reprojection_px']:>14.2f}")
+    return "\n".join(lines)
+
+
+def _free_demo_dir(base: Path) -> Path:
+    """The first of base, base-2, base-3 … without a finished demo in it."""
+    k = 1
+    while True:
+        cand = base if k == 1 else base.with_name(f"{base.name}-{k}")
+        if not (cand / "calibration" / "calibration.yaml").exists():
+            return cand
+        k += 1
+
+
+def run_demo(
+    out: str | Path | None = None, frames: int = 24, seed: int = 0, force: bool = False, progress: bool = True
+) -> tuple[CalibrateOutcome, dict[str, dict[str, float]]]:
+    """Simulate the embedded default drive, calibrate it without any guess, measure the errors."""
+    from camlidar.metrics import calibration_errors
+    from camlidar.sim.drive import simulate_drive
+
+    if out is None:
+        root = _free_demo_dir(Path("camlidar-demo"))
+    else:
+        root = Path(out)
+        if (root / "calibration" / "calibration.yaml").exists() and not force:
+            raise CamlidarError(f"{root}: already holds a demo result; use --force to overwrite it")
+    drive_dir = root / "drive"
+    if not (drive_dir / "ground_truth.yaml").exists() or force:
+        simulate_drive(drive_dir, frames=frames, seed=seed, camera="kitti", lidar="hdl64", trajectory="turns",
+                       progress=progress, force=True)
+    gt = Calibration.load(drive_dir / "ground_truth.yaml")
+    res = calibrate(drive_dir, root / "calibration", seed=seed, force=True, ground_truth=gt, progress=progress,
+                    command=f"camlidar demo --out {root} --frames {frames} --seed {seed}")
+    errors = {
+        "initialization": calibration_errors(gt, res.initial),
+        "final": calibration_errors(gt, res.calibration),
+    }
+    return res, errors
