@@ -198,6 +198,7 @@ def plot_curves(out: Path) -> None:
     if va:
         ax[1].plot(va["step"], va["epe"], "o-", label="val EPE")
         ax[1].plot(va["step"], va["epe_median"], "s--", label="val median EPE")
+        ax[1].plot(va["step"], va["init_epe"], "k:", label="val initial error")
     ax[0].set_yscale("log")
     ax[1].set_yscale("log")
     for a in ax:
