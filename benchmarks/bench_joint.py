@@ -331,6 +331,42 @@ def mc_study(draws: int, n_points: int):
     return spread, pred, ests.mean(axis=0)
 
 
+def robustness_study(n_starts: int = 12) -> list[tuple]:
+    """Failures (> 0.1° or > 0.5 cm) over random starts for three loss-scale schedules."""
+    cases = [(0.10, 5.0, 0.3, 0.3), (0.20, 20.0, 1.0, 0.5), (0.20, 30.0, 1.5, 0.6)]
+    variants = [
+        ("plain Cauchy 2 px", dict(graduated=False)),
+        ("graduated from 4x (default)", dict()),
+        ("graduated from median residual", dict(initial_loss_scale_px=-1.0)),
+    ]
+    rows = []
+    for rel, deg, m, of in track(cases, description="robustness"):
+        for label, kw in variants:
+            fails, its = 0, []
+            for k in range(n_starts):
+                cs = make_correspondences(n_points=5000, seed=700 + k, outlier_fraction=of)
+                init = perturb_calibration(cs.truth, seed=800 + k, intrinsic_rel=rel, rotation_deg=deg, translation_m=m)
+                kw2 = dict(kw)
+                if kw2.get("initial_loss_scale_px") == -1.0:
+                    r, ok = cs.truth.camera.project(
+                        cs.points_lidar @ init.T_cam_lidar[:3, :3].T + init.T_cam_lidar[:3, 3]
+                    )
+                    kw2["initial_loss_scale_px"] = float(np.median(np.linalg.norm(r[ok] - cs.pixels[ok], axis=1)))
+                res = joint_optimize(cs.points_lidar, cs.pixels, init, **kw2)
+                e = calibration_errors(cs.truth, res.calibration)
+                fails += int(e["rotation_deg"] > 0.1 or e["translation_cm"] > 0.5)
+                its.append(res.summary.iterations)
+            rows.append(
+                (
+                    f"±{100 * rel:.0f} % / {deg:.0f}° / {m} m, {100 * of:.0f} % outliers",
+                    label,
+                    fails,
+                    float(np.mean(its)),
+                )
+            )
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--draws", type=int, default=50)
@@ -420,6 +456,15 @@ def main() -> None:
     ratio = pred / spread
     lines.append("")
     lines.append(f"Ratio range: {ratio.min():.2f} – {ratio.max():.2f} (goal: within 1/1.5 = 0.67 … 1.5).")
+    lines.append("")
+    lines += [
+        "## 4. Convergence from random starts (5000 matches, 12 starts per row; failure: > 0.1° or > 0.5 cm)",
+        "",
+        "| start / outliers | loss-scale schedule | failures | mean iterations |",
+        "|---|---|---|---|",
+    ]
+    for case, label, fails, its in robustness_study():
+        lines.append(f"| {case} | {label} | {fails}/12 | {its:.1f} |")
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out != "-":

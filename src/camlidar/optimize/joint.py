@@ -11,16 +11,20 @@ Solver: a hand-written Levenberg-Marquardt on the iteratively reweighted Gauss-N
 model (IRLS: weights w_i ρ'(s_i)), with Jacobi column scaling, analytic Jacobians from
 ``Camera.project_with_jacobians`` and the extrinsic updated on the manifold.
 
-Why this backend (benchmarks/bench_joint.py, 20k correspondences, 15 parameters, 2 cores):
-- scipy.optimize.least_squares cannot express the loss: its ``loss="cauchy"`` acts on each
-  residual *component*, not on the squared norm of the 2-D residual, so it would need
-  the robust weighting done outside anyway; it also forms a dense 40k×15 Jacobian per
-  iteration through a Python callback and runs its own trust-region bookkeeping, which
-  measured ~2-3x slower per solve than the hand-written loop below.
-- pyceres would add a compiled dependency whose Python CostFunction still calls back into
-  numpy once per evaluation, and version 2.6 lacks a product manifold for the pose.
-- With 15 unknowns the normal equations are 15×15: building JᵀWJ with one BLAS call and
-  solving it costs well under a millisecond, so a numpy LM is both simplest and fastest.
+Why this backend (benchmarks/bench_joint.py, 20k correspondences, 15 parameters, 2 cores,
+measured 2026-12-13, see benchmarks/results_joint.md): this numpy LM 0.22 s CPU (0.46 s
+wall on the loaded shared machine), scipy.optimize.least_squares (trf, analytic Jacobian)
+2.6 s CPU, pyceres 2.6 with one 2-D residual block per correspondence 80 s CPU; all three
+reach the same minimum.
+- scipy cannot express the loss: its ``loss="cauchy"`` acts on each residual *component*,
+  not on the squared norm of the 2-D residual, so the per-correspondence loss has to be
+  folded into the residual (r̃ = sqrt(ρ(s)/s) r, as the benchmark does); its trust region
+  then needs ~3x more evaluations and an SVD of the 40k×15 Jacobian per iteration.
+- pyceres applies CauchyLoss per block as the paper does, but a Python CostFunction per
+  correspondence means 20k Python callbacks per evaluation; one vectorised block would
+  apply the loss to the whole block's norm. It would also add a compiled dependency.
+- With 15 unknowns the normal equations are 15×15: JᵀWJ is one BLAS product and the
+  solve costs microseconds, so a numpy LM is both the simplest and the fastest.
 
 Rotation on the manifold: R is kept as a matrix and updated by left multiplication,
 R ← exp([δθ]×) R (δθ in the camera frame), t ← t + δt; exp is Rodrigues' formula, so R
@@ -28,11 +32,17 @@ stays orthonormal to rounding without any re-orthonormalisation. The covariance 
 extrinsic is over (δθ, δt) at the solution: rotation in radians about the camera axes,
 translation in metres.
 
-Robustness: with 30 % gross outliers and a start several degrees off, a small Cauchy
-scale can lock onto a wrong basin (most true inliers then look like outliers). The solve
-therefore uses a graduated scale (graduated non-convexity): it starts with a scale of the
-size of the initial residuals and halves it stage by stage down to ``loss_scale_px``,
-each stage warm-started from the previous one. Only the last stage defines the result.
+Robustness: the solve uses a short graduated scale (graduated non-convexity): it starts at
+4x ``loss_scale_px`` (or the median initial residual when smaller) and halves the scale
+stage by stage down to ``loss_scale_px``, each stage warm-started from the previous one;
+only the last stage defines the result. Measured on synthetic sets (5000 matches, 12
+random starts each; failure = > 0.1° or > 0.5 cm): with 30 % outliers and a 10 % / 5° /
+0.3 m start no variant fails; with 50 % outliers and 20 % / 20° / 1 m none fails either;
+with 60 % outliers and 20 % / 30° / 1.5 m the plain Cauchy fails 2/12, a start at 4x or
+16x the final scale 1/12. Starting from the size of the initial residuals (hundreds of
+px, the textbook GNC start) was clearly worse: 3/10 failures at 20° with 50 % outliers,
+because at such scales the uniform gross outliers act almost like inliers and pull the
+estimate into a wrong basin that the final scale then keeps.
 
 Points behind the camera or beyond the lens' valid radius r_max under the current
 estimate are left out of that step's normal equations; when a trial step would push a
@@ -76,7 +86,7 @@ LOSSES = ("cauchy", "huber", "trivial")
 DEFAULT_PP_PRIOR = "auto"
 _PP_PRIOR_FRACTION = 0.10
 
-_COARSE_SUBSET = 5000
+_GNC_START_FACTOR = 4.0
 
 # χ²(2) quantile at 0.99: a match is an inlier when ||r||² < 9.21 σ̂².
 _CHI2_2_99 = 9.2103
@@ -485,14 +495,14 @@ def joint_optimize(
     st = _State(cam0.params.copy(), init.T_cam_lidar[:3, :3].copy(), init.T_cam_lidar[:3, 3].copy())
     initial_cost = _total_cost(prob, st, loss_scale_px, loss, c0, pp_sigma, free_idx)
 
-    # Graduated scales: from the size of the initial residuals down to the final scale.
+    # Graduated scales: from a few times the final scale down to it (see module doc).
     scales = [loss_scale_px]
     if graduated and loss != "trivial":
         if initial_loss_scale_px is None:
             r, valid = prob.residuals(st, np.arange(len(x)))
             norms = np.linalg.norm(r[valid & (conf > 0)], axis=1)
             start = float(np.median(norms)) if norms.size else loss_scale_px
-            start = min(start, 0.25 * math.hypot(w, h))
+            start = min(start, _GNC_START_FACTOR * loss_scale_px)
         else:
             start = float(initial_loss_scale_px)
         scales = []
@@ -501,15 +511,6 @@ def joint_optimize(
             scales.append(sc)
             sc /= 2.0
         scales.append(loss_scale_px)
-
-    # Coarse stages (scale well above the final one) only need to find the basin: they run
-    # on a fixed random subset, its confidences scaled up so the data keep their total weight
-    # against the prior. This halves the solve time at 20k matches; the last two stages
-    # always see every correspondence.
-    coarse = prob
-    if len(x) > _COARSE_SUBSET:
-        sub = np.sort(np.random.default_rng(0).choice(len(x), _COARSE_SUBSET, replace=False))
-        coarse = _Problem(x[sub], uv[sub], conf[sub] * (len(x) / _COARSE_SUBSET), w, h)
 
     iterations = 0
     lam = 1e-3
@@ -521,7 +522,7 @@ def joint_optimize(
             term = f"max_iterations (stopped at loss scale {scales[k - 1]:.3g} px, before the final one)"
             break
         st, it, term, lam = _lm_stage(
-            coarse if sc > 4.0 * loss_scale_px else prob,
+            prob,
             st,
             sc,
             loss,
