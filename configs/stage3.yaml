@@ -17,6 +17,7 @@ batch_size: 4
 lr: 0.0002
 init_from: ../runs/cascade/stage2/best.pt
 train_iters: 4
+model: {iters: 4}  # inference iterations = training iterations (more hurt a briefly trained net)
 val_every: 150
 val_samples: 8
 checkpoint_every: 100
