@@ -221,6 +221,7 @@ def calibrate(
     no_pp_prior: bool = typer.Option(False, "--no-pp-prior", help="No prior on the principal point (ablation)."),
     iterations: int = typer.Option(11, "--iterations", help="Total refinement iterations (N_total)."),
     intrinsic_iterations: int = typer.Option(5, "--intrinsic-iterations", help="Iterations with free intrinsics."),
+    weights: Path | None = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an earlier result in --out."),
 ) -> None:
     """Calibrate camera intrinsics and LiDAR-to-camera extrinsics jointly, with no target and no guess."""
@@ -233,7 +234,8 @@ def calibrate(
                           refine=RefineConfig(n_total=iterations, n_intr=intrinsic_iterations))
     res = run_calibrate(
         dataset, out, init=init_calib, camera=camera, frames=parse_frames(frames), seed=seed, device=device,
-        pp_prior=not no_pp_prior, force=force, config=cfg, command="camlidar " + " ".join(sys.argv[1:]),
+        pp_prior=not no_pp_prior, force=force, config=cfg, weights=weights,
+        command="camlidar " + " ".join(sys.argv[1:]),
     )
     _print_result(res)
 

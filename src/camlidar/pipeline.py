@@ -126,6 +126,7 @@ def refine(
     warnings: list[str] = []
     last_change: tuple[float, float] | None = None
     stage = 0
+    pp_center = init.camera.params[2:4].copy()  # the paper anchors the prior at the initialization
     result = None
     converged_early = False
     for it in range(cfg.n_total):
@@ -150,11 +151,18 @@ def refine(
                 "the images under the current calibration (check the initial guess or the --camera choice)"
             )
         free = "all" if it < cfg.n_intr else "extrinsics"
-        result = joint_optimize(
-            points, pixels, calib, weights=weights, free=free,
-            loss_scale_px=cfg.loss_scale_px, pp_prior_sigma_px=cfg.pp_prior_sigma_px,
-        )
+        solve = dict(weights=weights, loss_scale_px=cfg.loss_scale_px, pp_prior_sigma_px=cfg.pp_prior_sigma_px,
+                     pp_prior_center=pp_center)
+        result = joint_optimize(points, pixels, calib, free=free, **solve)
         new = result.calibration
+        if free == "all" and not new.camera.is_plausible():
+            # Correspondences that pull the lens into folding inside the image are not to be
+            # trusted for the intrinsics: keep the lens, move only the extrinsic this time.
+            warnings.append(f"iteration {it + 1}: the joint solve gave an implausible lens "
+                            f"({'; '.join(new.camera.plausibility())}); intrinsics kept for that iteration")
+            free = "extrinsics"
+            result = joint_optimize(points, pixels, calib, free=free, **solve)
+            new = result.calibration
         d_rot = math.degrees(rotation_angle(calib.T_cam_lidar[:3, :3].T @ new.T_cam_lidar[:3, :3]))
         d_trans = float(np.linalg.norm(new.T_cam_lidar[:3, 3] - calib.T_cam_lidar[:3, 3]))
         last_change = (d_rot, d_trans)
@@ -284,6 +292,15 @@ def _complete_init(
     return Calibration(cam, np.asarray(t, dtype=np.float64).copy()), report, list(res.warnings)
 
 
+def _weight_paths(weights: str | Path | None) -> list[Path] | None:
+    if weights is None:
+        return None
+    paths = sorted(Path(weights).glob("stage*.pt"))
+    if not paths:
+        raise CamlidarError(f"{weights}: no cascade checkpoints (stage*.pt) found")
+    return paths
+
+
 def calibrate(
     dataset: str | Path,
     out: str | Path,
@@ -300,11 +317,13 @@ def calibrate(
     progress: bool = True,
     write_html: bool = True,
     command: str = "",
+    weights: str | Path | None = None,
 ) -> CalibrateOutcome:
     """Calibrate a drive with no target: initialize, refine coupled, write every output.
 
     ``ground_truth`` is used only for the report's error table (demo, evaluation): it never
-    enters the estimation.
+    enters the estimation. ``weights`` is a folder of cascade checkpoints (stage*.pt) to use
+    instead of the shipped ones.
     """
     from rich.console import Console
 
@@ -340,7 +359,7 @@ def calibrate(
         warnings.append("the initial lens is implausible: " + "; ".join(lens_problems))
 
     t0 = time.perf_counter()
-    stages = load_cascade(device=device)
+    stages = load_cascade(_weight_paths(weights), device=device)
     ranges = stage_ranges(stages)
     times["load_network"] = time.perf_counter() - t0
 

@@ -1,0 +1,132 @@
+"""The calibrate job's plumbing: frame choice, stage schedule, outputs, bad input."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from camlidar.data.drive import write_scan
+from camlidar.errors import CamlidarError
+from camlidar.outputs import staged_output
+from camlidar.pipeline import choose_stage, parse_frames, select_frames
+
+
+def test_select_frames_spreads_over_drive():
+    assert select_frames(5, 10) == [0, 1, 2, 3, 4]
+    idx = select_frames(100, 5)
+    assert idx[0] == 0 and idx[-1] == 99 and len(set(idx)) == 5
+    assert np.all(np.diff(idx) > 20)
+
+
+def test_parse_frames():
+    assert parse_frames(None) is None
+    assert parse_frames("0:6:2") == [0, 2, 4]
+    assert parse_frames("3,5,9") == [3, 5, 9]
+    with pytest.raises(CamlidarError, match="--frames"):
+        parse_frames("a:b")
+
+
+def test_choose_stage_moves_to_finer_stage_as_steps_shrink():
+    ranges = [(10.0, 0.5), (2.0, 0.2), (0.5, 0.05)]
+    assert choose_stage(3, 0, None, ranges) == 0
+    assert choose_stage(3, 1, (3.0, 0.3), ranges) == 0  # a 3° step: still coarse
+    assert choose_stage(3, 1, (0.5, 0.05), ranges) == 1
+    assert choose_stage(3, 1, (0.1, 0.01), ranges) == 2
+
+
+def test_staged_output_is_all_or_nothing(tmp_path: Path):
+    out = tmp_path / "res"
+    with pytest.raises(RuntimeError):
+        with staged_output(out, products=["calibration.yaml"]) as st:
+            (st / "calibration.yaml").write_text("x")
+            raise RuntimeError("interrupted")
+    assert not (out / "calibration.yaml").exists()
+    assert [p.name for p in out.iterdir()] == []  # no staging folder left behind
+    with staged_output(out, products=["calibration.yaml"]) as st:
+        (st / "calibration.yaml").write_text("first")
+    assert (out / "calibration.yaml").read_text() == "first"
+    with pytest.raises(CamlidarError, match="--force"):
+        with staged_output(out, products=["calibration.yaml"]):
+            pass
+    with staged_output(out, force=True, products=["calibration.yaml"]) as st:
+        (st / "calibration.yaml").write_text("second")
+    assert (out / "calibration.yaml").read_text() == "second"
+
+
+def _fake_drive(root: Path, n_images: int, n_scans: int) -> Path:
+    import cv2
+
+    (root / "images").mkdir(parents=True)
+    (root / "scans").mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(n_images):
+        cv2.imwrite(str(root / "images" / f"{i:06d}.png"), rng.integers(0, 255, (60, 80, 3), dtype=np.uint8))
+    for i in range(n_scans):
+        write_scan(root / "scans" / f"{i:06d}.bin", rng.normal(size=(500, 4)).astype(np.float32) * 10)
+    return root
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "camlidar.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def _assert_one_line_error(proc: subprocess.CompletedProcess, *needles: str) -> None:
+    assert proc.returncode != 0
+    assert "Traceback" not in proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, proc.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+def test_calibrate_rejects_count_mismatch(tmp_path: Path):
+    drive = _fake_drive(tmp_path / "d", 4, 3)
+    proc = _cli("calibrate", str(drive), "--out", str(tmp_path / "out"))
+    _assert_one_line_error(proc, str(drive), "4 images but 3 scans")
+    assert not (tmp_path / "out").exists()
+
+
+def test_calibrate_rejects_corrupt_and_empty_scans(tmp_path: Path):
+    drive = _fake_drive(tmp_path / "d", 4, 4)
+    (drive / "scans" / "000002.bin").write_bytes(b"")
+    proc = _cli("calibrate", str(drive), "--out", str(tmp_path / "out"))
+    _assert_one_line_error(proc, "000002.bin", "empty")
+    (drive / "scans" / "000002.bin").write_bytes(b"\x00" * 7)
+    proc = _cli("calibrate", str(drive), "--out", str(tmp_path / "out"))
+    _assert_one_line_error(proc, "000002.bin", "corrupt")
+    assert not (tmp_path / "out" / "calibration.yaml").exists()
+
+
+def test_calibrate_rejects_unreadable_image_and_too_few_frames(tmp_path: Path):
+    drive = _fake_drive(tmp_path / "d", 4, 4)
+    (drive / "images" / "000000.png").write_bytes(b"not a png")
+    proc = _cli("calibrate", str(drive), "--out", str(tmp_path / "out"))
+    _assert_one_line_error(proc, "000000.png", "cannot read")
+    small = _fake_drive(tmp_path / "s", 2, 2)
+    proc = _cli("calibrate", str(small), "--out", str(tmp_path / "out2"))
+    _assert_one_line_error(proc, "only 2 frames")
+
+
+def test_calibrate_refuses_to_overwrite(tmp_path: Path):
+    drive = _fake_drive(tmp_path / "d", 4, 4)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "calibration.yaml").write_text("earlier result\n")
+    proc = _cli("calibrate", str(drive), "--out", str(out))
+    _assert_one_line_error(proc, "--force")
+    assert (out / "calibration.yaml").read_text() == "earlier result\n"
+
+
+def test_calibrate_wrong_kitti_camera(kitti_day: Path, tmp_path: Path):
+    drive = next(kitti_day.glob("*_sync"))
+    proc = _cli("calibrate", str(drive), "--camera", "image_07", "--out", str(tmp_path / "o"))
+    _assert_one_line_error(proc, "image_07")
+
+
+def test_missing_dataset(tmp_path: Path):
+    proc = _cli("calibrate", str(tmp_path / "nope"), "--out", str(tmp_path / "o"))
+    _assert_one_line_error(proc, "nope", "not found")
