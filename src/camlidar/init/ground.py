@@ -1,8 +1,10 @@
 """The road plane seen by each sensor: a RANSAC plane fit in LiDAR scans and in SfM points.
 
-No mounting is assumed (the LiDAR's z need not be up). The road is told from walls by two
-facts that hold for any rig on a vehicle: the road contains the direction of travel, and
-almost everything the sensors see stands on it (few points lie below it).
+The road is told from walls by facts that hold for any rig on a vehicle: the road contains
+the direction of travel, and almost everything the sensors see stands on it (few points lie
+below it). A wall along a street passes both tests when nothing is seen beyond it, so an
+``up_hint`` (the axis the vehicle turned about, or else the usual mounting: LiDAR +z up,
+camera -y up) rejects planes more than 45 degrees from it.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ def ransac_ground(
     max_below_fraction: float = 0.05,
     max_travel_angle_deg: float = 10.0,
     rng: np.random.Generator | None = None,
+    up_hint: np.ndarray | None = None,
+    max_up_angle_deg: float = 45.0,
 ) -> GroundPlane | None:
     """The ground plane in the points' frame, normal oriented towards ``sensor_origin``.
 
@@ -42,6 +46,9 @@ def ransac_ground(
     rng = rng or np.random.default_rng(0)
     origin = np.zeros(3) if sensor_origin is None else np.asarray(sensor_origin, float)
     sin_max = np.sin(np.deg2rad(max_travel_angle_deg))
+    cos_up = np.cos(np.deg2rad(max_up_angle_deg))
+    if up_hint is not None:
+        up_hint = np.asarray(up_hint, dtype=np.float64) / np.linalg.norm(up_hint)
     # One direction, or several (a turning drive): the road must contain (most of) them.
     travel = None if travel_dir is None else np.atleast_2d(np.asarray(travel_dir, dtype=np.float64))
     best, best_count = None, 0
@@ -53,6 +60,8 @@ def ransac_ground(
             continue
         n /= np.linalg.norm(n)
         if travel is not None and np.median(np.abs(travel @ n)) > sin_max:
+            continue
+        if up_hint is not None and abs(n @ up_hint) < cos_up:
             continue
         d = -n @ tri[0]
         if n @ origin + d < 0:  # orient the normal towards the sensor
@@ -83,6 +92,7 @@ def lidar_ground(
     threshold: float = 0.08,
     min_range: float = 2.0,
     max_range: float = 30.0,
+    up_hint: np.ndarray | None = (0.0, 0.0, 1.0),
 ) -> tuple[GroundPlane | None, dict]:
     """The road plane in the LiDAR frame: per-scan RANSAC, then the median over scans."""
     normals, heights, ratios = [], [], []
@@ -91,7 +101,7 @@ def lidar_ground(
         p = np.asarray(scan[:, :3], dtype=np.float64)
         r = np.linalg.norm(p, axis=1)
         p = p[(r > min_range) & (r < max_range)]
-        g = ransac_ground(p, threshold, travel_dir, rng=rng)
+        g = ransac_ground(p, threshold, travel_dir, rng=rng, up_hint=up_hint)
         if g is not None:
             normals.append(g.normal)
             heights.append(g.height)
@@ -113,6 +123,7 @@ def camera_ground(
     cam_poses: np.ndarray,
     threshold: float,
     travel_dir_world: np.ndarray | None = None,
+    up_hint_camera: np.ndarray | None = (0.0, -1.0, 0.0),
 ) -> tuple[GroundPlane | None, dict]:
     """The road plane in the camera frame (SfM units) from SfM points in the SfM world.
 
@@ -122,7 +133,12 @@ def camera_ground(
     """
     centers = cam_poses[:, :3, 3]
     mid = centers.mean(axis=0)
-    g = ransac_ground(points_world, threshold, travel_dir_world, sensor_origin=mid, iterations=500)
+    up_w = None
+    if up_hint_camera is not None:
+        # The hint in the world, through the median camera orientation.
+        ups = np.array([p[:3, :3] @ np.asarray(up_hint_camera, float) for p in cam_poses])
+        up_w = np.median(ups, axis=0)
+    g = ransac_ground(points_world, threshold, travel_dir_world, sensor_origin=mid, iterations=500, up_hint=up_w)
     info = {"points": int(len(points_world))}
     if g is None:
         return None, info

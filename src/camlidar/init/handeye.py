@@ -72,8 +72,8 @@ class HandEyeResult:
 
 
 # ---------------------------------------------------------------------------------------- motions
-def motion_pairs(n: int, max_gap: int = 3) -> list[tuple[int, int]]:
-    """Index pairs (i, j), i < j <= i + max_gap: short enough to keep odometry drift small."""
+def motion_pairs(n: int, max_gap: int = 10) -> list[tuple[int, int]]:
+    """Index pairs (i, j), i < j <= i + max_gap: long enough to turn, short enough to keep drift small."""
     return [(i, j) for i in range(n) for j in range(i + 1, min(n, i + max_gap + 1))]
 
 
@@ -233,7 +233,7 @@ def hand_eye(
     lidar_poses: np.ndarray,
     ground_cam: GroundPlane | None = None,
     ground_lidar: GroundPlane | None = None,
-    max_gap: int = 3,
+    max_gap: int = 10,
     prior_sigma: float = 1.0,
 ) -> HandEyeResult:
     """X = T_cam_lidar and the visual scale from paired world poses (N,4,4) of both sensors.

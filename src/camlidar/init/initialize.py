@@ -24,9 +24,9 @@ from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, matrix_to_rotvec
 from camlidar.init.frames import select_frames
 from camlidar.init.ground import camera_ground, lidar_ground
-from camlidar.init.handeye import hand_eye
+from camlidar.init.handeye import GroundPlane, hand_eye
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times
-from camlidar.init.sfm import run_sfm
+from camlidar.init.sfm import SfMResult, run_sfm
 
 
 @dataclass
@@ -34,6 +34,11 @@ class InitResult:
     calibration: Calibration
     report: dict
     warnings: list[str] = field(default_factory=list)
+    # Intermediate results, for the later stages of `camlidar calibrate` and for diagnosis.
+    lidar_poses: np.ndarray | None = None  # (N,4,4) LiDAR world poses at the image times
+    sfm: SfMResult | None = None
+    ground_lidar: GroundPlane | None = None
+    ground_camera: GroundPlane | None = None
 
 
 class _Stages:
@@ -83,6 +88,16 @@ def _travel_dirs(poses: np.ndarray) -> np.ndarray:
         if np.linalg.norm(t) > 1e-9:
             out.append(t / np.linalg.norm(t))
     return np.array(out) if out else np.zeros((0, 3))
+
+
+def _up_hints(lidar_poses: np.ndarray, first) -> tuple[np.ndarray, np.ndarray]:
+    """Which way is up for each sensor: the axis the rig turned about when it turned enough,
+    else the usual mounting (LiDAR +z, camera -y). Used only to tell the road from walls."""
+    rv = np.array([matrix_to_rotvec((invert(a) @ b)[:3, :3]) for a, b in zip(lidar_poses[:-1], lidar_poses[1:])])
+    if len(rv) >= 3 and np.rad2deg(np.linalg.norm(rv, axis=1).sum()) > 20.0:
+        axis = np.linalg.svd(rv, full_matrices=False)[2][0]
+        return axis, first.T_cam_lidar[:3, :3] @ axis
+    return np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0])
 
 
 def _camera_dict(cam: Camera) -> dict:
@@ -142,12 +157,15 @@ def initialize(
         lid_poses = lidar_at_images[reg]
 
         with st.stage("ground planes", total=2) as adv:
-            g_lidar, info_l = lidar_ground([drive[k].load_scan() for k in reg], travel_dir=_travel_dirs(lid_poses))
-            adv()
             first = hand_eye(cam_poses, lid_poses)
+            up_l, up_c = _up_hints(lid_poses, first)
+            g_lidar, info_l = lidar_ground([drive[k].load_scan() for k in reg], travel_dir=_travel_dirs(lid_poses),
+                                           up_hint=up_l)
+            adv()
             # Road points from SfM: the inlier band is 10 cm, in SfM units via the first scale.
             travel_w = np.array([p[:3, :3] @ d for p, d in zip(cam_poses[:-1], _travel_dirs(cam_poses))])
-            g_cam, info_c = camera_ground(sfm.points, cam_poses, 0.1 / max(first.scale, 1e-9), travel_w)
+            g_cam, info_c = camera_ground(sfm.points, cam_poses, 0.1 / max(first.scale, 1e-9), travel_w,
+                                          up_hint_camera=up_c)
             adv()
         report["ground"] = {"lidar": info_l, "camera": info_c, "lidar_found": g_lidar is not None,
                             "camera_found": g_cam is not None}
@@ -177,7 +195,7 @@ def initialize(
     report["stage_times_s"] = st.times
     report["warnings"] = warnings
     calib = Calibration(cam, T, extras={"source": "camlidar initialize"})
-    return InitResult(calib, report, warnings)
+    return InitResult(calib, report, warnings, lidar_at_images, sfm, g_lidar, g_cam)
 
 
 def _jsonable(obj):

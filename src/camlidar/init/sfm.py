@@ -37,6 +37,7 @@ class SfMResult:
     n_input: int
     problems: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
+    strategy: str = "incremental"
 
     @property
     def n_registered(self) -> int:
@@ -48,7 +49,7 @@ def plausibility_problems(cam: Camera) -> list[str]:
     problems = list(cam.plausibility())
     size = max(cam.width, cam.height)
     aspect = cam.fx / cam.fy if cam.fy > 0 else np.inf
-    if not 0.85 < aspect < 1.18:
+    if not 0.93 < aspect < 1.07:
         problems.append(f"fx/fy = {aspect:.3f}: real pixels are nearly square")
     f = 0.5 * (cam.fx + cam.fy)
     if not 0.15 * size < f < 6.0 * size:
@@ -70,18 +71,84 @@ def _pose_matrix(image) -> np.ndarray:
     return invert(m)
 
 
-def _mapping_options(num_threads: int, seed: int):
+def _mapping_options(num_threads: int, seed: int, refine_intrinsics: bool = True):
     import pycolmap
 
     opts = pycolmap.IncrementalPipelineOptions()
-    opts.ba_refine_principal_point = True
-    opts.ba_refine_focal_length = True
-    opts.ba_refine_extra_params = True
+    opts.ba_refine_principal_point = refine_intrinsics
+    opts.ba_refine_focal_length = refine_intrinsics
+    opts.ba_refine_extra_params = refine_intrinsics
     opts.num_threads = num_threads
     opts.random_seed = seed
     opts.multiple_models = False
     opts.mapper.init_max_forward_motion = 1.0
     opts.mapper.init_min_tri_angle = 4.0
+    if not refine_intrinsics:
+        # Slow forward driving: small triangulation angles are all there is.
+        opts.mapper.filter_min_tri_angle = 0.5
+        opts.triangulation.min_angle = 0.5
+        opts.mapper.ba_local_min_tri_angle = 2.0
+    return opts
+
+
+def _set_start(db: Path, factor: float | None, w: int, h: int) -> None:
+    """Set the database camera to a pinhole start with focal ``factor`` x the longer side."""
+    if factor is None:
+        return
+    import pycolmap
+
+    db_h = pycolmap.Database.open(str(db))
+    for cam_db in db_h.read_all_cameras():
+        f0 = factor * max(w, h)
+        cam_db.params = np.array([f0, f0, w / 2 - 0.5, h / 2 - 0.5, 0, 0, 0, 0], dtype=np.float64)
+        # A "prior" focal makes the mapper trust it (calibrated two-view geometry at the start).
+        cam_db.has_prior_focal_length = True
+        db_h.update_camera(cam_db)
+    db_h.close()
+
+
+def _map(db: Path, img_dir: Path, out_dir: Path, num_threads: int, seed: int, refine_intrinsics: bool):
+    """The largest model of one incremental mapping run, or None."""
+    import pycolmap
+
+    out_dir.mkdir()
+    recs = pycolmap.incremental_mapping(db, img_dir, out_dir, _mapping_options(num_threads, seed, refine_intrinsics))
+    return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+
+
+def _staged_intrinsics(rec, w: int, h: int) -> str:
+    """Free focal, then principal point, then distortion in global BA; stop before implausible.
+
+    Returns the name of the last accepted stage ("none", "focal", "focal+pp", "all").
+    """
+    import pycolmap
+
+    stages = [("focal", (True, False, False)), ("focal+pp", (True, True, False)), ("all", (True, True, True))]
+    accepted = "none"
+    for name, (f, pp, extra) in stages:
+        cam_id = next(iter(rec.cameras))
+        before = np.array(rec.cameras[cam_id].params, dtype=np.float64)
+        opts = pycolmap.BundleAdjustmentOptions()
+        opts.refine_focal_length, opts.refine_principal_point, opts.refine_extra_params = f, pp, extra
+        opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+        opts.print_summary = False
+        pycolmap.bundle_adjustment(rec, opts)
+        if plausibility_problems(_camera_from_colmap(rec.cameras[cam_id], w, h)):
+            cam = rec.cameras[cam_id]
+            cam.params = before
+            rec.cameras[cam_id] = cam
+            pycolmap.bundle_adjustment(rec, _fixed_ba())
+            break
+        accepted = name
+    return accepted
+
+
+def _fixed_ba():
+    import pycolmap
+
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = opts.refine_principal_point = opts.refine_extra_params = False
+    opts.print_summary = False
     return opts
 
 
@@ -94,6 +161,7 @@ def run_sfm(
     num_threads: int = 2,
     seed: int = 0,
     focal_factors: tuple[float, ...] = (1.2, 0.6),
+    retries: int = 3,
     on_step: Callable[[str], None] | None = None,
 ) -> SfMResult:
     """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
@@ -149,37 +217,49 @@ def run_sfm(
         t2 = time.perf_counter()
         # COLMAP starts from a focal length of 1.2 x the image size when nothing is known; a
         # wide lens (KITTI: 0.58 x width) then fails to register. Try a few starting focal
-        # lengths on the same matches and keep the model that registers most frames.
-        factors = [None] if camera is not None else list(focal_factors)
-        recs_all = []
-        for trial, ff in enumerate(factors):
-            if ff is not None:
-                db_h = pycolmap.Database.open(str(db))
-                for cam_db in db_h.read_all_cameras():
-                    f0 = ff * max(small_w, small_h)
-                    cam_db.params = np.array([f0, f0, small_w / 2 - 0.5, small_h / 2 - 0.5, 0, 0, 0, 0], float)
-                    db_h.update_camera(cam_db)
-                db_h.close()
+        # lengths on the same matches; keep the model that registers most frames.
+        starts = [None] if camera is not None else list(focal_factors)
+        recs_all: list[tuple[float, str, object]] = []
+        # Incremental mapping depends on its random initial-pair trials: a few cheap
+        # retries with other seeds rescue runs that got stuck after the first two views.
+        attempts = [(ff, seed + r) for r in range(retries) for ff in starts]
+        for trial, (ff, sd) in enumerate(attempts):
+            _set_start(db, ff, small_w, small_h)
             if on_step:
-                on_step(f"mapping (start {trial + 1}/{len(factors)})")
-            out_dir = tmp_p / f"sparse{trial}"
-            out_dir.mkdir()
-            recs = pycolmap.incremental_mapping(db, img_dir, out_dir, _mapping_options(num_threads, seed))
-            if recs:
-                rec = max(recs.values(), key=lambda r: r.num_reg_images())
+                on_step(f"mapping (try {trial + 1}/{len(attempts)})")
+            rec = _map(db, img_dir, tmp_p / f"sparse{trial}", 1, sd, refine_intrinsics=True)
+            if rec is not None:
                 cam_try = _camera_from_colmap(next(iter(rec.cameras.values())), small_w, small_h)
                 ok = not plausibility_problems(cam_try)
-                recs_all.append((rec.num_reg_images() * (2 if ok else 1), ff, rec))
+                err = rec.compute_mean_reprojection_error()
+                recs_all.append((rec.num_reg_images() * (2 if ok else 1) - 1e-3 * err, "incremental", rec))
                 if ok and rec.num_reg_images() >= 0.9 * len(indices):
                     break
+        best = max(recs_all, key=lambda x: x[0]) if recs_all else None
+        if best is None or best[0] < 2 * min_registered:
+            # Weak geometry (forward motion, little rotation): bundle adjustment of the
+            # intrinsics on the first two views ruins them and nothing else registers. Map
+            # with the intrinsics held at the start, then free them in stages, keeping the
+            # last stage whose camera is still plausible.
+            for trial, ff in enumerate(starts):
+                _set_start(db, ff, small_w, small_h)
+                if on_step:
+                    on_step(f"mapping, fixed intrinsics (start {trial + 1}/{len(starts)})")
+                rec = _map(db, img_dir, tmp_p / f"fixed{trial}", 1, seed, refine_intrinsics=False)
+                if rec is None:
+                    continue
+                stage = _staged_intrinsics(rec, small_w, small_h)
+                err = rec.compute_mean_reprojection_error()
+                # Rank by registered frames, then re-projection error (lower is better).
+                recs_all.append((2 * rec.num_reg_images() - 1e-3 * err, f"fixed-then-{stage}", rec))
+            best = max(recs_all, key=lambda x: x[0]) if recs_all else None
         timings["mapping_s"] = time.perf_counter() - t2
-        timings["focal_starts_tried"] = len(recs_all) if recs_all else len(factors)
     hint = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "
             "fewer moving objects), or give an initial camera")
-    if not recs_all:
+    if best is None:
         raise SfMError(f"structure-from-motion built no model from {len(indices)} frames "
                        f"(no image pair with enough parallax and matches): {hint}")
-    rec = max(recs_all, key=lambda x: x[0])[2]
+    strategy, rec = best[1], best[2]
     n_reg = rec.num_reg_images()
     if n_reg < min_registered:
         raise SfMError(f"structure-from-motion registered only {n_reg} of {len(indices)} frames "
@@ -196,4 +276,12 @@ def run_sfm(
     points = np.array([p.xyz for p in rec.points3D.values()]) if rec.num_points3D() else np.zeros((0, 3))
     reproj = float(rec.compute_mean_reprojection_error()) * (width / small_w)
     problems = plausibility_problems(cam_full)
-    return SfMResult(cam_full, dict(sorted(poses.items())), points, reproj, len(indices), problems, timings)
+    if strategy.startswith("fixed-then-"):
+        freed = strategy.removeprefix("fixed-then-")
+        if freed != "all":
+            problems.append(
+                "the motion does not determine the intrinsics (forward motion with little rotation): "
+                + ("they stay at the starting guess" if freed == "none" else f"only {freed} refined")
+            )
+    return SfMResult(cam_full, dict(sorted(poses.items())), points, reproj, len(indices), problems, timings,
+                     strategy)
