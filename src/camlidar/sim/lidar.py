@@ -109,7 +109,9 @@ def simulate_scan(world: World, caster: RayCaster, T_world_lidar: np.ndarray, mo
         p_drop = (model.dropout + mat_drop + 0.4 * (1 - cos_i) ** 6 + 0.5 * (t / model.max_range) ** 4
                   + 0.2 * (intensity < 0.03))
         alive = rng.random(len(idx)) >= np.clip(p_drop, 0, 1)
-        r = t + rng.standard_normal(len(idx)) * model.range_noise
+        # Vegetation scatters the beam over its depth: extra range noise on grass and leaves.
+        rough = np.array([m.lidar_roughness for m in world.materials])[mats]
+        r = t + rng.standard_normal(len(idx)) * np.hypot(model.range_noise, rough)
         intensity = intensity * np.exp(0.1 * rng.standard_normal(len(idx)))
     else:
         alive = np.ones(len(idx), bool)

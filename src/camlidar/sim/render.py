@@ -55,14 +55,19 @@ def _camera_rays_cached(params: tuple, width: int, height: int, antialias: bool)
     if antialias:
         uc, vc = np.meshgrid(np.arange(width + 1) - 0.5, np.arange(height + 1) - 0.5)
         corners, ok_k = cam.unproject(np.stack([uc.ravel(), vc.ravel()], 1), return_valid=True)
-    for arr in (centre, corners, ok_c, ok_k):
+    centre_unit = centre / np.linalg.norm(centre, axis=1, keepdims=True)
+    corners_unit = None if corners is None else corners / np.linalg.norm(corners, axis=1, keepdims=True)
+    for arr in (centre, corners, ok_c, ok_k, centre_unit, corners_unit):
         if arr is not None:
             arr.setflags(write=False)
-    return centre, ok_c, corners, ok_k
+    return centre, ok_c, corners, ok_k, centre_unit, corners_unit
 
 
 def camera_rays(camera: Camera, antialias: bool = True):
-    """Rays (z=1) through pixel centres (H*W,3) and, with antialias, pixel corners ((H+1)*(W+1),3)."""
+    """Rays through pixel centres (H*W,3) and, with antialias, pixel corners ((H+1)*(W+1),3).
+
+    Returns (centre z=1, centre valid, corners z=1, corners valid, centre unit, corners unit).
+    """
     return _camera_rays_cached(tuple(float(x) for x in camera.params), camera.width, camera.height, antialias)
 
 
@@ -241,38 +246,36 @@ def _develop(radiance: np.ndarray, rays_cam: np.ndarray, camera: Camera, setting
 
 
 def _tone(x: np.ndarray) -> np.ndarray:
-    """A soft shoulder (highlights roll off as on a real sensor) and the sRGB-like gamma."""
+    """A soft shoulder (highlights roll off as on a real sensor), the sRGB-like gamma and a mild S-curve."""
     x = np.clip(x, 0.0, None)
-    y = x * (1 + x / 4.0) / (1 + x)
-    return np.clip(y, 0, 1) ** (1 / 2.2)
+    y = np.clip(x * (1 + x / 4.0) / (1 + x), 0, 1) ** (1 / 2.2)
+    return np.clip(y + 0.35 * y * (1 - y) * (2 * y - 1), 0, 1)
 
 
 def render_image(world: World, caster: RayCaster, T_world_cam: np.ndarray, camera: Camera,  # noqa: N803
                  settings: RenderSettings, rng: np.random.Generator, exposure: float = 1.0
                  ) -> tuple[np.ndarray, np.ndarray]:
     """An (H,W,3) uint8 RGB image and the (H,W) float32 depth (camera Z; 0 where nothing is hit)."""
-    centre, ok_c, corners, ok_k = camera_rays(camera, settings.antialias)
+    centre, ok_c, _, ok_k, centre_u, corners_u = camera_rays(camera, settings.antialias)
     rot = T_world_cam[:3, :3]
     org = T_world_cam[:3, 3]
     pixel_angle = 1.0 / max(camera.fx, camera.fy)
 
     def world_dirs(rays):
-        d = rays @ rot.T
-        return d / np.linalg.norm(d, axis=1, keepdims=True)
+        return rays @ rot.T  # unit rays stay unit under a rotation
 
-    sc = shade(world, caster, org, world_dirs(centre), pixel_angle, settings)
+    sc = shade(world, caster, org, world_dirs(centre_u), pixel_angle, settings)
     h, w = camera.height, camera.width
     rad = sc.rgb
     rad[~ok_c] = 0.0
     if settings.antialias:
-        sk = shade(world, caster, org, world_dirs(corners), pixel_angle, settings)
+        sk = shade(world, caster, org, world_dirs(corners_u), pixel_angle, settings)
         rk = sk.rgb
         rk[~ok_k] = 0.0
         rk = rk.reshape(h + 1, w + 1, 3)
         corner_mean = 0.25 * (rk[:-1, :-1] + rk[1:, :-1] + rk[:-1, 1:] + rk[1:, 1:])
         rad = 0.5 * rad + 0.5 * corner_mean.reshape(-1, 3)
     t = sc.hits.t
-    norm = np.linalg.norm(centre, axis=1)
-    depth = np.where(sc.hits.hit & ok_c, t / norm, 0.0).reshape(h, w).astype(np.float32)
+    depth = np.where(sc.hits.hit & ok_c, t * centre_u[:, 2], 0.0).reshape(h, w).astype(np.float32)
     image = _develop(rad, centre, camera, settings, rng, exposure)
     return image, depth

@@ -31,6 +31,7 @@ class Material:
     dropout: float = 0.0  # extra probability that a LiDAR return is lost (glass, black paint)
     glass: bool = False  # mirror-like: reflects the scene
     decal: bool = False  # UV in [0,1] over the face (posters, signs) instead of metres
+    lidar_roughness: float = 0.0  # extra LiDAR range noise (metres, 1 sigma): vegetation
     mips: list[np.ndarray] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -126,7 +127,7 @@ def asphalt(rng: np.random.Generator, s: int = TEX_SIZE) -> np.ndarray:
     stains = fft_noise(s, 2.2, rng)
     fine = fft_noise(s, 0.6, rng)
     base = rng.uniform(0.16, 0.26)
-    v = base * (1 + 0.22 * g + 0.18 * stains + 0.08 * fine)
+    v = base * (1 + 0.12 * g + 0.14 * stains + 0.12 * fine)
     # Sparse dark tar-sealed cracks: thresholded ridges of a noise field.
     ridge = np.abs(fft_noise(s, 2.6, rng))
     v *= np.where(ridge < 0.03, 0.6, 1.0)

@@ -35,6 +35,9 @@ class RoadPath:
     tangent: np.ndarray
     normal: np.ndarray
     curvature: np.ndarray
+    elevation: np.ndarray | None = None  # road height along s (gentle hills and bumps), metres
+    crown: float = 0.0  # camber: the centre line is this much higher than the road edges
+    road_half: float = 4.0  # half width of the carriageway (kerb to kerb)
 
     @classmethod
     def from_curvature(cls, kappa: np.ndarray, ds: float, start_xy=(0.0, 0.0), start_heading: float = 0.0) -> RoadPath:
@@ -59,6 +62,35 @@ class RoadPath:
         k = np.interp(s, self.s, self.curvature)
         return xy, t, k
 
+    def height(self, s: np.ndarray) -> np.ndarray:
+        if self.elevation is None:
+            return np.zeros_like(np.asarray(s, float))
+        return np.interp(s, self.s, self.elevation)
+
+    def grade(self, s: np.ndarray) -> np.ndarray:
+        if self.elevation is None:
+            return np.zeros_like(np.asarray(s, float))
+        return np.interp(s, self.s, np.gradient(self.elevation, self.s))
+
+    def camber(self, lateral: np.ndarray) -> np.ndarray:
+        """Height of the cambered road surface above its edges at lateral offsets."""
+        lat = np.abs(np.asarray(lateral, float))
+        return self.crown * np.clip(1.0 - lat / self.road_half, 0.0, 1.0)
+
+    def locate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Arc length and signed lateral offset (left positive) of points (N,2) relative to the centre line."""
+        from scipy.spatial import cKDTree
+
+        tree = getattr(self, "_tree", None)
+        if tree is None:
+            tree = cKDTree(self.xy)
+            object.__setattr__(self, "_tree", tree)
+        _, k = tree.query(xy)
+        d = xy - self.xy[k]
+        s = self.s[k] + np.einsum("ij,ij->i", d, self.tangent[k])
+        lat = np.einsum("ij,ij->i", d, self.normal[k])
+        return s, lat
+
     def point(self, s: float, lateral: float) -> np.ndarray:
         xy, t, _ = self.at(np.array([s]))
         n = np.array([-t[0, 1], t[0, 0]])
@@ -73,17 +105,21 @@ class Trajectory:
     road: RoadPath
     ego_s: np.ndarray  # (n,) arc length of each frame along the road
     lane_offset: float  # lateral position of the lane centre (negative: right of the centre line)
+    parking: bool = True  # parking lanes along both kerbs
 
 
 def _smooth_noise(n: int, corr: float, rng: np.random.Generator) -> np.ndarray:
-    """Unit-variance Ornstein-Uhlenbeck noise with correlation length ``corr`` samples."""
-    a = np.exp(-1.0 / max(corr, 1e-6))
-    out = np.empty(n)
-    x = rng.standard_normal()
-    for i in range(n):
-        x = a * x + np.sqrt(1 - a * a) * rng.standard_normal()
-        out[i] = x
-    return out
+    """Smooth (differentiable) unit-variance noise: white noise low-passed with a Gaussian of ``corr`` samples.
+
+    Smooth, not a random walk: a car's position, heading and body angles change smoothly at
+    10 Hz, and jerky ground truth would be unlike any real drive.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    pad = int(4 * corr) + 1
+    w = rng.standard_normal(n + 2 * pad)
+    x = gaussian_filter1d(w, max(corr, 1e-3), mode="wrap")[pad:pad + n]
+    return x / (np.sqrt(1.0 / (2.0 * np.sqrt(np.pi) * max(corr, 1e-3))) + 1e-12)
 
 
 def _grad(x: np.ndarray, dt: float) -> np.ndarray:
@@ -153,24 +189,37 @@ def make_trajectory(kind: str, n_frames: int, rng: np.random.Generator) -> Traje
     s = np.arange(0.0, PRE_ROAD + travel[-1] + POST_ROAD + ds, ds)
     kappa = _curvature_profile(kind, s, PRE_ROAD, rng)
     road = RoadPath.from_curvature(kappa, ds, start_heading=rng.uniform(-np.pi, np.pi))
-
+    # Gentle hills (grades up to ~3 %) and small bumps: real roads are not flat, and a flat
+    # plane would give every scan the same ground rings, a trap for scan matching.
+    elev = np.zeros_like(s)
+    for lo, hi, amp in ((80.0, 160.0, (0.1, 0.4)), (20.0, 40.0, (0.02, 0.07)), (5.0, 9.0, (0.003, 0.01))):
+        lam = rng.uniform(lo, hi)
+        elev += rng.uniform(*amp) * np.sin(2 * np.pi * s / lam + rng.uniform(0, 2 * np.pi))
+    road.elevation = elev - elev[int(PRE_ROAD / ds)]
     lane_width = rng.uniform(3.0, 3.5)
+    parking = bool(rng.random() < 0.7)
+    road.road_half = lane_width + (2.2 if parking else 0.3)
+    road.crown = rng.uniform(0.03, 0.08)
     lane_offset = -lane_width / 2
     ego_s = PRE_ROAD + travel
     xy, tan, kap = road.at(ego_s)
     heading = np.arctan2(tan[:, 1], tan[:, 0])
-    wander = 0.12 * _smooth_noise(n, 40, rng)
-    yaw_jitter = np.radians(0.15) * _smooth_noise(n, 8, rng)
-    # Lateral wander changes the heading consistently (a car steering back to the lane centre).
-    heading = heading + yaw_jitter + _grad(wander, 1.0) / np.maximum(v * DT, 0.05) * 0.2 * (v > 0.2)
+    # Lateral wander in the lane; the car points where it goes (no side slip), so the heading
+    # follows the wander's slope along the road.
+    wander = 0.15 * _smooth_noise(n, 25, rng)
+    step = np.maximum(_grad(travel, 1.0), 1e-3)
+    heading = heading + np.arctan(_grad(wander, 1.0) / step) * (v > 0.3)
     normal = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
     pos = xy + (lane_offset + wander)[:, None] * normal
 
     acc = _grad(v, DT)
     lat = v * v * kap
-    pitch = np.radians(-0.4) * acc / 1.0 + np.radians(0.08) * _smooth_noise(n, 3, rng)
-    roll = np.radians(0.4) * lat + np.radians(0.08) * _smooth_noise(n, 3, rng)
-    bounce = 0.01 * _smooth_noise(n, 3, rng)
+    # The body follows the road (grade, camber) and pitches/rolls on its springs.
+    lat_pos = lane_offset + wander
+    pitch = (np.radians(-0.4) * acc - np.arctan(road.grade(ego_s)) + np.radians(0.06) * _smooth_noise(n, 2.5, rng))
+    camber_slope = road.crown / road.road_half * np.sign(-lat_pos)  # rising towards the centre line
+    roll = np.radians(0.4) * lat + np.arctan(camber_slope) + np.radians(0.06) * _smooth_noise(n, 2.5, rng)
+    bounce = 0.008 * _smooth_noise(n, 2.5, rng) + road.height(ego_s) + road.camber(lat_pos)
 
     poses = np.empty((n, 4, 4))
     for i in range(n):
@@ -181,4 +230,4 @@ def make_trajectory(kind: str, n_frames: int, rng: np.random.Generator) -> Traje
         ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
         rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
         poses[i] = make_pose(rz @ ry @ rx, np.array([pos[i, 0], pos[i, 1], bounce[i]]))
-    return Trajectory(kind, np.arange(n) * DT, poses, road, ego_s, lane_offset)
+    return Trajectory(kind, np.arange(n) * DT, poses, road, ego_s, lane_offset, parking)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from camlidar.sim import textures as tx
@@ -78,7 +79,7 @@ class MeshBuilder:
         v = s.vertices.copy()
         k = rng.standard_normal((6, 3))
         ph = rng.uniform(0, 2 * np.pi, 6)
-        disp = sum(np.sin(v @ k[i] * 2.0 + ph[i]) for i in range(6)) / 6.0
+        disp = sum(np.sin(v @ k[i] * (2.0 + 1.5 * i) + ph[i]) / (1 + 0.5 * i) for i in range(6)) / 2.5
         v = v * (1 + rough * disp)[:, None] * np.asarray(radii) + np.asarray(centre)
         self.add_tris(v[s.faces], mat)
 
@@ -172,15 +173,15 @@ class MaterialTable:
 def make_materials(rng: np.random.Generator) -> MaterialTable:
     mt = MaterialTable()
     M = tx.Material  # noqa: N806
-    mt.add(M("asphalt", tx.asphalt(rng), 5.0, reflectivity=0.12))
+    mt.add(M("asphalt", tx.asphalt(rng), 2.5, reflectivity=0.12))
     mt.add(M("paint", tx.paint(rng), 2.0, reflectivity=0.7))
     mt.add(M("paving", tx.paving(rng), 2.5, reflectivity=0.25))
     mt.add(M("kerb", tx.concrete(rng), 2.0, reflectivity=0.3))
     mt.add(M("concrete", tx.concrete(rng), 4.0, reflectivity=0.3))
-    mt.add(M("grass", tx.grass(rng), 3.0, reflectivity=0.4))
+    mt.add(M("grass", tx.grass(rng), 3.0, reflectivity=0.4, lidar_roughness=0.02))
     mt.add(M("gravel", np.clip(tx.asphalt(rng) * np.array([2.2, 2.0, 1.7], np.float32), 0, 1), 3.0, reflectivity=0.3))
-    mt.add(M("foliage", tx.foliage(rng), 1.5, reflectivity=0.45))
-    mt.add(M("hedge", tx.foliage(rng), 1.2, reflectivity=0.45))
+    mt.add(M("foliage", tx.foliage(rng), 1.5, reflectivity=0.45, lidar_roughness=0.06))
+    mt.add(M("hedge", tx.foliage(rng), 1.2, reflectivity=0.45, lidar_roughness=0.04))
     mt.add(M("bark", tx.bark(rng), 1.0, reflectivity=0.3))
     mt.add(M("roof", tx.roof(rng), 4.0, reflectivity=0.1))
     mt.add(M("glass", tx.glass(rng), 2.0, reflectivity=0.05, dropout=0.6, glass=True))
@@ -465,47 +466,82 @@ def _building(b: MeshBuilder, mt: MaterialTable, f: np.ndarray, length: float, d
 
 
 def _car(b: MeshBuilder, mt: MaterialTable, f: np.ndarray, rng: np.random.Generator) -> None:
-    """A parked car in a local frame centred on the ground under the car, x forward."""
-    L, W = rng.uniform(3.8, 4.9), rng.uniform(1.65, 1.85)  # noqa: N806
-    hb = rng.uniform(0.6, 0.8)
+    """A car in a local frame centred on the ground under it, x forward: a side profile extruded across.
+
+    The profile (bumper, bonnet, windscreen, roof, rear window, boot) gives the slanted glass and
+    the silhouette of a real car; side windows are glass panels just outside the body sides.
+    """
+    L, W = rng.uniform(3.9, 4.9), rng.uniform(1.7, 1.85)  # noqa: N806
     body = mt[f"car{rng.integers(8)}"]
     cg = mt["carglass"]
-    clear = 0.28
-    b.box(f, (-L / 2, -W / 2, clear), (L / 2, W / 2, clear + hb), body)
-    # Cabin: narrower and shorter, glass on all sides (slightly inset pillars as body colour).
-    cl = L * rng.uniform(0.45, 0.55)
-    cx0 = -L / 2 + L * rng.uniform(0.2, 0.3)
-    ch = rng.uniform(0.45, 0.6)
-    z0, z1 = clear + hb, clear + hb + ch
-    inset = 0.08
-    b.box(f, (cx0, -W / 2 + inset, z0), (cx0 + cl, W / 2 - inset, z1), [cg, cg, cg, cg, body, body])
-    # Pillars between windows on the sides (body colour, slightly proud of the glass).
-    for x in (cx0, cx0 + cl * 0.5, cx0 + cl - 0.08):
-        b.box(f, (x, -W / 2 + inset - 0.01, z0), (x + 0.08, W / 2 - inset + 0.01, z1), body)
-    # Wheels
+    clear, belt = 0.3, rng.uniform(0.95, 1.05)
+    roof_h = rng.uniform(1.4, 1.55)
+    hatch = rng.random() < 0.4
+    x_f, x_r = L / 2, -L / 2
+    # Profile points (x, z), counter-clockwise from the front bottom; each edge's material follows.
+    ws0 = x_f - L * rng.uniform(0.28, 0.33)  # windscreen foot
+    ws1 = ws0 - rng.uniform(0.7, 0.9)  # windscreen top
+    rr1 = x_r + (0.25 if hatch else L * rng.uniform(0.22, 0.27))  # rear window foot
+    rr0 = rr1 + (0.35 if hatch else rng.uniform(0.5, 0.7))  # rear window top
+    prof = [
+        ((x_f, clear + 0.05), body), ((x_f + 0.02, belt - 0.25), body), ((x_f - 0.15, belt - 0.05), body),
+        ((ws0, belt), cg), ((ws1, roof_h), body), ((rr0, roof_h), cg), ((rr1, belt + (0.0 if hatch else -0.02)), body),
+        ((x_r + 0.03, belt - 0.05), body), ((x_r, clear + 0.05), body),
+    ]
+    pts = np.array([p for p, _ in prof])
+    mats = [m for _, m in prof]
+    hw = W / 2
+    P = lambda x, y, z: np.asarray([x, y, z]) @ f[:3, :3].T + f[:3, 3]  # noqa: E731, N806
+    n = len(pts)
+    for i in range(n):
+        (x0, z0), (x1, z1) = pts[i], pts[(i + 1) % n]
+        m = mats[i] if i < n - 1 else body  # closing edge = underbody
+        # Glass edges are narrower (the pillars are body colour).
+        if m == cg:
+            y_in = hw - 0.12
+            b.quad(P(x0, -y_in, z0), P(x1, -y_in, z1), P(x1, y_in, z1), P(x0, y_in, z0), cg)
+            for sgn in (-1, 1):
+                b.quad(P(x0, sgn * hw, z0), P(x1, sgn * hw, z1), P(x1, sgn * y_in, z1), P(x0, sgn * y_in, z0), body)
+        else:
+            b.quad(P(x0, -hw, z0), P(x1, -hw, z1), P(x1, hw, z1), P(x0, hw, z0), m)
+    # Sides: fan triangulation from the profile's centroid (the profile is star-shaped around it).
+    c = pts.mean(axis=0)
+    for sgn in (-1, 1):
+        for i in range(n):
+            (x0, z0), (x1, z1) = pts[i], pts[(i + 1) % n]
+            b.add_tris(np.array([[P(c[0], sgn * hw, c[1]), P(x0, sgn * hw, z0), P(x1, sgn * hw, z1)]]), body)
+        # Side windows: the greenhouse between windscreen and rear window, with a B pillar.
+        y = sgn * (hw + 0.005)
+        zb, zt = belt + 0.04, roof_h - 0.06
+        xa, xb = ws0 - 0.12, rr1 + 0.1
+        xm = 0.5 * (xa + xb)
+        k_f = (ws1 - ws0) / (roof_h - belt)
+        k_r = (rr0 - rr1) / (roof_h - belt)
+        xa_t = ws0 + k_f * (zt - belt) - 0.08
+        xb_t = rr1 + k_r * (zt - belt) + 0.08
+        b.quad(P(xm + 0.06, y, zb), P(xa, y, zb), P(xa_t, y, zt), P(xm + 0.06, y, zt), cg)
+        b.quad(P(xb, y, zb), P(xm - 0.06, y, zb), P(xm - 0.06, y, zt), P(xb_t, y, zt), cg)
+        # Lights and number plates as thin panels on the ends.
+    b.box(f, (x_f - 0.01, -hw + 0.12, belt - 0.3), (x_f + 0.04, -hw + 0.45, belt - 0.17), mt["frame_white"])
+    b.box(f, (x_f - 0.01, hw - 0.45, belt - 0.3), (x_f + 0.04, hw - 0.12, belt - 0.17), mt["frame_white"])
+    b.box(f, (x_r - 0.04, -hw + 0.1, belt - 0.28), (x_r + 0.01, -hw + 0.4, belt - 0.14), mt["car3"])
+    b.box(f, (x_r - 0.04, hw - 0.4, belt - 0.28), (x_r + 0.01, hw - 0.1, belt - 0.14), mt["car3"])
+    b.box(f, (x_r - 0.05, -0.26, clear + 0.25), (x_r + 0.01, 0.26, clear + 0.37), mt["frame_white"])
+    b.box(f, (x_f - 0.01, -0.26, clear + 0.2), (x_f + 0.05, 0.26, clear + 0.32), mt["frame_white"])
+    # Wheels: tyres with dark rims, sticking out of the body a little.
     r = rng.uniform(0.3, 0.34)
-    for sx in (-L / 2 + 0.8, L / 2 - 0.8):
-        for sy in (-W / 2 + 0.1, W / 2 - 0.1):
-            frame = f.copy()
-            c = np.asarray([sx, sy, r]) @ f[:3, :3].T + f[:3, 3]
-            a = np.linspace(0, 2 * np.pi, 13)
-            pts_local = np.stack([np.cos(a) * r, np.zeros_like(a), np.sin(a) * r], 1)
-            hw = 0.11
-            wl = pts_local @ frame[:3, :3].T + c
-            off = frame[:3, 1] * hw
+    a = np.linspace(0, 2 * np.pi, 13)
+    for sx in (x_f - 0.85, x_r + 0.85):
+        for sgn in (-1, 1):
+            cen = np.array([sx, sgn * (hw - 0.1), r])
+            ring = np.stack([sx + np.cos(a) * r, np.zeros_like(a), r + np.sin(a) * r], 1)
+            y_out, y_in = sgn * (hw + 0.02), sgn * (hw - 0.22)
             for i in range(12):
-                b.quad(wl[i] - off, wl[i + 1] - off, wl[i + 1] + off, wl[i] + off, mt["rubber"])
-            cen_out = c + off * np.sign(sy)
-            for i in range(12):
-                b.add_tris(np.array([[cen_out, wl[i] + off * np.sign(sy), wl[i + 1] + off * np.sign(sy)]]),
-                           mt["darkmetal"])
-    # Lights: small bright boxes front and back.
-    b.box(f, (L / 2 - 0.02, -W / 2 + 0.15, clear + hb - 0.25), (L / 2 + 0.02, -W / 2 + 0.45, clear + hb - 0.1),
-          mt["frame_white"])
-    b.box(f, (L / 2 - 0.02, W / 2 - 0.45, clear + hb - 0.25), (L / 2 + 0.02, W / 2 - 0.15, clear + hb - 0.1),
-          mt["frame_white"])
-    b.box(f, (-L / 2 - 0.02, -W / 2 + 0.1, clear + hb - 0.25), (-L / 2 + 0.02, W / 2 - 0.1, clear + hb - 0.12),
-          mt["car3"])
+                p0, p1 = ring[i], ring[i + 1]
+                b.quad(P(p0[0], y_in, p0[2]), P(p1[0], y_in, p1[2]), P(p1[0], y_out, p1[2]), P(p0[0], y_out, p0[2]),
+                       mt["rubber"])
+                b.add_tris(np.array([[P(cen[0], y_out, cen[2]), P(p0[0], y_out, p0[2]), P(p1[0], y_out, p1[2])]]),
+                           mt["darkmetal"] if i % 3 else mt["metal"])
 
 
 def _tree(b: MeshBuilder, mt: MaterialTable, p: np.ndarray, rng: np.random.Generator, z: float) -> None:
@@ -517,7 +553,7 @@ def _tree(b: MeshBuilder, mt: MaterialTable, p: np.ndarray, rng: np.random.Gener
         off = rng.uniform(-0.7, 0.7, 3) * crown
         r = crown * rng.uniform(0.5, 0.8)
         c = [p[0] + off[0], p[1] + off[1], z + h + crown * 0.8 + off[2] * 0.6]
-        b.blob(c, [r, r, r * rng.uniform(0.7, 1.0)], mt["foliage"], rng, subdiv=2, rough=0.35)
+        b.blob(c, [r, r, r * rng.uniform(0.7, 1.0)], mt["foliage"], rng, subdiv=3, rough=0.3)
 
 
 def _street_light(b: MeshBuilder, mt: MaterialTable, f: np.ndarray, rng: np.random.Generator) -> None:
@@ -589,6 +625,29 @@ def _clutter(b: MeshBuilder, mt: MaterialTable, f: np.ndarray, rng: np.random.Ge
         b.blob(np.asarray([0, 0, 0.9]) @ f[:3, :3].T + f[:3, 3], [0.55, 0.55, 0.45], mt["hedge"], rng, 1, 0.3)
 
 
+def _treeline(b: MeshBuilder, mt: MaterialTable, road: RoadPath, lat: float, room, rng: np.random.Generator) -> None:
+    """A far wall of woods: a vertical strip with a jagged top at lateral ``lat`` (only where it fits)."""
+    s = np.arange(road.s[0], road.s[-1], 2.0)
+    xy, t, _ = road.at(s)
+    nrm = np.stack([-t[:, 1], t[:, 0]], 1)
+    ok = room(s) > abs(lat) + 1.0
+    jitter = np.cumsum(rng.normal(0, 0.6, len(s)))
+    jitter -= np.linspace(jitter[0], jitter[-1], len(s))
+    base = xy + (lat + np.clip(jitter, -4, 4))[:, None] * nrm
+    top_h = np.clip(rng.uniform(8, 14) + np.cumsum(rng.normal(0, 1.0, len(s))) * 0.3, 5, 20)
+    top_h += rng.uniform(-1.5, 1.5, len(s))
+    for i in range(len(s) - 1):
+        if not (ok[i] and ok[i + 1]):
+            continue
+        p0 = [base[i, 0], base[i, 1], -0.03]
+        p1 = [base[i + 1, 0], base[i + 1, 1], -0.03]
+        b.quad(p0, p1, [p1[0], p1[1], top_h[i + 1]], [p0[0], p0[1], top_h[i]], mt["foliage"])
+
+
+def fft_noise_cached(seed: int) -> np.ndarray:
+    return tx.fft_noise(256, 2.5, np.random.default_rng([seed, 12]))
+
+
 def build_world(traj: Trajectory, seed: int) -> World:
     """The street around a trajectory's road. Deterministic in ``seed``."""
     rng = np.random.default_rng([seed, 1])
@@ -598,14 +657,16 @@ def build_world(traj: Trajectory, seed: int) -> World:
     b = MeshBuilder()
 
     lane = -2 * traj.lane_offset
-    parking = bool(rng.random() < 0.7)
-    road_half = lane + (2.2 if parking else 0.3)
+    parking = traj.parking
+    road_half = road.road_half
     kerb_h = rng.uniform(0.1, 0.16)
     sidewalk = rng.uniform(2.0, 4.0)
     s0, s1 = 0.0, road.length
 
     # Road surface and markings.
-    _ribbon(b, road, s0, s1, -road_half, road_half, 0.0, 0.0, mt["asphalt"], ds=2.0)
+    # Two halves so that the camber (applied to the vertices below) makes a ridge at the centre line.
+    _ribbon(b, road, s0, s1, -road_half, 0.0, 0.0, 0.0, mt["asphalt"], ds=2.0)
+    _ribbon(b, road, s0, s1, 0.0, road_half, 0.0, 0.0, mt["asphalt"], ds=2.0)
     zm = 0.004  # markings float 4 mm above the asphalt (coplanar faces would flicker)
     dash, gap = rng.uniform(2.5, 4.0), rng.uniform(4.0, 8.0)
     pos = s0 + rng.uniform(0, gap)
@@ -642,11 +703,18 @@ def build_world(traj: Trajectory, seed: int) -> World:
         while pos < s1:
             seg = rng.uniform(15, 40)
             m = rng.choice(["grass", "gravel", "paving", "grass"])
-            inner, outer = road_half + sidewalk, min(road_half + sidewalk + 18.0, local_room(pos - 10, pos + seg + 10))
+            inner, outer = road_half + sidewalk, min(road_half + sidewalk + 60.0, local_room(pos - 10, pos + seg + 10))
             if outer > inner + 0.5:
-                lo, hi = (inner, outer) if side > 0 else (-outer, -inner)
-                _ribbon(b, road, pos, min(pos + seg, s1), lo, hi, kerb_h, kerb_h, mt[m], ds=2.0)
+                # Tessellated (~1.5 m) so the yards can be bumpy: see the roughness below.
+                edges = np.linspace(inner, outer, max(int((outer - inner) / 1.5), 1) + 1)
+                for e0, e1 in zip(edges[:-1], edges[1:]):
+                    lo, hi = (e0, e1) if side > 0 else (-e1, -e0)
+                    _ribbon(b, road, pos, min(pos + seg, s1), lo, hi, kerb_h, kerb_h, mt[m], ds=1.5)
             pos += seg
+
+        # Woods far behind the houses.
+        _treeline(b, mt, road, side * rng.uniform(35.0, 55.0),
+                  lambda q, room=room: np.interp(q, road.s, room), rng)
 
         # Buildings, with gaps holding yards, fences and trees.
         yard = rng.uniform(0.0, 3.0) if rng.random() < 0.6 else 0.0
@@ -654,17 +722,32 @@ def build_world(traj: Trajectory, seed: int) -> World:
         pos = s0 + rng.uniform(0, 5)
         while pos < s1 - 5:
             length = rng.uniform(7.0, 18.0)
-            gap_here = rng.random() < 0.25
+            gap_here = rng.random() < 0.2
             if gap_here:
-                glen = rng.uniform(5.0, 14.0)
+                glen = rng.uniform(4.0, 11.0)
                 # A fence along the front of the gap and a tree or two behind it.
                 sm = pos + (0 if side < 0 else glen)
                 f = _Frame.at(road, sm, side * (front - 0.3), 0.0 if side < 0 else np.pi, kerb_h)
                 _fence(b, mt, f, glen, rng)
-                for _ in range(rng.integers(0, 3)):
+                for _ in range(rng.integers(1, 4)):
                     tp = road.point(pos + rng.uniform(0, glen), side * (front + rng.uniform(2, 6)))
                     if occ.clear(tp, front):
-                        _tree(b, mt, tp, rng, kerb_h)
+                        if rng.random() < 0.6:
+                            _tree(b, mt, tp, rng, kerb_h)
+                        else:
+                            rr = rng.uniform(0.6, 1.3)
+                            b.blob([tp[0], tp[1], kerb_h + rr * 0.6], [rr, rr, rr * 0.8], mt["hedge"], rng, 2, 0.3)
+                # A house or shed further back, seen through the gap (real streets rarely open onto fields).
+                back = front + rng.uniform(7.0, 12.0)
+                blen = rng.uniform(5.0, 12.0)
+                bdep = min(rng.uniform(6.0, 10.0), local_room(pos - 5, pos + glen + 5) - back - 0.5)
+                if side < 0:
+                    fb = _Frame.at(road, pos, -back, 0.0, kerb_h)
+                else:
+                    fb = _Frame.at(road, pos + blen, back, np.pi, kerb_h)
+                corners = np.array([[0, 0], [blen, 0], [blen, -bdep], [0, -bdep]])
+                if bdep > 4.0 and occ.clear(corners @ fb[:2, :2].T + fb[:2, 3], back - 0.5):
+                    _building(b, mt, fb, blen, bdep, rng.uniform(3.0, 9.0), rng)
                 pos += glen
                 continue
             depth = rng.uniform(8.0, 14.0)
@@ -717,14 +800,40 @@ def build_world(traj: Trajectory, seed: int) -> World:
                     _car(b, mt, f, rng)
                 pos += rng.uniform(5.2, 7.5) if rng.random() < 0.8 else rng.uniform(8, 15)
 
-    # A ground plane far out, slightly below the road, so that no ray escapes under the horizon.
-    c = road.xy.mean(axis=0)
-    r = road.length + 400.0
-    g = -0.03
-    b.quad([c[0] - r, c[1] - r, g], [c[0] + r, c[1] - r, g], [c[0] + r, c[1] + r, g], [c[0] - r, c[1] + r, g],
-           mt["grass"])
-
     tris, mats, uvs = b.build()
     missing = np.isnan(uvs[:, 0, 0])
     uvs[missing] = planar_uv(tris[missing])
+    # Terrain: lift every vertex by the road's elevation profile at its arc length, the camber
+    # at its lateral offset, and a gentle cross slope of the yards. Heights depend on x, y only,
+    # so poles and walls stay vertical; cars and buildings sit on the slope like real ones.
+    v = tris.reshape(-1, 3)
+    s_v, lat_v = road.locate(v[:, :2])
+    slopes = rng.uniform(-0.015, 0.03, 2)
+    outside = np.clip(np.abs(lat_v) - (road_half + sidewalk), 0.0, None)
+    yard = outside * np.where(lat_v > 0, slopes[1], slopes[0])
+    v[:, 2] += road.height(s_v) + road.camber(lat_v) + yard
+    # Bumpy yards (a few cm, world-fixed): real ground is rough, and a perfectly smooth plane
+    # gives every scan the same sensor-fixed ground rings, which traps scan matching.
+    ground_ids = [mt[n] for n in ("grass", "gravel", "paving")]
+    on_ground = np.repeat(np.isin(mats, ground_ids), 3)
+    ramp = np.clip(outside / 2.0, 0.0, 1.0)
+    bump_tex = fft_noise_cached(seed)
+    from camlidar.sim.render import remap_points
+
+    gx = np.mod(v[:, 0] / 0.5, 256)
+    gy = np.mod(v[:, 1] / 0.5, 256)
+    bumps = remap_points(bump_tex, gx, gy, cv2.BORDER_WRAP)
+    v[:, 2] += np.where(on_ground, 0.05 * ramp * bumps, 0.0)
+    tris = v.reshape(-1, 3, 3)
+
+    # A ground plane far out, below everything, so that no ray escapes under the horizon.
+    b = MeshBuilder()
+    c = road.xy.mean(axis=0)
+    r = road.length + 400.0
+    g = float(v[:, 2].min()) - 0.3
+    b.quad([c[0] - r, c[1] - r, g], [c[0] + r, c[1] - r, g], [c[0] + r, c[1] + r, g], [c[0] - r, c[1] + r, g],
+           mt["grass"])
+    t2, m2, u2 = b.build()
+    u2 = planar_uv(t2)
+    tris, mats, uvs = np.concatenate([tris, t2]), np.concatenate([mats, m2]), np.concatenate([uvs, u2])
     return World(tris, mats, uvs, mt.items, light, traj, seed)
