@@ -348,7 +348,7 @@ def robustness_study(n_starts: int = 12) -> list[tuple]:
                 init = perturb_calibration(cs.truth, seed=800 + k, intrinsic_rel=rel, rotation_deg=deg, translation_m=m)
                 kw2 = dict(kw)
                 if kw2.get("initial_loss_scale_px") == -1.0:
-                    r, ok = cs.truth.camera.project(
+                    r, ok = init.camera.project(
                         cs.points_lidar @ init.T_cam_lidar[:3, :3].T + init.T_cam_lidar[:3, 3]
                     )
                     kw2["initial_loss_scale_px"] = float(np.median(np.linalg.norm(r[ok] - cs.pixels[ok], axis=1)))

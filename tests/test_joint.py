@@ -285,3 +285,22 @@ def test_cli_joint_solve(tmp_path, capsys):
         == 0
     )
     assert np.allclose(Calibration.load(tmp_path / "o3.yaml").camera.params, init.camera.params)
+
+
+def test_noise_free_matches_are_inliers_with_finite_covariance():
+    cs = make_correspondences(n_points=800, noise_px=0.0, outlier_fraction=0.0, seed=50)
+    init = perturb_calibration(cs.truth, seed=51, intrinsic_rel=0.02, rotation_deg=1.0, translation_m=0.05)
+    res = joint_optimize(cs.points_lidar, cs.pixels, init)
+    assert res.inliers.mean() > 0.99
+    assert np.all(np.isfinite(res.covariance))
+    e = calibration_errors(cs.truth, res.calibration)
+    assert e["translation_cm"] < 1e-3 and e["rotation_deg"] < 1e-4 and e["reprojection_px"] < 1e-3
+
+
+def test_prior_center_can_be_anchored_elsewhere(problem):
+    cs, init = problem
+    anchor = cs.truth.camera.params[2:4] + np.array([30.0, -20.0])
+    res = joint_optimize(cs.points_lidar, cs.pixels, init, pp_prior_sigma_px=0.01, pp_prior_center=anchor)
+    assert np.abs(res.calibration.camera.params[2:4] - anchor).max() < 0.1
+    with pytest.raises(CamlidarError, match="pp_prior_center"):
+        joint_optimize(cs.points_lidar, cs.pixels, init, pp_prior_center=[1.0, 2.0, 3.0])

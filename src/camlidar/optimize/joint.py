@@ -12,10 +12,10 @@ model (IRLS: weights w_i ρ'(s_i)), with Jacobi column scaling, analytic Jacobia
 ``Camera.project_with_jacobians`` and the extrinsic updated on the manifold.
 
 Why this backend (benchmarks/bench_joint.py, 20k correspondences, 15 parameters, 2 cores,
-measured 2026-12-13, see benchmarks/results_joint.md): this numpy LM 0.22 s CPU (0.46 s
-wall on the loaded shared machine), scipy.optimize.least_squares (trf, analytic Jacobian)
-2.6 s CPU, pyceres 2.6 with one 2-D residual block per correspondence 80 s CPU; all three
-reach the same minimum.
+measured 2026-12-13, see benchmarks/results_joint.md): this numpy LM 0.24 s CPU (0.47 s
+wall on the shared machine at load 7), scipy.optimize.least_squares (trf, analytic
+Jacobian) 2.8 s CPU, pyceres 2.6 with one 2-D residual block per correspondence 73 s CPU;
+all three reach the same minimum.
 - scipy cannot express the loss: its ``loss="cauchy"`` acts on each residual *component*,
   not on the squared norm of the 2-D residual, so the per-correspondence loss has to be
   folded into the residual (r̃ = sqrt(ρ(s)/s) r, as the benchmark does); its trust region
@@ -35,14 +35,14 @@ translation in metres.
 Robustness: the solve uses a short graduated scale (graduated non-convexity): it starts at
 4x ``loss_scale_px`` (or the median initial residual when smaller) and halves the scale
 stage by stage down to ``loss_scale_px``, each stage warm-started from the previous one;
-only the last stage defines the result. Measured on synthetic sets (5000 matches, 12
-random starts each; failure = > 0.1° or > 0.5 cm): with 30 % outliers and a 10 % / 5° /
-0.3 m start no variant fails; with 50 % outliers and 20 % / 20° / 1 m none fails either;
-with 60 % outliers and 20 % / 30° / 1.5 m the plain Cauchy fails 2/12, a start at 4x or
-16x the final scale 1/12. Starting from the size of the initial residuals (hundreds of
-px, the textbook GNC start) was clearly worse: 3/10 failures at 20° with 50 % outliers,
-because at such scales the uniform gross outliers act almost like inliers and pull the
-estimate into a wrong basin that the final scale then keeps.
+only the last stage defines the result. Measured (benchmarks/results_joint.md §4, 5000
+matches, 12 random starts per case; failure = > 0.1° or > 0.5 cm): with 30 % outliers and
+a 10 % / 5° / 0.3 m start no schedule fails; with 50 % outliers and 20 % / 20° / 1 m the
+plain Cauchy and this schedule never fail; with 60 % outliers and 20 % / 30° / 1.5 m the
+plain Cauchy fails 2/12, this schedule 1/12. Starting from the size of the initial
+residuals (hundreds of px, the textbook GNC start) was clearly worse (5/12 and 6/12 in the
+two hard cases, 3-4x the iterations): at such scales the uniform gross outliers act
+almost like inliers and pull the estimate into a wrong basin that the final scale keeps.
 
 Points behind the camera or beyond the lens' valid radius r_max under the current
 estimate are left out of that step's normal equations; when a trial step would push a
@@ -79,10 +79,12 @@ _GROUPS = {
 LOSSES = ("cauchy", "huber", "trivial")
 
 # A weak prior: a fraction of the image size. On the KITTI-like synthetic problem the
-# data alone determine (cx, cy) to ~1-3 px, so 10 % of the width (≈140 px) changes the
-# estimate by (σ_data/σ_pp)² of the initial offset, i.e. well under a tenth of a pixel
-# for a 10 % wrong start, yet it keeps the principal point from sliding along its
-# near-degeneracy with the rotation when the data are weak (few frames, narrow region).
+# data alone determine (cx, cy) to 0.27 / 0.15 px with 20k matches (benchmarks), so 10 %
+# of the width (≈140 px) moves the estimate by (σ_data/σ_pp)² of the initial offset: far
+# below a pixel even for a 10 % wrong start. It matters only when the data are weak
+# (a narrow image region: σ_data(cx) ≈ 7-11 px for 3000 matches in a 160×100 px window),
+# where it keeps the principal point from sliding along its near-degeneracy with the
+# rotation. Callers with a trusted start (SfM) pass a tighter σ.
 DEFAULT_PP_PRIOR = "auto"
 _PP_PRIOR_FRACTION = 0.10
 
@@ -300,7 +302,7 @@ def _prior_terms(st: _State, c0: np.ndarray | None, sigma: float | None, free_id
     return r, jac
 
 
-def _robust_sigma(s: np.ndarray) -> tuple[float, np.ndarray]:
+def _robust_sigma(s: np.ndarray, min_gate2: float = 0.0) -> tuple[float, np.ndarray]:
     """Noise std per coordinate from squared residual norms s, and the inlier mask.
 
     Starts from the median of the better half (outliers may be a third or more), then
@@ -316,9 +318,9 @@ def _robust_sigma(s: np.ndarray) -> tuple[float, np.ndarray]:
     q = _CHI2_2_99
     e = math.exp(-q / 2.0)
     trunc = 2.0 * (1.0 - (1.0 + q / 2.0) * e) / (1.0 - e)
-    inl = s < q * sigma2
+    inl = s <= q * sigma2
     for _ in range(20):
-        inl = s < q * sigma2
+        inl = s <= q * sigma2
         if not inl.any():
             break
         new = float(np.mean(s[inl])) / trunc
@@ -326,8 +328,12 @@ def _robust_sigma(s: np.ndarray) -> tuple[float, np.ndarray]:
             sigma2 = new
             break
         sigma2 = new
-    inl = s < q * sigma2
-    return math.sqrt(max(sigma2, 0.0)), inl
+    # Noise-free data (simulations) give σ̂ → 0 and residuals at the solver's tolerance, not
+    # χ²-distributed: floor σ̂ (finite, tiny covariance) and never call a match within the
+    # loss scale an outlier (the loss itself still gives it at least half weight).
+    sigma2 = max(sigma2, 1e-24)
+    inl = s <= max(q * sigma2, min_gate2)
+    return math.sqrt(sigma2), inl
 
 
 # ---------------------------------------------------------------------------- solver
@@ -436,6 +442,7 @@ def joint_optimize(
     loss: str = "cauchy",
     loss_scale_px: float = 2.0,
     pp_prior_sigma_px: float | str | None = DEFAULT_PP_PRIOR,
+    pp_prior_center: np.ndarray | None = None,
     max_iterations: int = 100,
     graduated: bool = True,
     initial_loss_scale_px: float | None = None,
@@ -445,12 +452,16 @@ def joint_optimize(
 
     points_lidar (N,3) in the LiDAR frame, pixels (N,2) observed; ``init`` a complete
     :class:`Calibration`. ``free``: "all", "extrinsics", "intrinsics" or a list of names
-    from PARAM_NAMES + ["rotation", "translation"] (also "rx".."tz"). ``weights`` (N,)
-    are confidences in [0, ∞) multiplying the robust weights. ``loss``: "cauchy" (paper),
-    "huber" or "trivial"; ``loss_scale_px`` its scale in pixels. ``pp_prior_sigma_px``:
-    σ of the Gaussian prior on (cx, cy) around its initial value, "auto" = 10 % of the
-    image width, None = no prior. ``max_iterations`` bounds the LM iterations of all
-    stages together. ``graduated`` enables the shrinking loss scale (see module doc).
+    from PARAM_NAMES + ["rotation", "translation"] (also "rx".."tz" and the groups
+    "focal", "principal_point", "distortion"); parameters not free stay at ``init``.
+    ``weights`` (N,) are confidences in [0, ∞) multiplying the robust weights. ``loss``:
+    "cauchy" (paper), "huber" or "trivial"; ``loss_scale_px`` its scale in pixels.
+    ``pp_prior_sigma_px``: σ of the Gaussian prior on (cx, cy) around its initial value,
+    "auto" = 10 % of the image width, None = no prior. ``pp_prior_center`` anchors the
+    prior elsewhere than at ``init`` (the coupled loop keeps it at the first
+    initialization, as the paper does, so that it does not follow the estimate from
+    iteration to iteration). ``max_iterations`` bounds the LM iterations of all stages
+    together. ``graduated`` enables the shrinking loss scale (see module doc).
     """
     t_start = time.perf_counter()
     x = np.asarray(points_lidar, dtype=np.float64)
@@ -489,7 +500,14 @@ def joint_optimize(
         pp_sigma = float(pp_prior_sigma_px)
         if not pp_sigma > 0:
             raise CamlidarError(f"pp_prior_sigma_px must be positive or None, got {pp_prior_sigma_px}")
-    c0 = cam0.params[2:4].copy() if pp_sigma is not None else None
+    c0 = None
+    if pp_sigma is not None:
+        if pp_prior_center is None:
+            c0 = cam0.params[2:4].copy()
+        else:
+            c0 = np.asarray(pp_prior_center, dtype=np.float64).ravel()
+            if c0.shape != (2,) or not np.all(np.isfinite(c0)):
+                raise CamlidarError(f"pp_prior_center must be two finite numbers (cx, cy), got {pp_prior_center!r}")
 
     prob = _Problem(x, uv, conf, w, h)
     st = _State(cam0.params.copy(), init.T_cam_lidar[:3, :3].copy(), init.T_cam_lidar[:3, 3].copy())
@@ -541,7 +559,7 @@ def joint_optimize(
     r, valid, jac = prob.linearize(st, all_idx, np.arange(15))
     s = np.einsum("ij,ij->i", r, r)
     used = valid & (conf > 0)
-    sigma_px, inl_used = _robust_sigma(s[used])
+    sigma_px, inl_used = _robust_sigma(s[used], loss_scale_px**2 if loss != "trivial" else 0.0)
     inliers = np.zeros(len(x), dtype=bool)
     inliers[np.nonzero(used)[0][inl_used]] = True
     residuals = np.where(valid[:, None], r, np.nan)
