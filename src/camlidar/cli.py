@@ -263,6 +263,91 @@ def demo(
     _print_result(res, errors)
 
 
+@evaluate_app.command("matches")
+def evaluate_matches_cmd(
+    dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
+    ground_truth: str = typer.Option(..., "--ground-truth", help="calibration.yaml or kitti:DAY_DIR:image_02."),
+    stage: str = typer.Option("all", "--stage", help="Cascade stage number, or 'all'."),
+    rot_noise: float | None = typer.Option(None, "--rot-noise", help="Rotation noise per axis, degrees "
+                                           "(default: each stage's training range)."),
+    trans_noise: float | None = typer.Option(None, "--trans-noise", help="Translation noise per axis, metres."),
+    intr_noise: float | None = typer.Option(None, "--intr-noise", help="Intrinsics noise, fraction (0.1 = ±10 %)."),
+    frames: str = typer.Option("10", "--frames", help="A count K (spread over the drive) or frames "
+                               "'a:b[:step]' / 'i,j,k' (one frame: 'i:i+1')."),
+    trials: int = typer.Option(1, "--trials", min=1, help="Perturbations per stage (each over all frames)."),
+    seed: int = typer.Option(0, "--seed"),
+    out: Path | None = typer.Option(None, "--out", help="Also write the JSON here (atomically)."),
+    weights: Path | None = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt)."),
+    lens: Path | None = typer.Option(None, "--lens", help="calibration.yaml whose camera the images are re-imaged "
+                                     "through (it becomes the ground truth)."),
+    distort: str | None = typer.Option(None, "--distort", help="Re-image through the ground-truth K with this "
+                                       "distortion 'k1,k2,p1,p2,k3'."),
+    solve: bool = typer.Option(False, "--solve", help="Joint extrinsic solve per trial on the first stage's matches."),
+    camera: str = typer.Option("image_02", "--camera", help="KITTI raw camera folder."),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
+) -> None:
+    """Correspondence accuracy per cascade stage (EPE against the true projections) as JSON."""
+    import json
+
+    from camlidar.errors import InputError
+    from camlidar.evaluation.matches import evaluate_matches, parse_distortion
+    from camlidar.pipeline import write_json
+
+    if lens is not None and distort is not None:
+        raise CamlidarError("give either --lens or --distort, not both")
+    if out is not None and out.exists() and not force:
+        raise InputError(out, "exists already (use --force to overwrite)")
+    lens_arg = lens if lens is not None else (parse_distortion(distort) if distort is not None else None)
+    res = evaluate_matches(dataset, ground_truth, stage=stage, rot_noise=rot_noise, trans_noise=trans_noise,
+                           intr_noise=intr_noise, frames=frames, trials=trials, seed=seed, weights=weights,
+                           lens=lens_arg, solve=solve, camera=camera, device=device)
+    if out is not None:
+        write_json(out, res)
+    from camlidar.pipeline import _jsonable
+
+    typer.echo(json.dumps(_jsonable(res), indent=2))
+
+
+@evaluate_app.command("protocol")
+def evaluate_protocol_cmd(
+    dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
+    ground_truth: str = typer.Option(..., "--ground-truth", help="calibration.yaml or kitti:DAY_DIR:image_02."),
+    out: Path = typer.Option(..., "--out", help="Folder: runs/NNN/, runs.csv, table.md, errors.png."),
+    runs: int = typer.Option(100, "--runs", min=1, help="Number of runs (finished ones are not redone)."),
+    intr_noise: float = typer.Option(0.10, "--intr-noise", help="Uniform ± fraction on every initial intrinsic."),
+    init: str = typer.Option("gt", "--init", help="Intrinsics noise centre: gt or sfm (SfM run once, cached)."),
+    extrinsic: str = typer.Option("motion", "--extrinsic", help="motion (cached motion-based init) or "
+                                  "noise:DEG,M (ground truth + uniform per-axis noise)."),
+    no_pp_prior: bool = typer.Option(False, "--no-pp-prior", help="No principal-point prior (ablation)."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Worker processes."),
+    frames: str | None = typer.Option(None, "--frames", help="Frames to refine on: 'a:b[:step]' or 'i,j,k'."),
+    n_frames: int = typer.Option(12, "--n-frames", help="Frames spread over the drive when --frames is not given."),
+    iterations: int = typer.Option(11, "--iterations", min=1, help="Refinement iterations per run (N_total)."),
+    intrinsic_iterations: int = typer.Option(5, "--intrinsic-iterations", help="Iterations with free intrinsics."),
+    seed: int = typer.Option(0, "--seed", help="Run r uses seed SEED + r."),
+    camera: str = typer.Option("image_02", "--camera", help="KITTI raw camera folder."),
+    weights: Path | None = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt)."),
+    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
+    threads: int | None = typer.Option(None, "--threads", help="torch threads per worker."),
+    force: bool = typer.Option(False, "--force", help="Discard earlier runs in --out made with other settings."),
+) -> None:
+    """Repeated calibrations from noisy initializations (the paper's Table I protocol), resumable."""
+    from camlidar.evaluation.protocol import run_protocol
+    from camlidar.pipeline import parse_frames
+
+    res = run_protocol(dataset, ground_truth, out, runs=runs, intr_noise=intr_noise, init=init, extrinsic=extrinsic,
+                       pp_prior=not no_pp_prior, workers=workers, frames=parse_frames(frames), n_frames=n_frames,
+                       iterations=iterations, intrinsic_iterations=intrinsic_iterations, seed=seed, camera=camera,
+                       weights=weights, device=device, threads=threads, force=force)
+    s = res["summary"]
+    typer.echo(f"{len(res['new'])} new runs, {len(res['done'])} resumed; "
+               f"translation {s['translation_cm']['mean']:.2f} ± {s['translation_cm']['std']:.2f} cm, "
+               f"rotation {s['rotation_deg']['mean']:.3f} ± {s['rotation_deg']['std']:.3f} deg, "
+               f"re-projection {s['reprojection_px']['mean']:.2f} ± {s['reprojection_px']['std']:.2f} px")
+    typer.echo(f"wrote {out / 'runs.csv'}, {out / 'table.md'}, {out / 'errors.png'}")
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, standalone_mode=False)

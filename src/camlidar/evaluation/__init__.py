@@ -1,0 +1,1 @@
+"""Evaluation against ground truth: correspondence accuracy per cascade stage, the repeated-run protocol."""
