@@ -52,7 +52,7 @@ def inspect(
 def initialize(
     dataset: Path = typer.Argument(..., help="A drive: generic folder (images/ + scans/) or a KITTI raw drive."),
     out: Path = typer.Option(..., "--out", help="Output folder for initial.yaml and initialize.json."),
-    frames: int = typer.Option(18, "--frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
+    frames: int = typer.Option(20, "--frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
     camera_guess: Path = typer.Option(None, "--camera", help="Optional calibration.yaml whose camera seeds SfM."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
 ) -> None:

@@ -106,7 +106,7 @@ def _camera_dict(cam: Camera) -> dict:
 
 def initialize(
     drive: Drive,
-    n_init: int = 18,
+    n_init: int = 20,
     progress: bool = True,
     camera: Camera | None = None,
     T_init: np.ndarray | None = None,  # noqa: N803

@@ -143,6 +143,25 @@ def _staged_intrinsics(rec, w: int, h: int) -> str:
     return accepted
 
 
+def _final_ba(rec, w: int, h: int) -> None:
+    """A last global BA of everything with a Cauchy loss: the mapper's BA is plain least
+    squares, and its last run may predate the final registrations. Reverted if implausible."""
+    import pycolmap
+
+    cam_id = next(iter(rec.cameras))
+    before = np.array(rec.cameras[cam_id].params, dtype=np.float64)
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = opts.refine_principal_point = opts.refine_extra_params = True
+    opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+    opts.print_summary = False
+    pycolmap.bundle_adjustment(rec, opts)
+    if plausibility_problems(_camera_from_colmap(rec.cameras[cam_id], w, h)):
+        cam = rec.cameras[cam_id]
+        cam.params = before
+        rec.cameras[cam_id] = cam
+        pycolmap.bundle_adjustment(rec, _fixed_ba())
+
+
 def _fixed_ba():
     import pycolmap
 
@@ -260,6 +279,8 @@ def run_sfm(
         raise SfMError(f"structure-from-motion built no model from {len(indices)} frames "
                        f"(no image pair with enough parallax and matches): {hint}")
     strategy, rec = best[1], best[2]
+    if strategy == "incremental":
+        _final_ba(rec, small_w, small_h)
     n_reg = rec.num_reg_images()
     if n_reg < min_registered:
         raise SfMError(f"structure-from-motion registered only {n_reg} of {len(indices)} frames "
