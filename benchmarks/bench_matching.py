@@ -6,7 +6,8 @@ Prints a table: parameter count, inference seconds per 1242x375 frame (encoding 
 6 iterations), training seconds per step (batch 4 of 384x192 crops, 4 iterations, forward +
 backward + Adam) and sample-generation seconds per sample. Uses the shared KITTI frames
 when present, else a synthetic frame of the same size. Timings on a shared machine vary
-with its load: the load average is printed with them.
+with its load: the load average is printed with them, and so is the CPU time the process
+used (with one thread, about the wall time the same work takes on an idle core).
 """
 
 from __future__ import annotations
@@ -60,10 +61,12 @@ def main() -> None:
     rows = [("parameters", f"{count_parameters(model):,}"), ("data", what), ("torch threads", str(args.threads))]
 
     predict_correspondences(model, img, pts, calib)  # warm-up
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     for _ in range(args.repeats):
         p3, uv, conf = predict_correspondences(model, img, pts, calib)
-    rows.append(("inference s/frame (1242x375, 6 it.)", f"{(time.perf_counter() - t) / args.repeats:.3f}"))
+    it = model.cfg.iters
+    rows.append((f"inference s/frame (1242x375, {it} it.), wall", f"{(time.perf_counter() - t) / args.repeats:.3f}"))
+    rows.append((f"inference s/frame (1242x375, {it} it.), CPU", f"{(time.process_time() - c) / args.repeats:.3f}"))
     rows.append(("correspondences per frame", str(len(p3))))
 
     cfg = TrainConfig()
@@ -84,13 +87,14 @@ def main() -> None:
         opt.step()
 
     step()
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     n = max(3, args.repeats)
     for _ in range(n):
         step()
     dt = (time.perf_counter() - t) / n
-    rows.append(("training s/step (batch 4, 384x192, 4 it.)", f"{dt:.3f}"))
-    rows.append(("training steps/s", f"{1.0 / dt:.2f}"))
+    rows.append(("training s/step (batch 4, 384x192, 4 it.), wall", f"{dt:.3f}"))
+    rows.append(("training s/step, CPU", f"{(time.process_time() - c) / n:.3f}"))
+    rows.append(("training steps/s (wall)", f"{1.0 / dt:.2f}"))
     rows.append(("load average (1 min)", f"{os.getloadavg()[0]:.2f}"))
     w = max(len(r[0]) for r in rows)
     for k, v in rows:
