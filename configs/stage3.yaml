@@ -12,7 +12,7 @@ train_sources:
 val_sources:
   - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "40-49"}
   - {type: kitti_raw, path: ../../shared/data/kitti_raw_0928, camera: image_00}
-steps: 600
+steps: 1300
 batch_size: 4
 lr: 0.0002
 init_from: ../runs/cascade/stage2/best.pt
