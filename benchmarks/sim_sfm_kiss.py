@@ -27,63 +27,97 @@ from camlidar.sim.drive import make_scene, simulate_drive
 from camlidar.sim.lidar import lidar_preset, simulate_scan
 
 
-def run_sfm(drive_dir: Path, work: Path, threads: int = 2) -> dict:
+def _set_start(db: Path, model: str, factor: float, w: int, h: int) -> None:
+    import pycolmap
+
+    dbh = pycolmap.Database.open(str(db))
+    for cam in dbh.read_all_cameras():
+        p = np.array(cam.params, dtype=np.float64)
+        nf = 2 if model.startswith("OPENCV") else 1
+        p[:nf] = factor * max(w, h)
+        p[nf:nf + 2] = [w / 2 - 0.5, h / 2 - 0.5]
+        p[nf + 2:] = 0.0
+        cam.params = p
+        cam.has_prior_focal_length = True
+        dbh.update_camera(cam)
+    dbh.close()
+
+
+def _summary(rec, model: str, gt, strategy: str, factor: float, t_map: float) -> dict:
+    cam = next(iter(rec.cameras.values()))
+    p = [float(v) for v in cam.params]
+    fx, fy = (p[0], p[1]) if model.startswith("OPENCV") else (p[0], p[0])
+    cx, cy = (p[2], p[3]) if model.startswith("OPENCV") else (p[1], p[2])
+    return dict(model=model, strategy=strategy, start=factor, registered=rec.num_reg_images(),
+                reproj_px=rec.compute_mean_reprojection_error(), fx=fx, fy=fy, cx=cx, cy=cy,
+                fx_err=abs(fx / gt.fx - 1), fy_err=abs(fy / gt.fy - 1), params=p, mapping_s=t_map)
+
+
+def run_sfm(drive_dir: Path, work: Path, threads: int = 2, models=("RADIAL", "OPENCV")) -> dict:
+    """Plain pycolmap, two strategies per camera model and starting focal length.
+
+    "colmap": COLMAP's incremental mapper refining the intrinsics as it goes (its default).
+    "fixed+staged": map with the intrinsics held at the start, then free focal length,
+    distortion and principal point in global bundle adjustments (what camlidar's initializer
+    does on weak driving geometry). The selection uses only registration and re-projection
+    error, never the ground truth.
+    """
     import pycolmap
 
     pycolmap.logging.minloglevel = 2
     gt = Calibration.load(drive_dir / "ground_truth.yaml").camera
-    db = work / "database.db"
     img_dir = drive_dir / "images"
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "OPENCV"
-    ext = pycolmap.FeatureExtractionOptions()
-    ext.num_threads = threads
-    ext.use_gpu = False
-    t0 = time.perf_counter()
-    pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                              extraction_options=ext, device=pycolmap.Device.cpu)
-    match = pycolmap.FeatureMatchingOptions()
-    match.num_threads = threads
-    match.use_gpu = False
-    pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
-    t_feat = time.perf_counter() - t0
-    results = []
-    # COLMAP's default start is f = 1.2 x the image's longer side; a wide lens (KITTI: ~0.77 x)
-    # may need a second start. Both are blind guesses, not the ground truth.
-    for trial, factor in enumerate((1.2, 0.6)):
-        w, h = gt.width, gt.height
-        dbh = pycolmap.Database.open(str(db))
-        for cam in dbh.read_all_cameras():
-            f0 = factor * max(w, h)
-            cam.params = np.array([f0, f0, w / 2 - 0.5, h / 2 - 0.5, 0, 0, 0, 0], dtype=np.float64)
-            cam.has_prior_focal_length = True
-            dbh.update_camera(cam)
-        dbh.close()
-        opts = pycolmap.IncrementalPipelineOptions()
-        opts.ba_refine_principal_point = True
-        opts.num_threads = threads
-        opts.random_seed = 0
-        opts.multiple_models = False
-        opts.mapper.init_max_forward_motion = 1.0
-        opts.mapper.init_min_tri_angle = 4.0
-        out = work / f"sparse{trial}"
-        out.mkdir()
-        t1 = time.perf_counter()
-        recs = pycolmap.incremental_mapping(db, img_dir, out, opts)
-        t_map = time.perf_counter() - t1
-        if not recs:
-            continue
-        rec = max(recs.values(), key=lambda r: r.num_reg_images())
-        cam = next(iter(rec.cameras.values()))
-        fx, fy, cx, cy = [float(v) for v in cam.params[:4]]
-        results.append(dict(start=factor, registered=rec.num_reg_images(), images=len(list(img_dir.iterdir())),
-                            reproj_px=rec.compute_mean_reprojection_error(), fx=fx, fy=fy, cx=cx, cy=cy,
-                            fx_err=abs(fx / gt.fx - 1), fy_err=abs(fy / gt.fy - 1),
-                            k=[float(v) for v in cam.params[4:]],
-                            features_s=t_feat, mapping_s=t_map))
-        if rec.num_reg_images() == len(list(img_dir.iterdir())):
-            break
-    return dict(gt=dict(fx=gt.fx, fy=gt.fy, cx=gt.cx, cy=gt.cy, k=list(gt.distortion)), runs=results)
+    n_img = len(list(img_dir.iterdir()))
+    w, h = gt.width, gt.height
+    runs, t_feat = [], {}
+    for model in models:
+        db = work / f"{model}.db"
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = model
+        ext = pycolmap.FeatureExtractionOptions()
+        ext.num_threads = threads
+        ext.use_gpu = False
+        t0 = time.perf_counter()
+        pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                                  extraction_options=ext, device=pycolmap.Device.cpu)
+        match = pycolmap.FeatureMatchingOptions()
+        match.num_threads = threads
+        match.use_gpu = False
+        pycolmap.match_exhaustive(db, matching_options=match, device=pycolmap.Device.cpu)
+        t_feat[model] = time.perf_counter() - t0
+        # COLMAP's default start is f = 1.2 x the longer side; KITTI's lens is ~0.77 x. Both
+        # starts are blind guesses, not the ground truth.
+        for factor in (1.2, 0.6):
+            for strategy in ("colmap", "fixed+staged"):
+                _set_start(db, model, factor, w, h)
+                opts = pycolmap.IncrementalPipelineOptions()
+                refine = strategy == "colmap"
+                opts.ba_refine_focal_length = refine
+                opts.ba_refine_principal_point = refine
+                opts.ba_refine_extra_params = refine
+                opts.num_threads = threads
+                opts.random_seed = 0
+                opts.multiple_models = False
+                opts.mapper.init_max_forward_motion = 1.0
+                opts.mapper.init_min_tri_angle = 4.0
+                out = work / f"{model}_{factor}_{strategy}"
+                out.mkdir()
+                t1 = time.perf_counter()
+                recs = pycolmap.incremental_mapping(db, img_dir, out, opts)
+                if not recs:
+                    continue
+                rec = max(recs.values(), key=lambda r: r.num_reg_images())
+                if not refine:
+                    for stage in ((True, False, False), (True, False, True), (True, True, True)):
+                        ba = pycolmap.BundleAdjustmentOptions()
+                        ba.refine_focal_length, ba.refine_principal_point, ba.refine_extra_params = stage
+                        ba.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+                        ba.print_summary = False
+                        pycolmap.bundle_adjustment(rec, ba)
+                runs.append(_summary(rec, model, gt, strategy, factor, time.perf_counter() - t1))
+    best = max(runs, key=lambda r: (r["registered"], -r["reproj_px"])) if runs else None
+    return dict(gt=dict(fx=gt.fx, fy=gt.fy, cx=gt.cx, cy=gt.cy, k=list(gt.distortion)), runs=runs, best=best,
+                images=n_img, features_s=t_feat)
 
 
 def run_kiss(kind: str, frames: int, seed: int, lidar: str = "hdl64") -> dict:
@@ -148,14 +182,20 @@ def main() -> None:
             r = run_sfm(drive_dir, tmp / "colmap")
             g = r["gt"]
             print(f"ground truth: fx={g['fx']:.2f} fy={g['fy']:.2f} cx={g['cx']:.2f} cy={g['cy']:.2f} k={g['k']}")
+            print(f"features + exhaustive matching: {r['features_s']}")
             for run in r["runs"]:
-                print(f"pycolmap (start f={run['start']}x): registered {run['registered']}/{run['images']}, "
-                      f"reprojection {run['reproj_px']:.3f} px, fx={run['fx']:.2f} ({100 * run['fx_err']:.2f} %), "
-                      f"fy={run['fy']:.2f} ({100 * run['fy_err']:.2f} %), cx={run['cx']:.1f}, cy={run['cy']:.1f}, "
-                      f"k1..p2={np.round(run['k'], 4).tolist()}; features+matching {run['features_s']:.0f} s, "
-                      f"mapping {run['mapping_s']:.0f} s")
-            if not r["runs"]:
+                print(f"pycolmap {run['model']:<7}{run['strategy']:<13} start f={run['start']}x: registered "
+                      f"{run['registered']}/{r['images']}, reprojection {run['reproj_px']:.3f} px, "
+                      f"fx={run['fx']:.2f} ({100 * run['fx_err']:.2f} %), fy={run['fy']:.2f} "
+                      f"({100 * run['fy_err']:.2f} %), cx={run['cx']:.1f}, cy={run['cy']:.1f}, "
+                      f"params={np.round(run['params'], 4).tolist()}, mapping {run['mapping_s']:.0f} s")
+            if r["best"] is None:
                 print("pycolmap built no model")
+            else:
+                b = r["best"]
+                print(f"selected (most registered, then lowest reprojection): {b['model']} {b['strategy']} "
+                      f"start {b['start']}x: {b['registered']}/{r['images']} registered, fx {100 * b['fx_err']:.2f} %, "
+                      f"fy {100 * b['fy_err']:.2f} % from the ground truth")
         if not args.skip_kiss:
             for kind in args.kinds:
                 k = run_kiss(kind, args.kiss_frames, args.seed)

@@ -115,6 +115,7 @@ def simulate(
     trajectory: str = typer.Option("turns", "--trajectory",
                                    help="straight, turns, scurve, stop-and-go or random."),
     depth: bool = typer.Option(False, "--depth", help="Also write depth/NNNNNN.npy (camera Z per pixel)."),
+    moving: int = typer.Option(0, "--moving", min=0, help="Cars in traffic: one ahead in the lane, the rest oncoming."),
     fx: float | None = typer.Option(None, "--fx"),
     fy: float | None = typer.Option(None, "--fy"),
     cx: float | None = typer.Option(None, "--cx"),
@@ -135,7 +136,7 @@ def simulate(
     cam = build_camera(camera, camera_yaml, dict(fx=fx, fy=fy, cx=cx, cy=cy, k1=k1, k2=k2, p1=p1, p2=p2, k3=k3,
                                                  width=width, height=height))
     path = simulate_drive(out, frames=frames, seed=seed, camera=cam, lidar=lidar, trajectory=trajectory,
-                          depth=depth, progress=progress, force=force)
+                          depth=depth, progress=progress, force=force, moving=moving)
     typer.echo(f"wrote {frames} frames to {path} (ground truth: {path / 'ground_truth.yaml'})")
 
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
@@ -33,7 +33,7 @@ from camlidar.sim.lidar import LidarModel, lidar_preset, simulate_scan
 from camlidar.sim.raycast import RayCaster
 from camlidar.sim.render import RenderSettings, render_image
 from camlidar.sim.trajectory import KINDS, Trajectory, make_trajectory
-from camlidar.sim.world import World, build_world
+from camlidar.sim.world import Mover, World, build_world, make_movers, world_with_movers
 
 # KITTI raw 2011-09-26 camera 02 (K_02, D_02), cropped from 1392x512 to the 1242x375 of the
 # rectified images (the principal point moves by the crop offset, the lens stays the same).
@@ -92,16 +92,25 @@ class Scene:
     T_cam_lidar: np.ndarray  # noqa: N815
     T_vehicle_lidar: np.ndarray  # noqa: N815
 
+    movers: list[Mover] = field(default_factory=list)
+
     def lidar_pose(self, i: int) -> np.ndarray:
         return self.trajectory.poses[i] @ self.T_vehicle_lidar
 
+    def at_frame(self, i: int) -> tuple[World, RayCaster]:
+        """The world and its ray caster at frame ``i`` (the static ones when nothing moves)."""
+        if not self.movers:
+            return self.world, self.caster
+        w = world_with_movers(self.world, self.movers, float(self.trajectory.times[i]))
+        return w, RayCaster(w.triangles)
 
-def make_scene(seed: int, frames: int, trajectory: str = "turns") -> Scene:
-    """Trajectory, world and rig for a seed (deterministic)."""
+
+def make_scene(seed: int, frames: int, trajectory: str = "turns", moving: int = 0) -> Scene:
+    """Trajectory, world and rig for a seed (deterministic); ``moving`` cars in traffic."""
     traj = make_trajectory(trajectory, frames, np.random.default_rng([seed, 0]))
     world = build_world(traj, seed)
     t_cl, t_vl = default_mounting(seed)
-    return Scene(world, RayCaster(world.triangles), traj, t_cl, t_vl)
+    return Scene(world, RayCaster(world.triangles), traj, t_cl, t_vl, make_movers(world, moving, seed))
 
 
 def render_frame(world: World, T_world_lidar: np.ndarray, camera: Camera, lidar: LidarModel,  # noqa: N803
@@ -133,7 +142,8 @@ def _pose_line(t: np.ndarray) -> str:
 
 def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, camera: str | Camera = "kitti",
                    lidar: str | LidarModel = "hdl64", trajectory: str = "turns", depth: bool = False,
-                   progress: bool = True, force: bool = False, settings: RenderSettings | None = None) -> Path:
+                   progress: bool = True, force: bool = False, settings: RenderSettings | None = None,
+                   moving: int = 0) -> Path:
     """Simulate one drive and write it to ``out`` (see the module docstring). Returns the folder."""
     out = Path(out)
     if frames < 1:
@@ -145,7 +155,9 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
     if out.exists() and any(out.iterdir()):
         if not force:
             raise CamlidarError(f"{out}: output folder exists and is not empty (use --force to overwrite)")
-    scene = make_scene(seed, frames, trajectory)
+    if moving < 0:
+        raise CamlidarError(f"--moving must be 0 or more, got {moving}")
+    scene = make_scene(seed, frames, trajectory, moving)
     # Write into a temporary sibling folder and rename at the end: never a half-written drive.
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -167,8 +179,9 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         try:
             for i in it:
                 t_wl = scene.lidar_pose(i)
-                fr = render_frame(scene.world, t_wl, cam, model, scene.T_cam_lidar,
-                                  np.random.default_rng([seed, 100, i]), settings, scene.caster,
+                world_i, caster_i = scene.at_frame(i)
+                fr = render_frame(world_i, t_wl, cam, model, scene.T_cam_lidar,
+                                  np.random.default_rng([seed, 100, i]), settings, caster_i,
                                   exposure=float(exposure_drift[i]))
                 name = f"{i:06d}"
                 ok, buf = cv2.imencode(".png", cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR))
@@ -190,7 +203,7 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         atomic_write_text(tmp / "timestamps.txt", "\n".join(time_lines) + "\n")
         gt = Calibration(cam, scene.T_cam_lidar, extras={
             "simulation": {"seed": int(seed), "frames": int(frames), "trajectory": trajectory, "lidar": model.name,
-                           "note": "ground truth for evaluation only"}})
+                           "moving": int(moving), "note": "ground truth for evaluation only"}})
         gt.save(tmp / "ground_truth.yaml")
         if out.exists():
             shutil.rmtree(out)

@@ -154,12 +154,13 @@ def _curvature_profile(kind: str, s: np.ndarray, start: float, rng: np.random.Ge
     if kind in ("straight", "stop-and-go"):
         k += 2e-4 * _smooth_noise(len(s), 200 / ds, rng)
     elif kind == "turns":
-        # Straights and turns (radius 14-25 m, 45-90 degrees) alternating left and right,
+        # Straights and turns (radius 12-22 m, 45-90 degrees) alternating left and right,
         # with clothoid-like ramps so the heading rate is continuous.
-        pos = start + rng.uniform(0.0, 8.0)
+        # The first turn is under way at the first frame: even a short drive turns.
+        pos = start - rng.uniform(2.0, 8.0)
         sign = rng.choice([-1.0, 1.0])
         while pos < s[-1]:
-            radius = rng.uniform(14.0, 25.0)
+            radius = rng.uniform(12.0, 22.0)
             angle = np.radians(rng.uniform(45.0, 90.0))
             length = radius * angle
             ramp = min(6.0, length / 3)

@@ -837,3 +837,72 @@ def build_world(traj: Trajectory, seed: int) -> World:
     u2 = planar_uv(t2)
     tris, mats, uvs = np.concatenate([tris, t2]), np.concatenate([mats, m2]), np.concatenate([uvs, u2])
     return World(tris, mats, uvs, mt.items, light, traj, seed)
+
+
+# ---------------------------------------------------------------------------- moving traffic
+@dataclass
+class Mover:
+    """A car driving along the road: its mesh in its own frame and where it is at each time."""
+
+    tris: np.ndarray  # (F,3,3) in the car's frame (x forward, z up, origin on the ground)
+    mats: np.ndarray
+    uvs: np.ndarray
+    s_of_t: object  # callable: time (s) -> arc length along the road
+    lateral: float
+    backwards: bool  # driving against the road's direction (the oncoming lane)
+
+
+def make_movers(world: World, n: int, seed: int) -> list[Mover]:
+    """``n`` cars in traffic: a car ahead in the ego lane (following the ego's speed) and oncoming cars."""
+    traj = world.trajectory
+    if n <= 0 or traj is None:
+        return []
+    rng = np.random.default_rng([seed, 13])
+    mt = MaterialTable()
+    for i, m in enumerate(world.materials):
+        mt.by_name[m.name] = i
+    movers = []
+    for k in range(n):
+        b = MeshBuilder()
+        _car(b, mt, np.eye(4), rng)
+        tris, mats, uvs = b.build()
+        uvs = planar_uv(tris)
+        if k == 0:
+            gap = rng.uniform(12.0, 25.0)
+            ego_t, ego_s = traj.times, traj.ego_s
+
+            def s_lead(t, gap=gap, ego_t=ego_t, ego_s=ego_s):
+                # Follows the ego car's progress at a gap, like the car in front in a queue.
+                return float(np.interp(t, ego_t, ego_s, right=ego_s[-1])) + gap
+
+            movers.append(Mover(tris, mats, uvs, s_lead, traj.lane_offset, False))
+        else:
+            s0 = traj.ego_s[0] + rng.uniform(15.0, 120.0)
+            v = rng.uniform(5.0, 11.0)
+            movers.append(Mover(tris, mats, uvs, lambda t, s0=s0, v=v: s0 - v * t, -traj.lane_offset, True))
+    return movers
+
+
+def mover_triangles(world: World, mover: Mover, t: float) -> np.ndarray:
+    """The mover's triangles in the world at time ``t`` (on the road surface, heading along the lane)."""
+    road = world.trajectory.road
+    s = mover.s_of_t(t)
+    xy, tan, _ = road.at(np.array([s]))
+    heading = np.arctan2(tan[0, 1], tan[0, 0]) + (np.pi if mover.backwards else 0.0)
+    nrm = np.array([-tan[0, 1], tan[0, 0]])
+    p = xy[0] + mover.lateral * nrm
+    z = float(road.height(np.array([s]))[0] + road.camber(np.array([mover.lateral]))[0])
+    c, si = np.cos(heading), np.sin(heading)
+    rot = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+    return mover.tris @ rot.T + np.array([p[0], p[1], z])
+
+
+def world_with_movers(world: World, movers: list[Mover], t: float) -> World:
+    """The static world plus the moving cars at time ``t``."""
+    if not movers:
+        return world
+    tris = [world.triangles] + [mover_triangles(world, m, t) for m in movers]
+    mats = [world.material_ids] + [m.mats for m in movers]
+    uvs = [world.uvs] + [m.uvs for m in movers]
+    return World(np.concatenate(tris), np.concatenate(mats), np.concatenate(uvs), world.materials, world.lighting,
+                 world.trajectory, world.seed)
