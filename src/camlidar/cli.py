@@ -349,6 +349,31 @@ def evaluate_protocol_cmd(
     typer.echo(f"wrote {out / 'runs.csv'}, {out / 'table.md'}, {out / 'errors.png'}")
 
 
+@app.command()
+def reimage(
+    dataset: Path = typer.Argument(..., help="A drive (generic folder or KITTI raw *_sync folder)."),
+    ground_truth: str = typer.Option(..., "--ground-truth", help="calibration.yaml or kitti:DAY_DIR:image_02."),
+    distortion: str = typer.Option("-0.28,0.09,0.0008,-0.0006,-0.015", "--distortion",
+                                   help="The new lens: k1,k2,p1,p2,k3 (focal length chosen to fill the image)."),
+    out: Path = typer.Option(..., "--out", "-o"),
+    camera: str = typer.Option("image_02", "--camera"),
+    frames: str | None = typer.Option(None, "--frames", help="'a:b[:step]' or 'i,j,k'."),
+    force: bool = typer.Option(False, "--force"),
+) -> None:
+    """Re-image a drive through a distorted lens: a real drive with an exactly known lens, for evaluation."""
+    from camlidar.data.kitti import load_ground_truth
+    from camlidar.data.reimage import reimage_drive
+    from camlidar.evaluation.matches import parse_distortion
+    from camlidar.pipeline import parse_frames
+
+    gt = load_ground_truth(ground_truth)
+    from camlidar.data.reimage import filling_lens
+
+    lens = filling_lens(gt.camera, parse_distortion(distortion))
+    path = reimage_drive(dataset, gt, lens, out, camera=camera, frames=parse_frames(frames), force=force)
+    typer.echo(f"wrote {path} (ground truth: {path / 'ground_truth.yaml'})")
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         app(args=argv, standalone_mode=False)
