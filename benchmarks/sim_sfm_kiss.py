@@ -120,7 +120,7 @@ def run_sfm(drive_dir: Path, work: Path, threads: int = 2, models=("RADIAL", "OP
                 images=n_img, features_s=t_feat)
 
 
-def run_kiss(kind: str, frames: int, seed: int, lidar: str = "hdl64") -> dict:
+def run_kiss(kind: str, frames: int, seed: int, lidar: str = "hdl64", voxel: float | None = None) -> dict:
     from kiss_icp.config import load_config
     from kiss_icp.kiss_icp import KissICP
 
@@ -129,6 +129,8 @@ def run_kiss(kind: str, frames: int, seed: int, lidar: str = "hdl64") -> dict:
     cfg = load_config(None)
     cfg.data.max_range = model.max_range
     cfg.data.deskew = False  # simulated scans are instantaneous
+    if voxel is not None:
+        cfg.mapping.voxel_size = voxel
     odo = KissICP(cfg)
     est, gt = [], []
     t_sim = t_icp = 0.0
@@ -167,6 +169,8 @@ def main() -> None:
     ap.add_argument("--kiss-frames", type=int, default=50)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--kinds", nargs="+", default=["turns", "straight"])
+    ap.add_argument("--voxel", type=float, nargs="+", default=[None],
+                    help="KISS-ICP voxel sizes to try (default: KISS-ICP's own default)")
     ap.add_argument("--skip-sfm", action="store_true")
     ap.add_argument("--skip-kiss", action="store_true")
     ap.add_argument("--out", type=Path, default=None, help="keep the simulated SfM drive here")
@@ -197,9 +201,9 @@ def main() -> None:
                       f"start {b['start']}x: {b['registered']}/{r['images']} registered, fx {100 * b['fx_err']:.2f} %, "
                       f"fy {100 * b['fy_err']:.2f} % from the ground truth")
         if not args.skip_kiss:
-            for kind in args.kinds:
-                k = run_kiss(kind, args.kiss_frames, args.seed)
-                print(f"KISS-ICP {kind:<12} {k['frames']} frames, {k['distance_m']:.1f} m, "
+            for voxel, kind in [(vx, kd) for vx in args.voxel for kd in args.kinds]:
+                k = run_kiss(kind, args.kiss_frames, args.seed, voxel=voxel)
+                print(f"KISS-ICP voxel={voxel or 'default'} {kind:<12} {k['frames']} frames, {k['distance_m']:.1f} m, "
                       f"yaw {k['yaw_total_deg']:.0f} deg: end-point drift {k['drift_pct']:.2f} % "
                       f"({k['end_error_m']:.3f} m); frame-to-frame translation error mean {k['mean_rel_pct']:.2f} %, "
                       f"median {k['median_rel_pct']:.2f} %; scans {k['sim_s']:.0f} s, ICP {k['icp_s']:.0f} s")

@@ -1,6 +1,6 @@
 """Write docs/sim_vs_kitti.png: a simulated frame and a real KITTI frame, each with its LiDAR overlay.
 
-Usage: .venv/bin/python docs/make_sim_vs_kitti.py [--seed 0] [--trajectory straight] [--frame 5]
+Usage: .venv/bin/python docs/make_sim_vs_kitti.py [--seed 1] [--moving 2] [--trajectory straight] [--frame 5]
                                                  [--kitti-drive DIR] [--kitti-frame 10] [--out PATH]
 
 Top two rows: the simulator's kitti camera preset (KITTI raw camera 02's distorted lens,
@@ -36,7 +36,8 @@ def _label(img: np.ndarray, text: str) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--moving", type=int, default=2, help="cars in traffic")
     ap.add_argument("--trajectory", default="straight")
     ap.add_argument("--frame", type=int, default=5)
     ap.add_argument("--kitti-drive", type=Path, default=DEFAULT_DRIVE)
@@ -46,13 +47,14 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     cam, lidar = camera_preset("kitti"), lidar_preset("hdl64")
-    scene = make_scene(args.seed, args.frame + 1, args.trajectory)
-    fr = render_frame(scene.world, scene.lidar_pose(args.frame), cam, lidar, scene.T_cam_lidar,
-                      np.random.default_rng([args.seed, 100, args.frame]), caster=scene.caster)
+    scene = make_scene(args.seed, args.frame + 1, args.trajectory, moving=args.moving)
+    world, caster = scene.at_frame(args.frame)
+    fr = render_frame(world, scene.lidar_pose(args.frame), cam, lidar, scene.T_cam_lidar,
+                      np.random.default_rng([args.seed, 100, args.frame]), caster=caster)
     gt = Calibration(cam, scene.T_cam_lidar)
     uv, depth, mask = project_scan(gt, fr.scan[:, :3], in_image=True)
     sim_overlay = draw_lidar_overlay(fr.image, uv[mask], depth[mask], max_depth=args.max_depth, radius=1)
-    rows = [_label(fr.image, f"simulated (seed {args.seed}, kitti lens, {args.trajectory})"),
+    rows = [_label(fr.image, f"simulated (seed {args.seed}, kitti lens, {args.trajectory}, {args.moving} moving cars)"),
             _label(sim_overlay, f"simulated hdl64 scan, ground truth: {int(mask.sum())} points in view")]
 
     if args.kitti_drive.is_dir():

@@ -113,7 +113,7 @@ def test_presets():
     assert camera_preset("pinhole").distortion == (0.0,) * 5
     hdl = lidar_preset("hdl64")
     assert hdl.n_beams == 64 and max(hdl.elevations_deg) == pytest.approx(2.0)
-    assert min(hdl.elevations_deg) == pytest.approx(-24.33, abs=0.5) and hdl.azimuth_step_deg == pytest.approx(0.09)
+    assert min(hdl.elevations_deg) == pytest.approx(-24.8, abs=0.05) and hdl.azimuth_step_deg == pytest.approx(0.09)
     assert lidar_preset("vlp32").n_beams == 32 and lidar_preset("os128").n_beams == 128
     d = beam_directions(hdl)
     assert d.shape == (64 * 4000, 3) and np.allclose(np.linalg.norm(d, axis=1), 1.0)

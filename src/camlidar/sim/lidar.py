@@ -1,7 +1,7 @@
 """Spinning multi-beam LiDARs: beam layouts of real sensors, ray casting, noise, dropouts, intensity.
 
 Presets use the published vertical layouts: the HDL-64E of KITTI (upper block of 32 lasers
-from +2° to −8.33° at 1/3°, lower block of 32 from −8.83° to −24.33° at 1/2°), the VLP-32C's
+from +2° to −8.33° at 1/3°, lower block of 32 from −8.83° to −24.8° at ~1/2°), the VLP-32C's
 non-uniform 32 beams (−25° … +15°, dense around the horizon) and the OS1-128's uniform
 128 beams over ±22.5°. A scan is instantaneous (as after motion compensation), so the
 ground truth stays exact.
@@ -47,7 +47,7 @@ class LidarModel:
 
 def _hdl64() -> tuple[float, ...]:
     upper = np.linspace(2.0, -8.33, 32)
-    lower = np.linspace(-8.83, -24.33, 32)
+    lower = np.linspace(-8.83, -24.8, 32)
     return tuple(float(v) for v in np.concatenate([upper, lower]))
 
 

@@ -648,6 +648,15 @@ def fft_noise_cached(seed: int) -> np.ndarray:
     return tx.fft_noise(256, 2.5, np.random.default_rng([seed, 12]))
 
 
+def road_bump_texture(seed: int) -> np.ndarray:
+    """Unit-variance periodic bumps with features of ~1.5 m at 0.25 m per texel (period 64 m)."""
+    w = np.random.default_rng([seed, 14]).standard_normal((256, 256)).astype(np.float32)
+    from scipy.ndimage import gaussian_filter
+
+    n = gaussian_filter(w, 6.0, mode="wrap")
+    return (n - n.mean()) / (n.std() + 1e-12)
+
+
 def build_world(traj: Trajectory, seed: int) -> World:
     """The street around a trajectory's road. Deterministic in ``seed``."""
     rng = np.random.default_rng([seed, 1])
@@ -665,9 +674,12 @@ def build_world(traj: Trajectory, seed: int) -> World:
 
     # Road surface and markings.
     # Two halves so that the camber (applied to the vertices below) makes a ridge at the centre line.
-    _ribbon(b, road, s0, s1, -road_half, 0.0, 0.0, 0.0, mt["asphalt"], ds=2.0)
-    _ribbon(b, road, s0, s1, 0.0, road_half, 0.0, 0.0, mt["asphalt"], ds=2.0)
-    zm = 0.004  # markings float 4 mm above the asphalt (coplanar faces would flicker)
+    # Strips of ~1 m so that the camber and the road's small unevenness (below) can shape it.
+    n_strips = max(int(np.ceil(road_half / 1.0)), 1)
+    for e0, e1 in zip(np.linspace(-road_half, road_half, 2 * n_strips + 1)[:-1],
+                      np.linspace(-road_half, road_half, 2 * n_strips + 1)[1:]):
+        _ribbon(b, road, s0, s1, e0, e1, 0.0, 0.0, mt["asphalt"], ds=1.0)
+    zm = 0.01  # markings float 1 cm above the asphalt (coplanar faces would flicker; bumps bend both)
     dash, gap = rng.uniform(2.5, 4.0), rng.uniform(4.0, 8.0)
     pos = s0 + rng.uniform(0, gap)
     while pos < s1:
@@ -695,9 +707,10 @@ def build_world(traj: Trajectory, seed: int) -> World:
         inner, outer = road_half, road_half + 0.2
         lo, hi = (inner, outer) if side > 0 else (-outer, -inner)
         _ribbon(b, road, s0, s1, lo, hi, kerb_h, kerb_h, mt["kerb"], ds=1.0)
-        inner, outer = road_half + 0.2, road_half + sidewalk
-        lo, hi = (inner, outer) if side > 0 else (-outer, -inner)
-        _ribbon(b, road, s0, s1, lo, hi, kerb_h, kerb_h, mt["paving"], ds=1.0)
+        edges = np.linspace(road_half + 0.2, road_half + sidewalk, max(int(sidewalk / 1.0), 1) + 1)
+        for e0, e1 in zip(edges[:-1], edges[1:]):
+            lo, hi = (e0, e1) if side > 0 else (-e1, -e0)
+            _ribbon(b, road, s0, s1, lo, hi, kerb_h, kerb_h, mt["paving"], ds=1.0)
         # Ground beyond the sidewalk: grass, gravel or paving by stretches, as far as the curve allows.
         pos = s0
         while pos < s1:
@@ -824,6 +837,10 @@ def build_world(traj: Trajectory, seed: int) -> World:
     gy = np.mod(v[:, 1] / 0.5, 256)
     bumps = remap_points(bump_tex, gx, gy, cv2.BORDER_WRAP)
     v[:, 2] += np.where(on_ground, 0.05 * ramp * bumps, 0.0)
+    # Everywhere, the unevenness of a real road (~1 cm over a few metres): a perfectly planar
+    # road gives the LiDAR sensor-fixed ground rings; real ones wobble with the world.
+    v[:, 2] += 0.012 * remap_points(road_bump_texture(seed), np.mod(v[:, 0] / 0.25, 256), np.mod(v[:, 1] / 0.25, 256),
+                                    cv2.BORDER_WRAP)
     tris = v.reshape(-1, 3, 3)
 
     # A ground plane far out, below everything, so that no ray escapes under the horizon.
