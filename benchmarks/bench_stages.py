@@ -50,17 +50,21 @@ class Meter:
         self.c0 = time.process_time()
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, tb):
         wall = time.perf_counter() - self.t0
         cpu = time.process_time() - self.c0
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+        note = self.note
+        if exc is not None:  # a stage that fails (e.g. SfM registers too few frames) is reported, not fatal
+            note = f"**failed**: {str(exc).splitlines()[0][:160]}"
         self.rows.append({"stage": self.name, "wall": wall, "cpu": cpu, "per": self.per,
-                          "py_peak_mb": peak / 2**20, "rss_mb": rss, "note": self.note})
+                          "py_peak_mb": peak / 2**20, "rss_mb": rss, "note": note, "failed": exc is not None})
         print(f"  {self.name:<28} {wall:8.2f} s wall {cpu:8.2f} s CPU  py peak {peak / 2**20:7.1f} MB  "
               f"maxrss {rss:7.0f} MB", flush=True)
-        return False
+        # Swallow ordinary errors: the caller checks the row; Ctrl-C still stops the benchmark.
+        return exc is not None and isinstance(exc, Exception)
 
 
 def bench_drive(dataset: Path, label: str, gt, e2e_frames: int, e2e_iterations: int, n_init: int = 15,
@@ -86,52 +90,77 @@ def bench_drive(dataset: Path, label: str, gt, e2e_frames: int, e2e_iterations: 
     with Meter(rows, "LiDAR odometry (KISS-ICP)", per=n, note=f"{n} scans"):
         lidar_poses = lidar_odometry(drive)
     sel = select_init_frames(lidar_poses, n_init)
+    sfm = he = None
     with Meter(rows, "SfM (COLMAP)", per=len(sel.indices), note=f"{len(sel.indices)} selected frames"):
         sfm = run_sfm(drive, sel.indices)
     # Motion alignment only: the ground-plane constraint's code is still changing; its time is in the
     # end-to-end row's initialization breakdown.
-    with Meter(rows, "hand-eye (motion alignment)", note=f"{len(sfm.poses)} registered frames, time alignment "
-               "included, no ground planes"):
-        lidar_at_images, _ = poses_at_image_times(drive, lidar_poses)
-        reg = sorted(sfm.poses)
-        cam_poses = np.array([sfm.poses[k] for k in reg])
-        he = hand_eye(cam_poses, lidar_at_images[reg])
+    if sfm is not None:
+        with Meter(rows, "hand-eye (motion alignment)",
+                   note=f"{len(sfm.poses)} registered frames, time alignment included, no ground planes"):
+            lidar_at_images, _ = poses_at_image_times(drive, lidar_poses)
+            reg = sorted(sfm.poses)
+            he = hand_eye(np.array([sfm.poses[k] for k in reg]), lidar_at_images[reg])
+    else:
+        rows.append({"stage": "hand-eye (motion alignment)", "wall": 0.0, "cpu": 0.0, "per": None,
+                     "py_peak_mb": 0.0, "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                     "note": "not run: no SfM poses", "failed": True})
 
     with Meter(rows, "load cascade"):
         stages = load_cascade()
-    # The network and the solve from the initialization just computed, as in the job's first iteration.
-    init = Calibration(sfm.camera, he.T_cam_lidar)
-    if gt is not None:  # keep the run meaningful if the motion init failed: SfM camera, true extrinsic
+    # The network and the solve start from the initialization just computed, as in the job's first
+    # iteration; where it failed or is outside stage 1's range, from the ground truth (timing only).
+    init, init_note = None, "from the motion initialization"
+    if sfm is not None and he is not None:
+        init = Calibration(sfm.camera, he.T_cam_lidar)
+    if gt is not None:
         from camlidar.metrics import rotation_error_deg
 
-        if rotation_error_deg(gt.T_cam_lidar, init.T_cam_lidar) > stages[0].perturbation.get("rotation_deg", 10):
-            init = Calibration(sfm.camera, gt.T_cam_lidar)
+        if init is None or rotation_error_deg(gt.T_cam_lidar, init.T_cam_lidar) > \
+                stages[0].perturbation.get("rotation_deg", 10):
+            init, init_note = gt, "from the ground truth (the initialization failed or is out of range)"
     idx = select_frames(n, net_frames)
     pred = make_predictor(stages, batch=4)
     ims = [images[i] for i in idx]
     scs = [scans[i][:, :3].astype(np.float64) for i in idx]
-    with Meter(rows, "network (stage 1)", per=len(idx), note=f"{len(idx)} frames, batches of 4"):
+    per_frame = None
+    with Meter(rows, "network (stage 1)", per=len(idx), note=f"{len(idx)} frames, batches of 4, {init_note}"):
         per_frame = pred(ims, scs, init, 0)
-    rng = np.random.default_rng(0)
-    pts, pix, conf = [], [], []
-    for p, u, c in per_frame:
-        k = rng.choice(len(p), min(3000, len(p)), replace=False)
-        pts.append(p[k])
-        pix.append(u[k])
-        conf.append(c[k])
-    m = sum(len(p) for p in pts)
-    with Meter(rows, "joint solve (all free)", note=f"{m} matches"):
-        joint_optimize(np.concatenate(pts), np.concatenate(pix), init, weights=np.concatenate(conf), free="all",
-                       pp_prior_center=init.camera.params[2:4])
+    if per_frame is not None:
+        rng = np.random.default_rng(0)
+        pts, pix, conf = [], [], []
+        for p, u, c in per_frame:
+            k = rng.choice(len(p), min(3000, len(p)), replace=False)
+            pts.append(p[k])
+            pix.append(u[k])
+            conf.append(c[k])
+        m = sum(len(p) for p in pts)
+        with Meter(rows, "joint solve (all free)", note=f"{m} matches"):
+            joint_optimize(np.concatenate(pts), np.concatenate(pix), init, weights=np.concatenate(conf),
+                           free="all", pp_prior_center=init.camera.params[2:4])
     del images, scans
 
     cfg = CalibrateConfig(n_frames=e2e_frames, n_init=n_init,
                           refine=RefineConfig(n_total=e2e_iterations, n_intr=min(5, e2e_iterations)))
+    res = None
     with tempfile.TemporaryDirectory() as tmp:
         with Meter(rows, "end to end (calibrate)", note=f"{e2e_frames} frames, {e2e_iterations} iterations, "
-                   "no HTML report") as _:
+                   "no HTML report"):
             res = calibrate(dataset, Path(tmp) / "out", config=cfg, progress=False, write_html=False,
                             ground_truth=gt)
+    if res is None and gt is not None:
+        # The target-less initialization failed on this drive: time the rest of the job from a given
+        # initial calibration instead (ground truth, ±5 % intrinsics, 2° / 0.1 m off), as `calibrate --init`.
+        from camlidar.evaluation.matches import Ranges, perturb_calibration
+
+        given, _ = perturb_calibration(np.random.default_rng(0), gt, Ranges(2.0, 0.1, 0.05))
+        with tempfile.TemporaryDirectory() as tmp:
+            with Meter(rows, "end to end, given --init", note=f"{e2e_frames} frames, {e2e_iterations} iterations, "
+                       "no initialization (it failed), no HTML report"):
+                res = calibrate(dataset, Path(tmp) / "out", init=given, config=cfg, progress=False,
+                                write_html=False, ground_truth=gt)
+    if res is None:
+        return rows
     secs = res.log["seconds"]
     rows[-1]["note"] += "; inside: " + ", ".join(f"{k} {v:.0f} s" for k, v in secs.items() if k != "total")
     init_times = res.log.get("initialization", {}).get("stage_times_s") or {}
@@ -170,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from camlidar.data.calibration import Calibration, atomic_write_text
     from camlidar.data.kitti import load_ground_truth
+    from camlidar.matching.infer import WEIGHTS_DIR
 
     commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
@@ -207,9 +237,10 @@ def main(argv: list[str] | None = None) -> int:
         "Python peak = tracemalloc's peak of Python-level allocations during the stage (numpy included; torch "
         "and COLMAP C++ heaps not seen). Max RSS = the process's resident-set high-water mark at the end of the "
         "stage (never decreases). Timings on a shared 2-core machine are upper bounds.",
+        f"Weights: {', '.join(p.name for p in sorted(WEIGHTS_DIR.glob('stage*.pt')))} from src/camlidar/weights.",
         "",
     ]
-    text = "\n".join(header) + "\n\n".join(sections) + "\n"
+    text = "\n".join(header) + "\n" + "\n\n".join(sections) + "\n"
     atomic_write_text(args.out, text)
     print(text)
     return 0
