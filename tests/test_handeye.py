@@ -122,3 +122,26 @@ def test_straight_drive_without_ground_does_not_claim_translation():
     fwd_c = res.T_cam_lidar[:3, :3] @ np.array([1.0, 0, 0])
     assert np.rad2deg(np.arccos(fwd_c @ (X_TRUE[:3, :3] @ np.array([1.0, 0, 0])))) < 1.0
     assert any("weakly determined" in w for w in res.warnings)
+
+
+def test_inconsistent_motions_are_flagged():
+    rng = np.random.default_rng(8)
+    lidar = _drive(30, rng, "diverse")
+    cam = _camera_poses(lidar, X_TRUE, 1.0, rng)
+    # A camera trajectory unrelated to the LiDAR's (a failed SfM): independent random rotations.
+    for k in range(len(cam)):
+        cam[k][:3, :3] = rotvec_to_matrix(rng.normal(scale=1.0, size=3))
+    res = hand_eye(cam, lidar)
+    assert any("do not agree" in w for w in res.warnings)
+
+
+def test_absurd_translation_is_reset_to_zero():
+    rng = np.random.default_rng(9)
+    lidar = _drive(30, rng, "straight")
+    x_far = make_pose(X_TRUE[:3, :3], [0.0, 0.0, 0.0])
+    cam = _camera_poses(lidar, x_far, 0.8, rng, trans_noise=0.002)
+    gc, gl = _ground(x_far, 0.8, rng, noise_h=0.0)
+    gc = GroundPlane(gc.normal, gc.height + 6.0 / 0.8)  # a road plane 6 m off: wrong SfM points
+    res = hand_eye(cam, lidar, gc, gl)
+    assert np.linalg.norm(res.T_cam_lidar[:3, 3]) < 1e-9
+    assert any("no rig" in w for w in res.warnings)

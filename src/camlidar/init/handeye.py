@@ -37,6 +37,12 @@ SIGMA_HEIGHT = 0.05  # ground height, metres
 # A quantity is claimed only when its standard deviation is below these.
 MAX_ROT_STD = np.deg2rad(1.0)
 MAX_TRANS_STD = 0.05
+# A pair of paired frames that turned less than this everywhere: "nearly straight".
+STRAIGHT_MAX_ROT_DEG = 5.0
+# Motions that disagree by more than this (median) mean one odometry is wrong.
+MAX_MEDIAN_ROT_RESIDUAL_DEG = 1.0
+# No camera sits farther than this from its LiDAR on one rig; a longer claim is a failure.
+MAX_RIG_TRANSLATION_M = 3.0
 
 
 @dataclass
@@ -286,7 +292,7 @@ def hand_eye(
         names_l["the driving direction"] = invert(lidar_poses[0])[:3, :3] @ travel / np.linalg.norm(travel)
     names_c = {k: r_x @ v for k, v in names_l.items()}
 
-    if div["axis_singular_values_deg"][0] < 3.0:
+    if div["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
         warnings.append(
             f"the drive is nearly straight (the rig turned at most {div['max_rotation_deg']:.2f} deg between "
             "paired frames): hand-eye rotation comes from the direction of travel"
@@ -310,7 +316,20 @@ def hand_eye(
         keep = tr_axes[claimed]
         t_x = keep.T @ (keep @ t_x) if len(keep) else np.zeros(3)
 
+    if np.linalg.norm(t_x) > MAX_RIG_TRANSLATION_M:
+        warnings.append(
+            f"the motion alignment put the camera {np.linalg.norm(t_x):.1f} m from the LiDAR, which no rig "
+            "does: the translation is reset to zero (the visual scale or the road plane is wrong)"
+        )
+        t_x = np.zeros(3)
+        claimed = np.zeros(3, dtype=bool)
     rot_res = fun[: 3 * len(a_m)].reshape(-1, 3) * SIGMA_ROT
+    med_rot = float(np.rad2deg(np.median(np.linalg.norm(rot_res, axis=1))))
+    if med_rot > MAX_MEDIAN_ROT_RESIDUAL_DEG:
+        warnings.append(
+            f"the camera and LiDAR motions do not agree (median rotation residual {med_rot:.2f} deg after "
+            "alignment): the SfM reconstruction or the LiDAR odometry is wrong, do not trust this extrinsic"
+        )
     tr_res = fun[3 * len(a_m): 6 * len(a_m)].reshape(-1, 3) * SIGMA_TRANS
     diag = {
         "n_pairs": len(pairs),

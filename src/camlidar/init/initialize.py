@@ -143,7 +143,8 @@ def initialize(
         report["sfm"] = {"registered": sfm.n_registered, "input_frames": sfm.n_input,
                          "mean_reprojection_px": sfm.mean_reprojection_px, "points": int(len(sfm.points)),
                          "camera": _camera_dict(cam), "problems": sfm.problems,
-                         "timings_s": {k: round(v, 3) for k, v in sfm.timings.items()}}
+                         "timings_s": {k: round(v, 3) for k, v in sfm.timings.items()},
+                         "strategy": sfm.strategy, "attempts": sfm.attempts}
         if sfm.n_registered < sfm.n_input:
             warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
 

@@ -38,6 +38,7 @@ class SfMResult:
     problems: list[str] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     strategy: str = "incremental"
+    attempts: list[dict] = field(default_factory=list)  # every mapping try: strategy, start, registered
 
     @property
     def n_registered(self) -> int:
@@ -113,7 +114,11 @@ def _map(db: Path, img_dir: Path, out_dir: Path, num_threads: int, seed: int, re
 
     out_dir.mkdir()
     recs = pycolmap.incremental_mapping(db, img_dir, out_dir, _mapping_options(num_threads, seed, refine_intrinsics))
-    return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+    if not recs:
+        return None
+    key = max(recs, key=lambda k: recs[k].num_reg_images())
+    # An independent copy: the mapper's objects are not needed (nor trusted) past this call.
+    return pycolmap.Reconstruction(recs[key])
 
 
 def _staged_intrinsics(rec, w: int, h: int) -> str:
@@ -239,6 +244,7 @@ def run_sfm(
         # lengths on the same matches; keep the model that registers most frames.
         starts = [None] if camera is not None else list(focal_factors)
         recs_all: list[tuple[float, str, object]] = []
+        attempts_log: list[dict] = []
         # Incremental mapping depends on its random initial-pair trials: a few cheap
         # retries with other seeds rescue runs that got stuck after the first two views.
         attempts = [(ff, seed + r) for r in range(retries) for ff in starts]
@@ -252,6 +258,8 @@ def run_sfm(
                 ok = not plausibility_problems(cam_try)
                 err = rec.compute_mean_reprojection_error()
                 recs_all.append((rec.num_reg_images() * (2 if ok else 1) - 1e-3 * err, "incremental", rec))
+                attempts_log.append({"strategy": "incremental", "start": ff, "seed": sd,
+                                     "registered": rec.num_reg_images(), "plausible": ok, "reproj_px": err})
                 if ok and rec.num_reg_images() >= 0.9 * len(indices):
                     break
         best = max(recs_all, key=lambda x: x[0]) if recs_all else None
@@ -271,6 +279,8 @@ def run_sfm(
                 err = rec.compute_mean_reprojection_error()
                 # Rank by registered frames, then re-projection error (lower is better).
                 recs_all.append((2 * rec.num_reg_images() - 1e-3 * err, f"fixed-then-{stage}", rec))
+                attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
+                                     "registered": rec.num_reg_images(), "reproj_px": err})
             best = max(recs_all, key=lambda x: x[0]) if recs_all else None
         timings["mapping_s"] = time.perf_counter() - t2
     hint = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "
@@ -283,8 +293,9 @@ def run_sfm(
         _final_ba(rec, small_w, small_h)
     n_reg = rec.num_reg_images()
     if n_reg < min_registered:
+        tried = ", ".join(f"{a['strategy']} {a['registered']}" for a in attempts_log)
         raise SfMError(f"structure-from-motion registered only {n_reg} of {len(indices)} frames "
-                       f"(need {min_registered}): {hint}")
+                       f"(need {min_registered}; tries: {tried}): {hint}")
     if rec.num_cameras() != 1:
         raise SfMError(f"structure-from-motion produced {rec.num_cameras()} cameras instead of one shared camera")
     col_cam = next(iter(rec.cameras.values()))
@@ -305,4 +316,4 @@ def run_sfm(
                 + ("they stay at the starting guess" if freed == "none" else f"only {freed} refined")
             )
     return SfMResult(cam_full, dict(sorted(poses.items())), points, reproj, len(indices), problems, timings,
-                     strategy)
+                     strategy, attempts_log)
