@@ -32,6 +32,9 @@ from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, ro
 # set the thresholds below which a quantity counts as determined.
 SIGMA_ROT = np.deg2rad(0.2)  # relative rotation, radians
 SIGMA_TRANS = 0.03  # relative translation, metres
+# Plus a part proportional to the distance: odometry scale errors and drift grow with it, and
+# on simulated drives they, not pixel noise, dominate the translation error of the alignment.
+SIGMA_TRANS_REL = 0.02
 SIGMA_NORMAL = np.deg2rad(1.0)  # ground normal, radians
 SIGMA_HEIGHT = 0.05  # ground height, metres
 # A quantity is claimed only when its standard deviation is below these.
@@ -170,8 +173,9 @@ def solve_translation_scale(
     """(R_A - I) t_X + s t_A = R_X t_B, with the ground height and a weak zero prior on t_X."""
     rows, rhs = [], []
     for a, b in zip(a_motions, b_motions):
-        rows.append(np.hstack([(a[:3, :3] - np.eye(3)), a[:3, 3:4]]) / SIGMA_TRANS)
-        rhs.append(r_x @ b[:3, 3] / SIGMA_TRANS)
+        sig = np.hypot(SIGMA_TRANS, SIGMA_TRANS_REL * np.linalg.norm(b[:3, 3]))
+        rows.append(np.hstack([(a[:3, :3] - np.eye(3)), a[:3, 3:4]]) / sig)
+        rhs.append(r_x @ b[:3, 3] / sig)
     if ground_cam is not None and ground_lidar is not None:
         n_c = r_x @ ground_lidar.normal
         rows.append(np.hstack([n_c, [ground_cam.height]])[None, :] / SIGMA_HEIGHT)
@@ -194,7 +198,8 @@ def _residuals(p, r0, a_motions, b_motions, ground_cam, ground_lidar, prior_sigm
     e = ra @ r_x @ np.transpose(rb, (0, 2, 1)) @ r_x.T
     rot = 0.5 * np.stack([e[:, 2, 1] - e[:, 1, 2], e[:, 0, 2] - e[:, 2, 0], e[:, 1, 0] - e[:, 0, 1]], 1)
     tr = np.einsum("nij,j->ni", ra, t_x) + s * ta - tb @ r_x.T - t_x
-    out = [(rot / SIGMA_ROT).ravel(), (tr / SIGMA_TRANS).ravel()]
+    sig_t = np.hypot(SIGMA_TRANS, SIGMA_TRANS_REL * np.linalg.norm(tb, axis=1))[:, None]
+    out = [(rot / SIGMA_ROT).ravel(), (tr / sig_t).ravel()]
     if ground_cam is not None and ground_lidar is not None:
         n_c = r_x @ ground_lidar.normal
         w = np.sqrt(max(len(a_motions), 1))  # the plane is measured in every frame
@@ -330,7 +335,8 @@ def hand_eye(
             f"the camera and LiDAR motions do not agree (median rotation residual {med_rot:.2f} deg after "
             "alignment): the SfM reconstruction or the LiDAR odometry is wrong, do not trust this extrinsic"
         )
-    tr_res = fun[3 * len(a_m): 6 * len(a_m)].reshape(-1, 3) * SIGMA_TRANS
+    sig_t = np.hypot(SIGMA_TRANS, SIGMA_TRANS_REL * np.linalg.norm(b_m[:, :3, 3], axis=1))[:, None]
+    tr_res = fun[3 * len(a_m): 6 * len(a_m)].reshape(-1, 3) * sig_t
     diag = {
         "n_pairs": len(pairs),
         "initial_rotation_change_deg": float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(r0.T @ r_x)))),
