@@ -44,7 +44,7 @@ def ensure_sim(root: Path, kind: str, seed: int, frames: int) -> Path:
     return out
 
 
-def evaluate(name: str, path: Path, gt: Calibration, n_init: int) -> dict:
+def evaluate(name: str, path: Path, gt: Calibration, n_init: int, save_dir: Path | None = None) -> dict:
     drive = open_dataset(path)
     t0 = time.perf_counter()
     try:
@@ -53,6 +53,12 @@ def evaluate(name: str, path: Path, gt: Calibration, n_init: int) -> dict:
         return {"drive": name, "error": f"{type(exc).__name__}: {exc}", "total_s": time.perf_counter() - t0,
                 "trace": traceback.format_exc(limit=3)}
     total = time.perf_counter() - t0
+    if save_dir is not None:
+        # The intermediate results, to re-run the hand-eye offline without SfM and odometry.
+        import pickle
+
+        save_dir.mkdir(parents=True, exist_ok=True)
+        (save_dir / (name.replace(" ", "_") + ".pkl")).write_bytes(pickle.dumps(res))
     cam, g = res.calibration.camera, gt.camera
     T, Tg = res.calibration.T_cam_lidar, gt.T_cam_lidar  # noqa: N806
     # The rotation-only fallback of MDPCalib: hand-eye without ground, translation reset to zero.
@@ -125,19 +131,21 @@ def main() -> None:
     ap.add_argument("--kitti", default=KITTI, help="a KITTI raw drive folder; empty to skip")
     ap.add_argument("--out", type=Path, default=Path(__file__).with_name("results_init.md"))
     ap.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    ap.add_argument("--save-dir", type=Path, default=None, help="pickle each InitResult here")
     args = ap.parse_args()
     rows = []
     for spec in [s for s in args.drives.split(",") if s]:
         kind, seed = spec.split(":")
         path = ensure_sim(args.sim_root, kind, int(seed), args.frames)
-        row = evaluate(f"{kind} seed {seed}", path, Calibration.load(path / "ground_truth.yaml"), args.n_init)
+        row = evaluate(f"{kind} seed {seed}", path, Calibration.load(path / "ground_truth.yaml"), args.n_init,
+                       args.save_dir)
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k not in ("warnings", "trace")}, default=float), flush=True)
     if args.kitti and Path(args.kitti).is_dir():
         from camlidar.data.kitti import load_ground_truth
 
         gt = load_ground_truth(f"kitti:{args.kitti}:image_02")
-        row = evaluate("KITTI 2011_09_26 (50 frames)", Path(args.kitti), gt, args.n_init)
+        row = evaluate("KITTI 2011_09_26 (50 frames)", Path(args.kitti), gt, args.n_init, args.save_dir)
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k not in ("warnings", "trace")}, default=float), flush=True)
     md = to_markdown(rows)
