@@ -311,6 +311,13 @@ def table_markdown(records: Sequence[dict[str, Any]], settings: ProtocolSettings
         f"| **this run: {label}** ({len(records)} runs) | {cell('translation_cm', 2)} | {cell('rotation_deg', 3)} | "
         f"{cell('reprojection_px', 2)} |",
     ]
+    init_recs = [{"errors": r["initial_errors"]} for r in records if r.get("initial_errors")]
+    if init_recs:
+        si = error_summary(init_recs)
+        lines.append(f"| initial guesses of these runs | {si['translation_cm']['mean']:.2f} ± "
+                     f"{si['translation_cm']['std']:.2f} | {si['rotation_deg']['mean']:.3f} ± "
+                     f"{si['rotation_deg']['std']:.3f} | {si['reprojection_px']['mean']:.2f} ± "
+                     f"{si['reprojection_px']['std']:.2f} |")
     for name, (t, r, p) in PAPER_TABLE.items():
         mark = " ← same setting" if name == label else ""
         lines.append(f"| paper: {name}{mark} | {t[0]:.2f} ± {t[1]:.2f} | {r[0]:.3f} ± {r[1]:.3f} | "
