@@ -72,6 +72,11 @@ def _pose_matrix(image) -> np.ndarray:
     return invert(m)
 
 
+def _tie(err_px: float) -> float:
+    """A tie-breaker from the re-projection error that can never outweigh one registered frame."""
+    return min(float(err_px), 100.0) / 1000.0 if np.isfinite(err_px) else 0.1
+
+
 def _mapping_options(num_threads: int, seed: int, refine_intrinsics: bool = True):
     import pycolmap
 
@@ -257,7 +262,7 @@ def run_sfm(
                 cam_try = _camera_from_colmap(next(iter(rec.cameras.values())), small_w, small_h)
                 ok = not plausibility_problems(cam_try)
                 err = rec.compute_mean_reprojection_error()
-                recs_all.append((rec.num_reg_images() * (2 if ok else 1) - 1e-3 * err, "incremental", rec))
+                recs_all.append((rec.num_reg_images() * (2 if ok else 1) - _tie(err), "incremental", rec))
                 attempts_log.append({"strategy": "incremental", "start": ff, "seed": sd,
                                      "registered": rec.num_reg_images(), "plausible": ok, "reproj_px": err})
                 if ok and rec.num_reg_images() >= 0.9 * len(indices):
@@ -278,7 +283,7 @@ def run_sfm(
                 stage = _staged_intrinsics(rec, small_w, small_h)
                 err = rec.compute_mean_reprojection_error()
                 # Rank by registered frames, then re-projection error (lower is better).
-                recs_all.append((2 * rec.num_reg_images() - 1e-3 * err, f"fixed-then-{stage}", rec))
+                recs_all.append((2 * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
                 attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
                                      "registered": rec.num_reg_images(), "reproj_px": err})
             best = max(recs_all, key=lambda x: x[0]) if recs_all else None
@@ -315,5 +320,9 @@ def run_sfm(
                 "the motion does not determine the intrinsics (forward motion with little rotation): "
                 + ("they stay at the starting guess" if freed == "none" else f"only {freed} refined")
             )
+        else:
+            # Seen on a simulated straight drive: every stage "plausible", focal 54 % off.
+            problems.append("the intrinsics are weakly determined by this motion (SfM registered the frames "
+                            "only with them held at a starting guess): check them or give an initial camera")
     return SfMResult(cam_full, dict(sorted(poses.items())), points, reproj, len(indices), problems, timings,
                      strategy, attempts_log)
