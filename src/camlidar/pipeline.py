@@ -49,6 +49,9 @@ class RefineConfig:
     # Early stop once the extrinsic stops moving (after the intrinsics are fixed).
     converge_rot_deg: float = 0.005
     converge_trans_m: float = 0.001
+    # Refuse updates that lower the edge alignment by more than this fraction (see refine).
+    guard: bool = True
+    guard_tolerance: float = 0.005
 
 
 @dataclass
@@ -69,7 +72,8 @@ class RefineResult:
     inliers: np.ndarray
     warnings: list[str]
     converged_early: bool
-    joint: Any = None  # the last JointResult
+    joint: Any = None  # the JointResult of the last accepted iteration
+    edge_alignment: tuple[float, float] = (float("nan"), float("nan"))  # before, after
 
 
 def calibration_params(calib: Calibration) -> dict[str, float]:
@@ -116,7 +120,15 @@ def refine(
     config: RefineConfig | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> RefineResult:
-    """The coupled loop: predict correspondences, solve jointly, repeat."""
+    """The coupled loop: predict correspondences, solve jointly, repeat.
+
+    With ``config.guard`` an update is accepted only if it does not lower the edge
+    alignment of the scans with the images (:mod:`camlidar.alignment`), a check that is
+    independent of the network: a stage whose correspondences make the overlay worse is
+    skipped for the next finer one, so refinement never leaves a result worse than its
+    start by that measure.
+    """
+    from camlidar.alignment import edge_alignment, prepare_frames
     from camlidar.optimize.joint import joint_optimize
 
     cfg = config or RefineConfig()
@@ -127,11 +139,16 @@ def refine(
     last_change: tuple[float, float] | None = None
     stage = 0
     pp_center = init.camera.params[2:4].copy()  # the paper anchors the prior at the initialization
-    result = None
+    result = accepted = None
     converged_early = False
+    align_frames = prepare_frames(images, scans) if cfg.guard else []
+    score = edge_alignment(align_frames, calib) if cfg.guard else float("nan")
+    score_initial = score
+    rejected_in_row = 0
+    n_stages = len(stage_ranges)
     for it in range(cfg.n_total):
         t0 = time.perf_counter()
-        stage = max(stage, choose_stage(len(stage_ranges), it, last_change, stage_ranges))
+        stage = max(stage, choose_stage(n_stages, it, last_change, stage_ranges))
         per_frame = predictor(images, scans, calib, stage)
         pts, pix, conf = [], [], []
         for p, u, c in per_frame:
@@ -165,13 +182,25 @@ def refine(
             new = result.calibration
         d_rot = math.degrees(rotation_angle(calib.T_cam_lidar[:3, :3].T @ new.T_cam_lidar[:3, :3]))
         d_trans = float(np.linalg.norm(new.T_cam_lidar[:3, 3] - calib.T_cam_lidar[:3, 3]))
-        last_change = (d_rot, d_trans)
-        calib = Calibration(new.camera, new.T_cam_lidar)
+        new_score = edge_alignment(align_frames, new) if cfg.guard else float("nan")
+        accept = not cfg.guard or new_score >= score * (1.0 - cfg.guard_tolerance)
+        if accept:
+            calib = Calibration(new.camera, new.T_cam_lidar)
+            score = new_score
+            accepted = result
+            last_change = (d_rot, d_trans)
+            rejected_in_row = 0
+        else:
+            rejected_in_row += 1
+            if stage < n_stages - 1:
+                stage += 1  # this stage's matches do not help here: try the finer one
         summary = result.summary if isinstance(result.summary, dict) else asdict(result.summary)
         iterations.append({
             "iteration": it + 1,
             "stage": stage + 1,
             "free": free,
+            "accepted": bool(accept),
+            "edge_alignment": new_score,
             "params": calibration_params(calib),
             "T_cam_lidar": calib.T_cam_lidar.tolist(),
             "correspondences": int(len(points)),
@@ -184,25 +213,34 @@ def refine(
             "seconds": time.perf_counter() - t0,
         })
         if progress:
+            verdict = "" if accept else " — rejected (edge alignment fell)"
             progress(f"iteration {it + 1}/{cfg.n_total} stage {stage + 1} ({free}): "
-                     f"{len(points)} matches, step {d_rot:.3f} deg / {100 * d_trans:.2f} cm")
-        if (it >= cfg.n_intr and stage == len(stage_ranges) - 1
-                and d_rot < cfg.converge_rot_deg and d_trans < cfg.converge_trans_m):
+                     f"{len(points)} matches, step {d_rot:.3f} deg / {100 * d_trans:.2f} cm{verdict}")
+        if accept and (it >= cfg.n_intr and stage == n_stages - 1
+                       and d_rot < cfg.converge_rot_deg and d_trans < cfg.converge_trans_m):
+            converged_early = it + 1 < cfg.n_total
+            break
+        if rejected_in_row >= 2 and stage == n_stages - 1:
             converged_early = it + 1 < cfg.n_total
             break
     assert result is not None
-    obs = getattr(result, "observability", None) or {}
+    if accepted is None:
+        warnings.append("no refinement step improved the edge alignment of the scans with the images: the result "
+                        "is the initialization (the correspondence network may not suit these images)")
+    final_joint = accepted if accepted is not None else result
+    obs = getattr(final_joint, "observability", None) or {}
     warnings.extend(obs.get("warnings", []) if isinstance(obs, dict) else [])
     return RefineResult(
         calibration=calib,
-        std=dict(result.std),
-        covariance=np.asarray(result.covariance),
+        std=dict(final_joint.std),
+        covariance=np.asarray(final_joint.covariance),
         iterations=iterations,
-        residuals_px=np.linalg.norm(result.residuals, axis=1),
-        inliers=np.asarray(result.inliers),
+        residuals_px=np.linalg.norm(final_joint.residuals, axis=1),
+        inliers=np.asarray(final_joint.inliers),
         warnings=warnings,
         converged_early=converged_early,
-        joint=result,
+        joint=final_joint,
+        edge_alignment=(score_initial, score),
     )
 
 
@@ -422,6 +460,7 @@ def calibrate(
         "final": calibration_params(final),
         "std": ref.std,
         "converged_early": ref.converged_early,
+        "edge_alignment": {"initial": ref.edge_alignment[0], "final": ref.edge_alignment[1]},
         "warnings": warnings,
         "seconds": times,
         "environment": environment(),
@@ -470,6 +509,7 @@ def _write_report(path, drive, initial, final, ref, images, scans, idx, warnings
             "stage_seconds": {k: round(v, 2) for k, v in log["seconds"].items()},
             "seed": log["seed"],
             "command": log["command"],
+            "edge alignment (initial → final)": f"{ref.edge_alignment[0]:.4f} → {ref.edge_alignment[1]:.4f}",
         },
         ground_truth=ground_truth,
         **fields,

@@ -1,0 +1,88 @@
+"""Edge alignment: an independent, correspondence-free check of a calibration.
+
+Depth discontinuities of a LiDAR scan should project onto intensity edges of the image
+(Levinson & Thrun, RSS 2013). The score is the mean edge strength, smoothed so that it
+falls off over a few pixels, at the projections of the scan's foreground edge points. It
+needs no network and no ground truth, so the coupled refinement uses it to refuse an update
+that makes the overlay worse, and the report shows it before and after.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from camlidar.data.calibration import Calibration
+from camlidar.geometry.transforms import transform_points
+
+
+def image_edge_map(image_rgb: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
+    """Gradient magnitude, blurred to reach a few pixels and normalised to [0, 1]."""
+    grey = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.sqrt(gx * gx + gy * gy)
+    mag = cv2.GaussianBlur(mag, (0, 0), sigma_px)
+    scale = float(np.percentile(mag, 99)) or 1.0
+    return np.clip(mag / scale, 0.0, 1.0)
+
+
+def lidar_edge_points(points: np.ndarray, jump_m: float = 0.5, az_bins: int = 1800, el_bins: int = 128) -> np.ndarray:
+    """Foreground points at depth discontinuities, (M,3).
+
+    The scan is binned into a range image by azimuth and elevation (no ring index needed);
+    a point is an edge when a horizontal neighbour lies at least ``jump_m`` farther, i.e. it
+    is the near side of an occluding contour, where image edges are expected.
+    """
+    p = np.asarray(points, dtype=np.float64)[:, :3]
+    rng = np.linalg.norm(p, axis=1)
+    keep = rng > 1.0
+    p, rng = p[keep], rng[keep]
+    az = np.arctan2(p[:, 1], p[:, 0])
+    el = np.arcsin(np.clip(p[:, 2] / rng, -1.0, 1.0))
+    ai = ((az + np.pi) / (2 * np.pi) * az_bins).astype(int) % az_bins
+    lo, hi = el.min(), el.max() + 1e-9
+    ei = ((el - lo) / (hi - lo) * el_bins).astype(int).clip(0, el_bins - 1)
+    img = np.full((el_bins, az_bins), np.inf)
+    idx = np.full((el_bins, az_bins), -1, dtype=np.int64)
+    order = np.argsort(-rng)  # nearest written last: a z-buffer per bin
+    img[ei[order], ai[order]] = rng[order]
+    idx[ei[order], ai[order]] = order
+    left = np.roll(img, 1, axis=1)
+    right = np.roll(img, -1, axis=1)
+    finite = np.isfinite(img)
+    # An empty neighbouring bin is a gap in the sampling, not a contour.
+    with np.errstate(invalid="ignore"):
+        jump_l = np.isfinite(left) & ((left - img) > jump_m)
+        jump_r = np.isfinite(right) & ((right - img) > jump_m)
+    edge = finite & (jump_l | jump_r)
+    return p[idx[edge]]
+
+
+@dataclass
+class AlignmentFrame:
+    edge_map: np.ndarray
+    edge_points: np.ndarray
+
+
+def prepare_frames(images, scans) -> list[AlignmentFrame]:
+    return [AlignmentFrame(image_edge_map(im), lidar_edge_points(sc)) for im, sc in zip(images, scans)]
+
+
+def edge_alignment(frames: list[AlignmentFrame], calib: Calibration) -> float:
+    """Mean edge strength at the projected LiDAR edge points over all frames, in [0, 1]."""
+    total, count = 0.0, 0
+    cam = calib.camera
+    for f in frames:
+        if len(f.edge_points) == 0:
+            continue
+        uv, ok = cam.project(transform_points(calib.T_cam_lidar, f.edge_points), in_image=True)
+        if not ok.any():
+            continue
+        uv = uv[ok].astype(np.float32)
+        vals = cv2.remap(f.edge_map, uv[:, 0:1], uv[:, 1:2], cv2.INTER_LINEAR)[:, 0]
+        total += float(vals.sum())
+        count += int(vals.size)
+    return total / count if count else 0.0

@@ -1,0 +1,65 @@
+"""Edge alignment peaks at the true calibration, on real and simulated frames."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from camlidar.alignment import edge_alignment, lidar_edge_points, prepare_frames
+from camlidar.data.calibration import Calibration
+from camlidar.geometry.transforms import make_pose, pose_from_rotvec
+
+
+def _perturbed(gt: Calibration, rot_deg=(0, 0, 0), trans_m=(0, 0, 0)) -> Calibration:
+    d = pose_from_rotvec(np.radians(rot_deg), np.zeros(3)) @ make_pose(np.eye(3), np.asarray(trans_m, float))
+    return Calibration(gt.camera, d @ gt.T_cam_lidar)
+
+
+def _assert_peak(frames, gt: Calibration) -> None:
+    best = edge_alignment(frames, gt)
+    for axis in range(3):
+        rot = np.zeros(3)
+        rot[axis] = 1.0
+        assert edge_alignment(frames, _perturbed(gt, rot_deg=rot)) < best
+        trans = np.zeros(3)
+        trans[axis] = 0.2
+        assert edge_alignment(frames, _perturbed(gt, trans_m=trans)) < best
+    # the two most visible directions (pitch, yaw) fall clearly
+    assert edge_alignment(frames, _perturbed(gt, rot_deg=(1, 0, 0))) < 0.93 * best
+    assert edge_alignment(frames, _perturbed(gt, rot_deg=(0, 1, 0))) < 0.93 * best
+
+
+def test_edge_points_are_near_side_of_depth_jumps():
+    # a wall at 10 m with a pole at 5 m in front of it: the pole's rim points are edges
+    az = np.radians(np.arange(-30, 30, 0.2))
+    el = np.radians(np.linspace(-10, 5, 32))
+    a, e = np.meshgrid(az, el)
+    r = np.where(np.abs(a) < np.radians(2), 5.0, 10.0)
+    pts = np.stack([r * np.cos(e) * np.cos(a), r * np.cos(e) * np.sin(a), r * np.sin(e)], -1).reshape(-1, 3)
+    edges = lidar_edge_points(pts, az_bins=1800, el_bins=32)
+    rng = np.linalg.norm(edges, axis=1)
+    assert len(edges) > 0 and np.allclose(rng, 5.0, atol=0.01)
+
+
+def test_edge_alignment_peaks_at_ground_truth_kitti(kitti_day: Path):
+    from camlidar.data.kitti import load_ground_truth, open_kitti_raw
+
+    gt = load_ground_truth(f"kitti:{kitti_day}:image_02")
+    drive = open_kitti_raw(next(kitti_day.glob("*_sync")))
+    idx = (0, 15, 30, 45)
+    frames = prepare_frames([drive[i].load_image() for i in idx], [drive[i].load_scan() for i in idx])
+    _assert_peak(frames, gt)
+
+
+@pytest.mark.slow
+def test_edge_alignment_peaks_at_ground_truth_sim(tmp_path: Path):
+    from camlidar.data.drive import open_folder
+    from camlidar.sim.drive import simulate_drive
+
+    out = simulate_drive(tmp_path / "d", frames=2, seed=11, progress=False)
+    drive = open_folder(out)
+    gt = Calibration.load(out / "ground_truth.yaml")
+    frames = prepare_frames([f.load_image() for f in drive], [f.load_scan() for f in drive])
+    _assert_peak(frames, gt)
