@@ -130,3 +130,34 @@ def test_calibrate_wrong_kitti_camera(kitti_day: Path, tmp_path: Path):
 def test_missing_dataset(tmp_path: Path):
     proc = _cli("calibrate", str(tmp_path / "nope"), "--out", str(tmp_path / "o"))
     _assert_one_line_error(proc, "nope", "not found")
+
+
+@pytest.mark.slow
+def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
+    """A whole calibrate run on a small simulated drive: every output, and the guard's promise."""
+    from camlidar.data.calibration import Calibration
+    from camlidar.data.formats import read_opencv_yaml
+    from camlidar.geometry.transforms import perturb_pose
+    from camlidar.pipeline import CalibrateConfig, RefineConfig, calibrate
+    from camlidar.sim.drive import simulate_drive
+
+    drive = simulate_drive(tmp_path / "drive", frames=3, seed=21, progress=False)
+    gt = Calibration.load(drive / "ground_truth.yaml")
+    rng = np.random.default_rng(5)
+    init = Calibration(gt.camera.with_params(gt.camera.params * (1 + rng.uniform(-0.02, 0.02, 9))),
+                       perturb_pose(gt.T_cam_lidar, np.radians(1.0), 0.05, rng))
+    cfg = CalibrateConfig(n_frames=2, refine=RefineConfig(n_total=3, n_intr=1))
+    res = calibrate(drive, tmp_path / "out", init=init, config=cfg, progress=False, ground_truth=gt)
+    out = tmp_path / "out"
+    for name in ("calibration.yaml", "calibration_opencv.yaml", "camera_info.yaml", "log.json", "report.html",
+                 "kitti/calib_cam_to_cam.txt", "kitti/calib_velo_to_cam.txt"):
+        assert (out / name).is_file(), name
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no staging left
+    saved = Calibration.load(out / "calibration.yaml")
+    assert np.allclose(saved.T_cam_lidar, res.calibration.T_cam_lidar, atol=1e-9)
+    assert "uncertainty_1sigma" in saved.extras
+    assert np.allclose(read_opencv_yaml(out / "calibration_opencv.yaml").camera.K, saved.camera.K, atol=1e-6)
+    before, after = res.refine.edge_alignment
+    assert after >= before * (1 - 0.005)  # the guard never accepts a worse overlay
+    assert 1 <= len(res.log["iterations"]) <= 3
+    assert "errors_vs_ground_truth" in res.log

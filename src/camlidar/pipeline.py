@@ -543,7 +543,8 @@ def summary_table(calib: Calibration, std: dict[str, float], errors: dict[str, d
     for name, value in zip(PARAM_NAMES, cam.params):
         s = std.get(name, 0.0)
         fmt = "{:10.3f}" if name in ("fx", "fy", "cx", "cy") else "{:10.5f}"
-        lines.append(f"  {name:>3} = {fmt.format(value)}  ± {fmt.format(s).strip()}")
+        sigma = f"± {fmt.format(s).strip()}" if s > 0 else "(held fixed in the final solve)"
+        lines.append(f"  {name:>3} = {fmt.format(value)}  {sigma}")
     rv = np.degrees(matrix_to_rotvec(calib.T_cam_lidar[:3, :3]))
     t = calib.T_cam_lidar[:3, 3]
     lines.append(f"lidar_to_camera rotation vector [deg] = [{rv[0]:.3f}, {rv[1]:.3f}, {rv[2]:.3f}]  "
@@ -586,7 +587,9 @@ def run_demo(
         simulate_drive(drive_dir, frames=frames, seed=seed, camera="kitti", lidar="hdl64", trajectory="turns",
                        progress=progress, force=True)
     gt = Calibration.load(drive_dir / "ground_truth.yaml")
+    # 8 refinement frames keep the demo within ~5 minutes on 2 CPU cores.
     res = calibrate(drive_dir, root / "calibration", seed=seed, force=True, ground_truth=gt, progress=progress,
+                    config=CalibrateConfig(n_frames=8),
                     command=f"camlidar demo --out {root} --frames {frames} --seed {seed}")
     errors = {
         "initialization": calibration_errors(gt, res.initial),
