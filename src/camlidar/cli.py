@@ -305,7 +305,7 @@ def evaluate_matches_cmd(
                            lens=lens_arg, solve=solve, camera=camera, device=device)
     if out is not None:
         write_json(out, res)
-    from camlidar.pipeline import _jsonable
+    from camlidar.outputs import jsonable as _jsonable
 
     typer.echo(json.dumps(_jsonable(res), indent=2))
 

@@ -24,6 +24,7 @@ from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import PARAM_NAMES
 from camlidar.geometry.transforms import matrix_to_rotvec, rotation_angle
+from camlidar.outputs import jsonable as _jsonable
 
 PRODUCTS = (
     "calibration.yaml",
@@ -244,18 +245,6 @@ def refine(
     )
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def write_json(path: Path, data: Any) -> None:

@@ -35,6 +35,7 @@ import numpy as np
 
 from camlidar.data.calibration import Calibration, atomic_write_bytes, atomic_write_text
 from camlidar.errors import CamlidarError
+from camlidar.outputs import jsonable as _jsonable
 
 PARAM_COLUMNS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "rx", "ry", "rz", "tx", "ty", "tz")
 ERROR_COLUMNS = ("translation_cm", "rotation_deg", "reprojection_px")
@@ -195,18 +196,6 @@ def _do_run(job: dict[str, Any]) -> dict[str, Any]:
     return record
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, (np.floating, np.integer, np.bool_)):
-        return obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 # ---------------------------------------------------------------------------- results

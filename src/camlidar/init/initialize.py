@@ -27,6 +27,7 @@ from camlidar.init.ground import camera_ground, lidar_ground
 from camlidar.init.handeye import GroundPlane, hand_eye
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times
 from camlidar.init.sfm import SfMResult, run_sfm
+from camlidar.outputs import jsonable as _jsonable
 
 
 @dataclass
@@ -199,20 +200,6 @@ def initialize(
     return InitResult(calib, report, warnings, lidar_at_images, sfm, g_lidar, g_cam)
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def write_outputs(result: InitResult, out_dir: str | os.PathLike, force: bool = False) -> tuple[Path, Path]:
