@@ -161,3 +161,18 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     assert after >= before * (1 - 0.005)  # the guard never accepts a worse overlay
     assert 1 <= len(res.log["iterations"]) <= 3
     assert "errors_vs_ground_truth" in res.log
+
+
+def test_network_scale_and_pixel_mapping_round_trip():
+    from camlidar.geometry.camera import Camera
+    from camlidar.pipeline import MAX_NETWORK_PIXELS, network_scale
+
+    assert network_scale(1242, 375) == 1.0
+    s = network_scale(1920, 1200)
+    assert s < 1.0 and 1920 * 1200 * s * s <= MAX_NETWORK_PIXELS * 1.0001
+    cam = Camera(1100, 1100, 960, 600, (-0.3, 0.1, 0.001, -0.001, -0.02), width=1920, height=1200)
+    pts = np.random.default_rng(0).uniform([-5, -3, 4], [5, 3, 30], (500, 3))
+    uv_full, _ = cam.project(pts)
+    uv_small, _ = cam.scaled(s).project(pts)
+    # the pipeline maps network pixels back with (u + 0.5) / s - 0.5
+    assert np.abs((uv_small + 0.5) / s - 0.5 - uv_full).max() < 1e-9

@@ -273,16 +273,37 @@ class CalibrateOutcome:
     refine: RefineResult
 
 
-def make_predictor(stages, device: str = "cpu", batch: int = 4) -> Predictor:
+# The network's all-pairs correlation grows with the square of the image area (a 1920x1200
+# frame needs ~5 GB per frame): larger images are downscaled for matching, and the matched
+# pixels scaled back. The KITTI size (1242x375) runs at full resolution.
+MAX_NETWORK_PIXELS = 520_000
+
+
+def network_scale(width: int, height: int, max_pixels: int = MAX_NETWORK_PIXELS) -> float:
+    return min(1.0, math.sqrt(max_pixels / float(width * height)))
+
+
+def make_predictor(stages, device: str = "cpu", batch: int = 4, max_pixels: int = MAX_NETWORK_PIXELS) -> Predictor:
     """A predictor over the loaded cascade, batching frames through the network."""
+    import cv2
+
     from camlidar.matching.infer import predict_correspondences_batch
 
     def predict(images, scans, calib, stage):
+        s = network_scale(calib.camera.width, calib.camera.height, max_pixels)
+        net_calib = calib if s == 1.0 else Calibration(calib.camera.scaled(s), calib.T_cam_lidar)
+        size = (net_calib.camera.width, net_calib.camera.height)
         out = []
         for i in range(0, len(images), batch):
             ims = list(images[i:i + batch])
+            if s != 1.0:
+                ims = [cv2.resize(im, size, interpolation=cv2.INTER_AREA) for im in ims]
             scs = list(scans[i:i + batch])
-            out += predict_correspondences_batch(stages[stage], ims, scs, [calib] * len(ims), device=device)
+            for pts, pix, conf in predict_correspondences_batch(stages[stage], ims, scs, [net_calib] * len(ims),
+                                                                device=device):
+                if s != 1.0:
+                    pix = (pix + 0.5) / s - 0.5  # back to full-resolution pixel centres
+                out.append((pts, pix, conf))
         return out
 
     return predict
