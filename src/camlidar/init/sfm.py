@@ -131,23 +131,11 @@ def _staged_intrinsics(rec, w: int, h: int) -> str:
 
     Returns the name of the last accepted stage ("none", "focal", "focal+pp", "all").
     """
-    import pycolmap
 
     stages = [("focal", (True, False, False)), ("focal+pp", (True, True, False)), ("all", (True, True, True))]
     accepted = "none"
     for name, (f, pp, extra) in stages:
-        cam_id = next(iter(rec.cameras))
-        before = np.array(rec.cameras[cam_id].params, dtype=np.float64)
-        opts = pycolmap.BundleAdjustmentOptions()
-        opts.refine_focal_length, opts.refine_principal_point, opts.refine_extra_params = f, pp, extra
-        opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
-        opts.print_summary = False
-        pycolmap.bundle_adjustment(rec, opts)
-        if plausibility_problems(_camera_from_colmap(rec.cameras[cam_id], w, h)):
-            cam = rec.cameras[cam_id]
-            cam.params = before
-            rec.cameras[cam_id] = cam
-            pycolmap.bundle_adjustment(rec, _fixed_ba())
+        if not _robust_ba_or_revert(rec, w, h, f, pp, extra):
             break
         accepted = name
     return accepted
@@ -156,12 +144,18 @@ def _staged_intrinsics(rec, w: int, h: int) -> str:
 def _final_ba(rec, w: int, h: int) -> None:
     """A last global BA of everything with a Cauchy loss: the mapper's BA is plain least
     squares, and its last run may predate the final registrations. Reverted if implausible."""
+    _robust_ba_or_revert(rec, w, h, True, True, True)
+
+
+def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool, extra: bool) -> bool:
+    """A Cauchy-loss BA refining the chosen intrinsics; if the camera comes out implausible,
+    its intrinsics are restored and a fixed-intrinsics BA re-fits the poses. True if kept."""
     import pycolmap
 
     cam_id = next(iter(rec.cameras))
     before = np.array(rec.cameras[cam_id].params, dtype=np.float64)
     opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_focal_length = opts.refine_principal_point = opts.refine_extra_params = True
+    opts.refine_focal_length, opts.refine_principal_point, opts.refine_extra_params = focal, principal_point, extra
     opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
     opts.print_summary = False
     pycolmap.bundle_adjustment(rec, opts)
@@ -170,6 +164,8 @@ def _final_ba(rec, w: int, h: int) -> None:
         cam.params = before
         rec.cameras[cam_id] = cam
         pycolmap.bundle_adjustment(rec, _fixed_ba())
+        return False
+    return True
 
 
 def _fixed_ba():
