@@ -51,6 +51,7 @@ from camlidar.optimize.synthetic import (  # noqa: E402
     cramer_rao_bound,
     make_correspondences,
     metric_bounds,
+    param_error,
     perturb_calibration,
 )
 
@@ -68,15 +69,6 @@ def human(name: str, v: float) -> float:
     return v
 
 
-def param_error(truth: Calibration, est: Calibration) -> np.ndarray:
-    """15-vector est − truth in the solver's parameterisation (left rotation vector)."""
-    from camlidar.geometry.transforms import matrix_to_rotvec
-
-    d = np.empty(15)
-    d[:9] = est.camera.params - truth.camera.params
-    d[9:12] = matrix_to_rotvec(est.T_cam_lidar[:3, :3] @ truth.T_cam_lidar[:3, :3].T)
-    d[12:] = est.T_cam_lidar[:3, 3] - truth.T_cam_lidar[:3, 3]
-    return d
 
 
 # ------------------------------------------------------------------ alternative backends

@@ -9,7 +9,7 @@ import pytest
 
 from camlidar import CamlidarError, joint_optimize
 from camlidar.data.calibration import Calibration
-from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
+from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix, transform_points
 from camlidar.metrics import calibration_errors
 from camlidar.optimize.joint import ALL_NAMES, _Problem, _State
 from camlidar.optimize.synthetic import (
@@ -17,18 +17,13 @@ from camlidar.optimize.synthetic import (
     kitti_like_calibration,
     make_correspondences,
     metric_bounds,
+    param_error,
     perturb_calibration,
 )
 
 PP_AUTO = 0.10 * 1392  # the default prior's σ for the KITTI-like camera
 
 
-def param_error(truth: Calibration, est: Calibration) -> np.ndarray:
-    d = np.empty(15)
-    d[:9] = est.camera.params - truth.camera.params
-    d[9:12] = matrix_to_rotvec(est.T_cam_lidar[:3, :3] @ truth.T_cam_lidar[:3, :3].T)
-    d[12:] = est.T_cam_lidar[:3, 3] - truth.T_cam_lidar[:3, 3]
-    return d
 
 
 @pytest.fixture(scope="module")

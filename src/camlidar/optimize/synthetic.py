@@ -21,7 +21,7 @@ import numpy as np
 
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix, transform_points
+from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix, transform_points
 
 
 @dataclass
@@ -150,6 +150,15 @@ def perturb_calibration(
     r = rotvec_to_matrix(axis * math.radians(rotation_deg)) @ truth.T_cam_lidar[:3, :3]
     t = truth.T_cam_lidar[:3, 3] + translation_m * direction
     return Calibration(truth.camera.with_params(p), make_pose(r, t))
+
+
+def param_error(truth: Calibration, est: Calibration) -> np.ndarray:
+    """15-vector est − truth in the solver's parameterisation (left rotation vector); the inverse of apply_delta."""
+    d = np.empty(15)
+    d[:9] = est.camera.params - truth.camera.params
+    d[9:12] = matrix_to_rotvec(est.T_cam_lidar[:3, :3] @ truth.T_cam_lidar[:3, :3].T)
+    d[12:] = est.T_cam_lidar[:3, 3] - truth.T_cam_lidar[:3, 3]
+    return d
 
 
 def apply_delta(calib: Calibration, delta: np.ndarray) -> Calibration:
