@@ -32,10 +32,10 @@ def test_parse_frames():
 
 def test_choose_stage_moves_to_finer_stage_as_steps_shrink():
     ranges = [(10.0, 0.5), (2.0, 0.2), (0.5, 0.05)]
-    assert choose_stage(3, 0, None, ranges) == 0
-    assert choose_stage(3, 1, (3.0, 0.3), ranges) == 0  # a 3° step: still coarse
-    assert choose_stage(3, 1, (0.5, 0.05), ranges) == 1
-    assert choose_stage(3, 1, (0.1, 0.01), ranges) == 2
+    assert choose_stage(3, None, ranges) == 0
+    assert choose_stage(3, (3.0, 0.3), ranges) == 0  # a 3° step: still coarse
+    assert choose_stage(3, (0.5, 0.05), ranges) == 1
+    assert choose_stage(3, (0.1, 0.01), ranges) == 2
 
 
 def test_staged_output_is_all_or_nothing(tmp_path: Path):

@@ -94,7 +94,7 @@ def select_frames(n_available: int, n: int) -> list[int]:
     return [int(round(v)) for v in np.linspace(0, n_available - 1, n)]
 
 
-def choose_stage(n_stages: int, iteration: int, last_change: tuple[float, float] | None,
+def choose_stage(n_stages: int, last_change: tuple[float, float] | None,
                  stage_ranges: Sequence[tuple[float, float]]) -> int:
     """The finest stage whose training range still covers the current uncertainty.
 
@@ -149,7 +149,7 @@ def refine(
     n_stages = len(stage_ranges)
     for it in range(cfg.n_total):
         t0 = time.perf_counter()
-        stage = max(stage, choose_stage(n_stages, it, last_change, stage_ranges))
+        stage = max(stage, choose_stage(n_stages, last_change, stage_ranges))
         per_frame = predictor(images, scans, calib, stage)
         pts, pix, conf = [], [], []
         for p, u, c in per_frame:
