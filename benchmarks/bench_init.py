@@ -78,6 +78,9 @@ def evaluate(name: str, path: Path, gt: Calibration, n_init: int, save_dir: Path
         "fallback_rot_deg": rotation_error_deg(Tg, fb),
         "fallback_trans_cm": 100 * translation_error(Tg, fb),
         "t_claimed": "".join("1" if c else "0" for c in res.report["hand_eye"]["translation_claimed"]),
+        "structure_used": bool(res.report.get("structure", {}).get("used", False)),
+        "structure_claimed": "".join("1" if c else "0"
+                                     for c in res.report.get("structure", {}).get("translation_claimed", [])) or "-",
         "unobservable_warning": any("not observable" in w for w in res.warnings),
         "straight_warning": any("nearly straight" in w for w in res.warnings),
         "ground": f"{int(res.report['ground']['lidar_found'])}{int(res.report['ground']['camera_found'])}",
@@ -95,16 +98,17 @@ def evaluate(name: str, path: Path, gt: Calibration, n_init: int, save_dir: Path
 
 def to_markdown(rows: list[dict]) -> str:
     head = ("| drive | reg | reproj px | fx % | fy % | cx px | cy px | rot ° | trans cm | fallback rot ° / cm "
-            "| t claimed | unobs. warn | straight warn | ground L/C | total s |")
-    lines = [head, "|" + "---|" * 15]
+            "| hand-eye t claimed | surface BA used / t claimed | unobs. warn | straight warn | ground L/C | total s |")
+    lines = [head, "|" + "---|" * 16]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['drive']} | failed: {r['error']} |" + " |" * 13 + f" {r['total_s']:.0f} |")
+            lines.append(f"| {r['drive']} | failed: {r['error']} |" + " |" * 14 + f" {r['total_s']:.0f} |")
             continue
         lines.append(
             f"| {r['drive']} | {r['registered']} | {r['reproj_px']:.2f} | {r['fx_pct']:+.2f} | {r['fy_pct']:+.2f} "
             f"| {r['cx_px']:+.1f} | {r['cy_px']:+.1f} | {r['rot_deg']:.2f} | {r['trans_cm']:.1f} "
             f"| {r['fallback_rot_deg']:.2f} / {r['fallback_trans_cm']:.1f} | {r['t_claimed']} "
+            f"| {'yes' if r['structure_used'] else 'no'} / {r['structure_claimed']} "
             f"| {'yes' if r['unobservable_warning'] else 'no'} | {'yes' if r['straight_warning'] else 'no'} "
             f"| {r['ground']} | {r['total_s']:.0f} |")
     lines.append("")

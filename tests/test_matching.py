@@ -334,3 +334,26 @@ def test_kitti_odometry_layout_loader(tmp_path):
     # the cached points are the scan in camera 2, cut to the frustum: each is one of the expected points
     d = np.abs(expect[:, None, :] - f.points_cam[None, :20].astype(np.float64)).max(axis=2).min(axis=0)
     assert d.max() < 1e-4
+
+
+def test_match_loss_rewards_a_volume_peaked_at_the_true_cell():
+    import math
+
+    import torch
+
+    from camlidar.matching.train import match_loss
+
+    b, hh, ww = 1, 4, 6
+    uv = torch.tensor([[[9.0, 3.0], [20.0, 17.0]]])  # cells (1, 0) and (2, 2)
+    flow = torch.tensor([[[8.0, 8.0], [-16.0, 0.0]]])  # true cells (2, 1) and (0, 2)
+    batch = {"uv": uv, "flow": flow, "mask": torch.tensor([[True, True]])}
+    flat = torch.zeros(b * hh * ww, 1, hh, ww)
+    assert abs(float(match_loss(flat, batch)) - math.log(hh * ww)) < 1e-5
+    peaked = flat.clone()
+    peaked[0 * ww + 1, 0, 1, 2] = 20.0
+    peaked[2 * ww + 2, 0, 2, 0] = 20.0
+    wrong = flat.clone()
+    wrong[0 * ww + 1, 0, 3, 5] = 20.0
+    wrong[2 * ww + 2, 0, 0, 0] = 20.0
+    assert float(match_loss(peaked, batch)) < 1e-6
+    assert float(match_loss(wrong, batch)) > math.log(hh * ww)

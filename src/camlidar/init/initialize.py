@@ -21,12 +21,15 @@ from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import invert, matrix_to_rotvec
+from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotation_angle
+from camlidar.init.focal import focal_from_turns
 from camlidar.init.frames import select_frames
 from camlidar.init.ground import camera_ground, lidar_ground
-from camlidar.init.handeye import GroundPlane, hand_eye
-from camlidar.init.odometry import lidar_odometry, poses_at_image_times
-from camlidar.init.sfm import SfMResult, run_sfm
+from camlidar.init.handeye import MAX_MEDIAN_ROT_RESIDUAL_DEG, MAX_RIG_TRANSLATION_M, GroundPlane, hand_eye
+from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
+from camlidar.init.sfm import SfMResult, plausibility_problems, run_sfm
+from camlidar.init.structure import align_structure, build_local_maps
+from camlidar.init.surface_ba import lidar_bundle_adjust
 from camlidar.outputs import jsonable as _jsonable
 
 
@@ -105,6 +108,56 @@ def _camera_dict(cam: Camera) -> dict:
     return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "distortion": [float(v) for v in cam.distortion]}
 
 
+def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, adv):
+    """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure)."""
+    T, cam = he.T_cam_lidar, sfm.camera  # noqa: N806
+    rep: dict = {"used": False}
+    if he.diagnostics["rotation_residual_deg_median"] > MAX_MEDIAN_ROT_RESIDUAL_DEG:
+        # The SfM model is wrong (its rotations disagree with the LiDAR's): nothing to register.
+        return T, cam, rep, ["structure alignment skipped: the camera and LiDAR motions disagree"]
+    reg = sorted(sfm.poses)
+    maps = build_local_maps(reg, lidar_poses, lambda k: drive[k].load_scan(), view_dir=T[2, :3], progress=adv)
+    t1, s1, st1 = align_structure(sfm, maps, T, he.scale)
+    adv()
+    rep["registration"] = st1
+    if st1.get("failed"):
+        return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
+                             "near one): extrinsic from the motion alone"]
+    try:
+        ba = lidar_bundle_adjust(sfm, maps, lidar_poses, cam, t1, s1,
+                                 rotation_prior=(T[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes))
+    except ValueError as exc:
+        return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
+    adv()
+    err = ba.translation_spread_m / 2  # two independent halves: the full solution errs about half their gap
+    claimed = err < 0.05
+    rep.update({
+        "points": ba.n_points, "observations": ba.n_observations, "on_surface": ba.n_on_surface,
+        "median_reprojection_px": ba.median_reprojection_px, "median_surface_m": ba.median_surface_m,
+        "translation_error_estimate_m": err.tolist(), "rotation_spread_deg": ba.rotation_spread_deg,
+        "focal_spread": ba.focal_spread, "camera": _camera_dict(ba.camera),
+        "translation_m": ba.T_cam_lidar[:3, 3].tolist(),
+        "translation_claimed": claimed.tolist(), "warnings": ba.warnings, "diagnostics": ba.diagnostics,
+    })
+    problems = list(ba.warnings)
+    if np.linalg.norm(ba.T_cam_lidar[:3, 3]) > MAX_RIG_TRANSLATION_M:
+        problems.append(f"it put the camera {np.linalg.norm(ba.T_cam_lidar[:3, 3]):.1f} m from the LiDAR")
+    moved = float(np.rad2deg(rotation_angle(T[:3, :3].T @ ba.T_cam_lidar[:3, :3])))
+    if moved > 5.0:
+        problems.append(f"it turned the extrinsic by {moved:.1f} deg from the motion alignment")
+    problems += [f"its camera is implausible: {p}" for p in plausibility_problems(ba.camera)]
+    if problems:
+        return T, cam, rep, ["surface bundle adjustment not used: " + w for w in problems]
+    rep["used"] = True
+    warns = []
+    t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])
+    if not claimed.all():
+        warns.append("the SfM points on the LiDAR surfaces fix the translation only partly (estimated error "
+                     + ", ".join(f"{100 * v:.0f}" for v in err) + " cm along camera x, y, z): the rest comes from "
+                     "the motion")
+    return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
+
+
 def initialize(
     drive: Drive,
     n_init: int = 20,
@@ -135,9 +188,28 @@ def initialize(
         report["frame_selection"] = {"indices": sel.indices, "step": sel.step_m, "window": list(sel.window),
                                      "total_motion": sel.total_motion}
 
+        lo, hi = min(sel.indices) - 2, max(sel.indices) + 2
+        with st.stage("LiDAR pose refinement", total=max(1, min(hi, len(drive) - 1) - max(lo, 0))) as adv:
+            lidar_poses, refine_info = refine_poses(drive, lidar_poses, lo, hi, on_frame=adv)
+        report["lidar_odometry"]["refinement"] = refine_info
+
+        with st.stage("time alignment") as adv:
+            lidar_at_images, max_shift = poses_at_image_times(drive, lidar_poses)
+        report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
+                                    "interpolated": bool(max_shift > 0)}
+
+        factors = (1.2, 0.6, 0.9)
+        if camera is None:
+            with st.stage("focal length from turns") as adv:
+                f_turns, f_info = focal_from_turns(drive, lidar_at_images)
+            report["focal_from_turns"] = {"focal_px": f_turns, **f_info}
+            if f_turns is not None:
+                factors = (f_turns / max(drive.image_size()), *factors)
+
         with st.stage("structure-from-motion", total=4) as adv:
             sfm = run_sfm(drive, sel.indices, max_image_size=max_image_size, camera=camera,
-                          on_step=lambda s: adv(description=s))
+                          on_step=lambda s: adv(description=s), focal_factors=factors,
+                          lidar_poses={k: lidar_at_images[k] for k in sel.indices})
         cam = sfm.camera
         if sfm.problems:
             warnings.append("the SfM camera looks implausible: " + "; ".join(sfm.problems))
@@ -148,11 +220,6 @@ def initialize(
                          "strategy": sfm.strategy, "attempts": sfm.attempts}
         if sfm.n_registered < sfm.n_input:
             warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
-
-        with st.stage("time alignment") as adv:
-            lidar_at_images, max_shift = poses_at_image_times(drive, lidar_poses)
-        report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
-                                    "interpolated": bool(max_shift > 0)}
 
         reg = sorted(sfm.poses)
         cam_poses = np.array([sfm.poses[k] for k in reg])
@@ -181,6 +248,7 @@ def initialize(
             he = hand_eye(cam_poses, lid_poses, g_cam, g_lidar) if (g_cam and g_lidar) else first
         warnings += he.warnings
         T = he.T_cam_lidar  # noqa: N806
+
         report["hand_eye"] = {
             "pairs": he.diagnostics["n_pairs"], "scale_m_per_unit": he.scale, "diversity": he.diversity,
             "rotation_std_deg": he.rotation_std_deg.tolist(), "translation_std_m": he.translation_std_m.tolist(),
@@ -188,6 +256,11 @@ def initialize(
             "rotation_deg": float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(T[:3, :3])))),
             "translation_m": T[:3, 3].tolist(),
         }
+
+        with st.stage("structure alignment", total=len(reg) + 2) as adv:
+            T, cam, sa_report, sa_warnings = _structure_stage(drive, sfm, lidar_at_images, he, adv)  # noqa: N806
+        report["structure"] = sa_report
+        warnings += sa_warnings
         if T_init is not None:
             from camlidar.metrics import rotation_error_deg, translation_error
 

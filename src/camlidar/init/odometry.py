@@ -8,7 +8,8 @@ import numpy as np
 
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
-from camlidar.geometry.transforms import interpolate_poses
+from camlidar.geometry.pointcloud import estimate_normals, point_to_plane_icp, voxel_downsample
+from camlidar.geometry.transforms import interpolate_poses, invert
 
 
 def kiss_icp_config(max_range: float = 100.0, min_range: float = 1.0, voxel_size: float | None = None):
@@ -50,6 +51,54 @@ def lidar_odometry(
         if on_frame is not None:
             on_frame(k)
     return poses
+
+
+def refine_poses(
+    drive: Drive,
+    poses: np.ndarray,
+    first: int,
+    last: int,
+    voxel: float = 0.15,
+    max_range: float = 50.0,
+    on_frame: Callable[[int], None] | None = None,
+) -> tuple[np.ndarray, dict]:
+    """Re-estimate the relative poses between consecutive frames first..last by point-to-plane ICP.
+
+    KISS-ICP (point-to-point on a 0.5 m voxel map) tracks the drive well but its frame-to-
+    frame steps scatter by several per cent along a street (measured on simulated drives:
+    step lengths 0.89-1.14 x the truth), which the structure registration would inherit.
+    Point-to-plane ICP of each scan onto the previous one, started from KISS-ICP's relative
+    pose, is far more precise over a few frames. Frames after ``last`` keep their KISS-ICP
+    motion relative to ``last``. Returns the poses and statistics.
+    """
+    out = np.asarray(poses, dtype=np.float64).copy()
+    first, last = max(0, first), min(len(poses) - 1, last)
+
+    def cloud(k: int) -> np.ndarray:
+        p = drive[k].load_scan()[:, :3].astype(np.float64)
+        r = np.linalg.norm(p, axis=1)
+        return voxel_downsample(p[(r > 1.0) & (r < max_range)], voxel)
+
+    prev = cloud(first)
+    failed, change = 0, []
+    for k in range(first + 1, last + 1):
+        cur = cloud(k)
+        normals, flat = estimate_normals(prev)
+        init = invert(poses[k - 1]) @ poses[k]
+        rel, st = point_to_plane_icp(cur[::2], prev[flat], normals[flat], init)
+        if st.get("failed"):
+            rel = init
+            failed += 1
+        change.append(float(np.linalg.norm(rel[:3, 3] - init[:3, 3])))
+        out[k] = out[k - 1] @ rel
+        prev = cur
+        if on_frame is not None:
+            on_frame(k)
+    if last + 1 < len(poses):
+        out[last + 1:] = out[last] @ invert(poses[last]) @ poses[last + 1:]
+    return out, {"frames": [first, last], "failed_pairs": failed,
+                 "median_step_change_m": float(np.median(change)) if change else 0.0,
+                 "max_step_change_m": float(np.max(change)) if change else 0.0}
 
 
 def poses_at_image_times(drive: Drive, lidar_poses: np.ndarray) -> tuple[np.ndarray, float]:

@@ -23,6 +23,8 @@ from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert
 
+MAX_ROTATION_DISAGREEMENT_DEG = 1.0
+
 
 class SfMError(CamlidarError):
     """Structure-from-motion could not recover a usable camera."""
@@ -39,6 +41,9 @@ class SfMResult:
     timings: dict[str, float] = field(default_factory=dict)
     strategy: str = "incremental"
     attempts: list[dict] = field(default_factory=list)  # every mapping try: strategy, start, registered
+    # frame index -> (indices into ``points`` (K,), their observed pixels (K,2) at full resolution)
+    observations: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    point_errors: np.ndarray | None = None  # (M,) mean re-projection error of each point, full-res pixels
 
     @property
     def n_registered(self) -> int:
@@ -62,7 +67,8 @@ def plausibility_problems(cam: Camera) -> list[str]:
 
 def _camera_from_colmap(cam, width: int, height: int) -> Camera:
     fx, fy, cx, cy, k1, k2, p1, p2 = [float(v) for v in cam.params[:8]]
-    return Camera(fx, fy, cx, cy, (k1, k2, p1, p2, 0.0), width=width, height=height)
+    # COLMAP puts the image corner at (0, 0), so its pixel centres are at +0.5; ours are integers.
+    return Camera(fx, fy, cx - 0.5, cy - 0.5, (k1, k2, p1, p2, 0.0), width=width, height=height)
 
 
 def _pose_matrix(image) -> np.ndarray:
@@ -126,55 +132,72 @@ def _map(db: Path, img_dir: Path, out_dir: Path, num_threads: int, seed: int, re
     return pycolmap.Reconstruction(recs[key])
 
 
-def _staged_intrinsics(rec, w: int, h: int) -> str:
+def rotation_disagreement_deg(cam_poses: dict[int, np.ndarray], lidar_poses: dict[int, np.ndarray] | None,
+                              max_gap: int = 10, min_angle_deg: float = 2.0) -> float | None:
+    """Median |angle(camera rotation) - angle(LiDAR rotation)| over frame pairs that turned.
+
+    A rigid rig turns both sensors by the same angle whatever the extrinsic, so this needs no
+    calibration; a wrong focal length scales the rotations SfM recovers. None when fewer than
+    three pairs turned by ``min_angle_deg`` (straight driving says nothing here).
+    """
+    if not lidar_poses:
+        return None
+    ks = [k for k in sorted(cam_poses) if k in lidar_poses]
+    diffs = []
+    for a, i in enumerate(ks):
+        for j in ks[a + 1:a + 1 + max_gap]:
+            ra = cam_poses[i][:3, :3].T @ cam_poses[j][:3, :3]
+            rb = lidar_poses[i][:3, :3].T @ lidar_poses[j][:3, :3]
+            ang_a = np.rad2deg(np.arccos(np.clip((np.trace(ra) - 1) / 2, -1, 1)))
+            ang_b = np.rad2deg(np.arccos(np.clip((np.trace(rb) - 1) / 2, -1, 1)))
+            if ang_b >= min_angle_deg:
+                diffs.append(abs(ang_a - ang_b))
+    return float(np.median(diffs)) if len(diffs) >= 3 else None
+
+
+def _rec_poses(rec, names: dict[str, int]) -> dict[int, np.ndarray]:
+    return {names[img.name]: _pose_matrix(img) for img in rec.images.values() if img.has_pose}
+
+
+def _staged_intrinsics(rec, w: int, h: int):
     """Free focal, then principal point, then distortion in global BA; stop before implausible.
 
-    Returns the name of the last accepted stage ("none", "focal", "focal+pp", "all").
+    Returns the reconstruction and the name of the last accepted stage ("none", "focal",
+    "focal+pp", "all").
     """
 
     stages = [("focal", (True, False, False)), ("focal+pp", (True, True, False)), ("all", (True, True, True))]
     accepted = "none"
     for name, (f, pp, extra) in stages:
-        if not _robust_ba_or_revert(rec, w, h, f, pp, extra):
+        rec, kept = _robust_ba_or_revert(rec, w, h, f, pp, extra)
+        if not kept:
             break
         accepted = name
-    return accepted
+    return rec, accepted
 
 
-def _final_ba(rec, w: int, h: int) -> None:
+def _final_ba(rec, w: int, h: int):
     """A last global BA of everything with a Cauchy loss: the mapper's BA is plain least
     squares, and its last run may predate the final registrations. Reverted if implausible."""
-    _robust_ba_or_revert(rec, w, h, True, True, True)
+    return _robust_ba_or_revert(rec, w, h, True, True, True)[0]
 
 
-def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool, extra: bool) -> bool:
-    """A Cauchy-loss BA refining the chosen intrinsics; if the camera comes out implausible,
-    its intrinsics are restored and a fixed-intrinsics BA re-fits the poses. True if kept."""
+def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool, extra: bool):
+    """A Cauchy-loss BA refining the chosen intrinsics; if the camera comes out implausible (or
+    the BA diverged), the reconstruction from before it is returned. Returns (rec, kept)."""
     import pycolmap
 
+    backup = pycolmap.Reconstruction(rec)  # re-fitting poses after restoring the camera diverged
     cam_id = next(iter(rec.cameras))
-    before = np.array(rec.cameras[cam_id].params, dtype=np.float64)
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length, opts.refine_principal_point, opts.refine_extra_params = focal, principal_point, extra
     opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
     opts.print_summary = False
     pycolmap.bundle_adjustment(rec, opts)
-    if plausibility_problems(_camera_from_colmap(rec.cameras[cam_id], w, h)):
-        cam = rec.cameras[cam_id]
-        cam.params = before
-        rec.cameras[cam_id] = cam
-        pycolmap.bundle_adjustment(rec, _fixed_ba())
-        return False
-    return True
-
-
-def _fixed_ba():
-    import pycolmap
-
-    opts = pycolmap.BundleAdjustmentOptions()
-    opts.refine_focal_length = opts.refine_principal_point = opts.refine_extra_params = False
-    opts.print_summary = False
-    return opts
+    err = rec.compute_mean_reprojection_error()
+    if plausibility_problems(_camera_from_colmap(rec.cameras[cam_id], w, h)) or not np.isfinite(err) or err > 10:
+        return backup, False
+    return rec, True
 
 
 def run_sfm(
@@ -185,14 +208,17 @@ def run_sfm(
     min_registered: int | None = None,
     num_threads: int = 2,
     seed: int = 0,
-    focal_factors: tuple[float, ...] = (1.2, 0.6),
+    focal_factors: tuple[float, ...] = (1.2, 0.6, 0.9),
     retries: int = 3,
     on_step: Callable[[str], None] | None = None,
+    lidar_poses: dict[int, np.ndarray] | None = None,
 ) -> SfMResult:
     """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
 
     ``camera`` (optional) is an initial guess of the intrinsics; SfM still refines it.
-    ``max_image_size`` bounds the longer side of the images given to SfM.
+    ``max_image_size`` bounds the longer side of the images given to SfM. ``lidar_poses``
+    (frame -> LiDAR world pose, optional): a model whose rotation angles disagree with the
+    LiDAR's by over 1 deg (:func:`rotation_disagreement_deg`) counts as implausible.
     """
     import pycolmap
 
@@ -222,7 +248,7 @@ def run_sfm(
         reader.camera_model = "OPENCV"
         if camera is not None:
             c = camera.scaled(small_w / width) if factor < 1 else camera
-            reader.camera_params = ",".join(f"{v:.9g}" for v in [c.fx, c.fy, c.cx, c.cy, *c.distortion[:4]])
+            reader.camera_params = ",".join(f"{v:.9g}" for v in [c.fx, c.fy, c.cx + 0.5, c.cy + 0.5, *c.distortion[:4]])
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.num_threads = num_threads
         extraction.use_gpu = False
@@ -256,11 +282,13 @@ def run_sfm(
             rec = _map(db, img_dir, tmp_p / f"sparse{trial}", 1, sd, refine_intrinsics=True)
             if rec is not None:
                 cam_try = _camera_from_colmap(next(iter(rec.cameras.values())), small_w, small_h)
-                ok = not plausibility_problems(cam_try)
+                dis = rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
+                ok = not plausibility_problems(cam_try) and (dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG)
                 err = rec.compute_mean_reprojection_error()
                 recs_all.append((rec.num_reg_images() * (2 if ok else 1) - _tie(err), "incremental", rec))
                 attempts_log.append({"strategy": "incremental", "start": ff, "seed": sd,
-                                     "registered": rec.num_reg_images(), "plausible": ok, "reproj_px": err})
+                                     "registered": rec.num_reg_images(), "plausible": ok, "reproj_px": err,
+                                     "rotation_disagreement_deg": dis})
                 if ok and rec.num_reg_images() >= 0.9 * len(indices):
                     break
         best = max(recs_all, key=lambda x: x[0]) if recs_all else None
@@ -276,12 +304,15 @@ def run_sfm(
                 rec = _map(db, img_dir, tmp_p / f"fixed{trial}", 1, seed, refine_intrinsics=False)
                 if rec is None:
                     continue
-                stage = _staged_intrinsics(rec, small_w, small_h)
+                rec, stage = _staged_intrinsics(rec, small_w, small_h)
                 err = rec.compute_mean_reprojection_error()
-                # Rank by registered frames, then re-projection error (lower is better).
-                recs_all.append((2 * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
+                dis = rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
+                agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
+                # Rank by agreement with the LiDAR's turns, registered frames, then re-projection error.
+                recs_all.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
                 attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
-                                     "registered": rec.num_reg_images(), "reproj_px": err})
+                                     "registered": rec.num_reg_images(), "reproj_px": err,
+                                     "rotation_disagreement_deg": dis})
             best = max(recs_all, key=lambda x: x[0]) if recs_all else None
         timings["mapping_s"] = time.perf_counter() - t2
     hint = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "
@@ -291,7 +322,7 @@ def run_sfm(
                        f"(no image pair with enough parallax and matches): {hint}")
     strategy, rec = best[1], best[2]
     if strategy == "incremental":
-        _final_ba(rec, small_w, small_h)
+        rec = _final_ba(rec, small_w, small_h)
     n_reg = rec.num_reg_images()
     if n_reg < min_registered:
         tried = ", ".join(f"{a['strategy']} {a['registered']}" for a in attempts_log)
@@ -306,9 +337,25 @@ def run_sfm(
         s = cam_small.scaled(width / small_w)
         cam_full = Camera(s.fx, s.fy, s.cx, s.cy, s.distortion, width=width, height=height)
     poses = {names[img.name]: _pose_matrix(img) for img in rec.images.values() if img.has_pose}
-    points = np.array([p.xyz for p in rec.points3D.values()]) if rec.num_points3D() else np.zeros((0, 3))
+    point_ids = list(rec.points3D.keys())
+    row = {pid: i for i, pid in enumerate(point_ids)}
+    points = np.array([rec.points3D[p].xyz for p in point_ids]) if point_ids else np.zeros((0, 3))
+    point_errors = np.array([rec.points3D[p].error for p in point_ids]) * (width / small_w)
+    observations = {}
+    for img in rec.images.values():
+        if not img.has_pose:
+            continue
+        obs = [(row[p2.point3D_id], p2.xy) for p2 in img.points2D if p2.has_point3D()]
+        idx = np.array([o[0] for o in obs], dtype=np.int64)
+        # COLMAP's pixel centres are at +0.5 (see _camera_from_colmap): u = u_colmap * scale - 0.5.
+        xy = np.array([o[1] for o in obs], dtype=np.float64).reshape(-1, 2) * (width / small_w) - 0.5
+        observations[names[img.name]] = (idx, xy)
     reproj = float(rec.compute_mean_reprojection_error()) * (width / small_w)
     problems = plausibility_problems(cam_full)
+    dis = rotation_disagreement_deg(poses, lidar_poses)
+    if dis is not None and dis >= MAX_ROTATION_DISAGREEMENT_DEG:
+        problems.append(f"its turns disagree with the LiDAR's by {dis:.1f} deg (median): the focal length is "
+                        "likely wrong")
     if strategy.startswith("fixed-then-"):
         freed = strategy.removeprefix("fixed-then-")
         if freed != "all":
@@ -321,4 +368,4 @@ def run_sfm(
             problems.append("the intrinsics are weakly determined by this motion (SfM registered the frames "
                             "only with them held at a starting guess): check them or give an initial camera")
     return SfMResult(cam_full, dict(sorted(poses.items())), points, reproj, len(indices), problems, timings,
-                     strategy, attempts_log)
+                     strategy, attempts_log, observations, point_errors)

@@ -42,6 +42,10 @@ class TrainConfig:
     train_iters: int = 4  # recurrent iterations while training (inference uses model.iters)
     gamma: float = 0.8  # sequence-loss weight gamma^(N - i)
     conf_weight: float = 0.1
+    # Cross-entropy of each point's row of the finest correlation volume against the cell it
+    # truly falls into: a direct signal that makes the RGB and LiDAR features agree, which the
+    # flow loss alone gives only weakly while the features of the two modalities are unrelated.
+    match_weight: float = 0.0
     max_flow_loss: float = 400.0  # px: points with a larger error are ignored by the loss (outliers)
     grad_clip: float = 1.0
     log_every: int = 20

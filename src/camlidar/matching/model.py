@@ -206,6 +206,8 @@ class FlowNet(nn.Module):
         h = torch.tanh(hc[:, : self.cfg.hidden_dim])
         ctx = F.relu(hc[:, self.cfg.hidden_dim :])
         corr = CorrPyramid(f_lid, f_rgb, self.cfg.corr_levels, self.cfg.corr_radius)
+        # The finest all-pairs volume, for the training's matching loss (see matching.train).
+        self.corr0 = corr.pyramid[0] if self.training else None
         b, _, hh, ww = f_lid.shape
         ys, xs = torch.meshgrid(
             torch.arange(hh, dtype=rgb.dtype, device=rgb.device),

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.distributed as dist
+import torch.nn.functional as F  # noqa: N812 - the usual alias
 from torch.utils.data import DataLoader, IterableDataset
 
 from camlidar.errors import CamlidarError
@@ -72,6 +73,28 @@ def collate(samples: list[Sample], multiple: int = 16) -> dict[str, torch.Tensor
 
 
 # ---------------------------------------------------------------------------- loss
+def match_loss(corr0: torch.Tensor, batch, stride: int = 8, max_points: int = 1000) -> torch.Tensor:
+    """Mean cross-entropy of the LiDAR cells' correlation rows against the true RGB cells.
+
+    ``corr0`` (B*h*w, 1, h, w): the finest all-pairs volume (LiDAR cell -> RGB cells).
+    """
+    hh, ww = corr0.shape[-2:]
+    b = batch["uv"].shape[0]
+    vol = corr0.reshape(b, hh * ww, hh * ww)
+    uv, gt, mask = batch["uv"][:, :max_points], batch["flow"][:, :max_points], batch["mask"][:, :max_points]
+    qx = torch.floor((uv[..., 0] + 0.5) / stride).long().clamp(0, ww - 1)
+    qy = torch.floor((uv[..., 1] + 0.5) / stride).long().clamp(0, hh - 1)
+    tgt = uv + gt
+    tx = torch.floor((tgt[..., 0] + 0.5) / stride).long()
+    ty = torch.floor((tgt[..., 1] + 0.5) / stride).long()
+    ok = mask & (tx >= 0) & (tx < ww) & (ty >= 0) & (ty < hh)
+    rows = torch.gather(vol, 1, (qy * ww + qx)[..., None].expand(-1, -1, hh * ww))  # (B,M,hw)
+    target = (ty.clamp(0, hh - 1) * ww + tx.clamp(0, ww - 1))
+    ce = F.cross_entropy(rows.reshape(-1, hh * ww), target.reshape(-1), reduction="none").reshape(b, -1)
+    m = ok.float()
+    return (ce * m).sum() / m.sum().clamp(min=1.0)
+
+
 def flow_loss(flows, log_b, batch, gamma: float, conf_weight: float, max_flow: float):
     """Sequence L1 loss (weights gamma^(N-1-i)) on valid points + Laplace NLL for the scale b.
 
@@ -341,6 +364,10 @@ def train(cfg: TrainConfig, out: str | Path, resume: str | Path | None = None, d
             ts = time.time()
             flows, log_b = net(batch["rgb"], batch["lidar"], iters=cfg.train_iters)
             loss, met = flow_loss(flows, log_b, batch, cfg.gamma, cfg.conf_weight, cfg.max_flow_loss)
+            if cfg.match_weight > 0:
+                ml = match_loss(model.corr0, batch)
+                loss = loss + cfg.match_weight * ml
+                met["match"] = float(ml.detach())
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
@@ -354,13 +381,15 @@ def train(cfg: TrainConfig, out: str | Path, resume: str | Path | None = None, d
                 progress.update(task, completed=step, info=f"loss {met['loss']:.3f} epe {met['epe']:.2f}px")
             if main and (step % cfg.log_every == 0 or step == end):
                 row = {"step": step, "elapsed_s": round(time.time() - t0, 1), "lr": sched.get_last_lr()[0]}
-                for k in ("loss", "epe", "epe_median", "px1", "px3", "init_epe", "step_s"):
-                    row[k] = float(np.nanmean([a[k] for a in acc]))
+                for k in ("loss", "epe", "epe_median", "px1", "px3", "init_epe", "step_s", "match"):
+                    if k in acc[0]:
+                        row[k] = float(np.nanmean([a[k] for a in acc]))
                 acc = []
                 _append_csv(out / "train.csv", row)
                 if progress is None and not quiet:
                     print(f"[{cfg.name}] step {step} loss {row['loss']:.4f} epe {row['epe']:.3f}px "
-                          f"({row['step_s']:.2f} s/step)", flush=True)
+                          f"(init {row['init_epe']:.3f}px" + (f", match {row['match']:.3f}" if "match" in row else "")
+                          + f", {row['step_s']:.2f} s/step)", flush=True)
             if main and val_batches and (step % cfg.val_every == 0 or step == end):
                 v = validate(model, val_batches, cfg, dev)
                 _append_csv(out / "val.csv", {"step": step, **v})

@@ -1,0 +1,192 @@
+"""Extrinsic and visual scale from the structure both sensors see: SfM points against LiDAR scans.
+
+Hand-eye calibration fixes the translation only through the rig's turns: a relative motion
+of angle theta constrains it with the odometry errors of both sensors divided by
+2 sin(theta / 2), and straight driving constrains it not at all. Structure-from-motion,
+while it estimates the intrinsics, also triangulates thousands of scene points: a model
+of the scene that is metric up to one scale. The LiDAR measures the same surfaces in
+metres. Registering, frame by frame, the SfM points seen in a frame (in that camera's
+coordinates, times the scale) to the LiDAR scans around that frame determines rotation,
+translation and scale at once from the geometry of single frames: no odometry drift enters,
+and a straight drive is enough as long as the scene has surfaces facing several ways.
+
+The registration is point-to-plane ICP with a Cauchy loss over all frames at once; its
+uncertainty is taken from the disagreement of two independent halves of the frames (the
+formal covariance of thousands of correlated points is far too optimistic).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial import cKDTree
+
+from camlidar.geometry.pointcloud import estimate_normals, voxel_downsample
+from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
+
+MAX_TRANS_SPREAD = 0.05  # metres: a component is claimed when the two halves agree this well
+MAX_ROT_SPREAD_DEG = 0.5
+MIN_POINTS = 200
+ICP_DISTANCES = (1.0, 0.5, 0.3, 0.2, 0.1)  # association gates, metres
+
+
+@dataclass
+class LocalMap:
+    """LiDAR points around one frame, in that frame's LiDAR coordinates, with plane normals."""
+
+    points: np.ndarray  # (N,3)
+    normals: np.ndarray  # (N,3)
+    tree: cKDTree
+
+
+@dataclass
+class StructureResult:
+    T_cam_lidar: np.ndarray
+    scale: float  # metres per SfM unit
+    translation_spread_m: np.ndarray  # (3,) |difference| of the two halves, camera axes
+    rotation_spread_deg: float
+    translation_claimed: np.ndarray  # (3,) bool, camera axes
+    n_points: int
+    n_frames: int
+    median_residual_m: float
+    inlier_fraction: float
+    warnings: list[str] = field(default_factory=list)
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def usable(self) -> bool:
+        return not self.warnings
+
+
+def local_map(scans: list[np.ndarray], poses: list[np.ndarray], ref_pose: np.ndarray, voxel: float = 0.1,
+              max_range: float = 50.0, view_dir: np.ndarray | None = None) -> LocalMap:
+    """Merge scans (each in its own LiDAR frame, world poses ``poses``) into ``ref_pose``'s frame.
+
+    ``view_dir`` (the camera's optical axis in the LiDAR frame) keeps only the half space
+    in front of the camera, where its points can lie.
+    """
+    inv_ref = invert(ref_pose)
+    parts = []
+    for pts, pose in zip(scans, poses):
+        p = np.asarray(pts, dtype=np.float64)[:, :3]
+        rel = inv_ref @ pose
+        p = p @ rel[:3, :3].T + rel[:3, 3]
+        r = np.linalg.norm(p, axis=1)
+        keep = (r > 1.0) & (r < max_range)
+        if view_dir is not None:
+            keep &= p @ view_dir > -2.0
+        parts.append(p[keep])
+    merged = voxel_downsample(np.concatenate(parts), voxel)
+    normals, flat = estimate_normals(merged)
+    pts, nrm = merged[flat], normals[flat]
+    return LocalMap(pts, nrm, cKDTree(pts))
+
+
+def camera_points(sfm, frame: int, max_error_px: float = 2.0) -> np.ndarray:
+    """The SfM points observed in ``frame``, in that camera's coordinates (SfM units)."""
+    idx, _ = sfm.observations[frame]
+    if sfm.point_errors is not None and len(idx):
+        idx = idx[sfm.point_errors[idx] < max_error_px]
+    pose = sfm.poses[frame]  # camera-to-world
+    pw = sfm.points[idx]
+    pc = (pw - pose[:3, 3]) @ pose[:3, :3]
+    return pc[pc[:, 2] > 0]
+
+
+def _transform(p: np.ndarray, r0: np.ndarray, s0: float, pts_cam: np.ndarray) -> np.ndarray:
+    """Camera points (SfM units) -> LiDAR frame for parameters p = [rotvec, t_x, log scale]."""
+    r = rotvec_to_matrix(p[:3]) @ r0
+    s = s0 * np.exp(p[6])
+    return (s * pts_cam - p[3:6]) @ r  # R^T (s x - t), row vectors
+
+
+def _solve(frames: list[tuple[np.ndarray, LocalMap]], r0: np.ndarray, t0: np.ndarray, s0: float,
+           f_scale: float = 0.05) -> tuple[np.ndarray, dict]:
+    """ICP: re-associate, then one robust least-squares solve on the fixed associations."""
+    p = np.concatenate([np.zeros(3), t0, [0.0]])
+    stats: dict = {}
+    for gate in ICP_DISTANCES:
+        pc_all, q_all, n_all = [], [], []
+        n_total = 0
+        for pc, lm in frames:
+            y = _transform(p, r0, s0, pc)
+            d, j = lm.tree.query(y, distance_upper_bound=gate)
+            ok = np.isfinite(d)
+            n_total += len(pc)
+            pc_all.append(pc[ok])
+            q_all.append(lm.points[j[ok]])
+            n_all.append(lm.normals[j[ok]])
+        pc_c, q_c, n_c = np.concatenate(pc_all), np.concatenate(q_all), np.concatenate(n_all)
+        if len(pc_c) < MIN_POINTS:
+            stats.update(n_points=int(len(pc_c)), n_total=n_total, failed=True)
+            return p, stats
+
+        def fun(x, pc_c=pc_c, q_c=q_c, n_c=n_c):
+            return np.einsum("ij,ij->i", _transform(x, r0, s0, pc_c) - q_c, n_c)
+
+        sol = least_squares(fun, p, loss="cauchy", f_scale=f_scale, x_scale=[0.01] * 3 + [0.05] * 3 + [0.01],
+                            max_nfev=50)
+        p = sol.x
+        res = fun(p)
+        stats.update(n_points=int(len(pc_c)), n_total=n_total, gate_m=gate,
+                     median_residual_m=float(np.median(np.abs(res))),
+                     inlier_fraction=float(np.mean(np.abs(res) < 3 * f_scale) * len(pc_c) / max(n_total, 1)))
+    stats["failed"] = False
+    return p, stats
+
+
+def _pose_from(p: np.ndarray, r0: np.ndarray, s0: float) -> tuple[np.ndarray, float]:
+    return make_pose(rotvec_to_matrix(p[:3]) @ r0, p[3:6]), float(s0 * np.exp(p[6]))
+
+
+def build_local_maps(frames: list[int], lidar_poses: np.ndarray, load_scan, neighbours: int = 2,
+                     view_dir: np.ndarray | None = None, progress=None) -> dict[int, LocalMap]:
+    """A local map (frame k and ``neighbours`` scans either side, merged by the odometry) per frame."""
+    n = len(lidar_poses)
+    cache: dict[int, np.ndarray] = {}
+
+    def scan(k: int) -> np.ndarray:
+        if k not in cache:
+            cache[k] = load_scan(k)
+        return cache[k]
+
+    maps = {}
+    for k in frames:
+        ks = [j for j in range(k - neighbours, k + neighbours + 1) if 0 <= j < n]
+        maps[k] = local_map([scan(j) for j in ks], [lidar_poses[j] for j in ks], lidar_poses[k], view_dir=view_dir)
+        for j in [j for j in cache if j < k - neighbours]:
+            del cache[j]
+        if progress:
+            progress()
+    return maps
+
+
+def align_structure(sfm, maps: dict[int, LocalMap], T_start: np.ndarray, scale_start: float,  # noqa: N803
+                    max_depth_m: float = 40.0) -> tuple[np.ndarray, float, dict]:
+    """Rotation, translation and scale registering every frame's SfM points to its local map.
+
+    Returns (T_cam_lidar, metres per SfM unit, statistics); ``stats["failed"]`` when too few
+    points lie near the surfaces. The SfM model carries the error of its intrinsics (a focal
+    length 1 % off stretches depth against width by 1 %), which the bundle adjustment
+    (:func:`lidar_bundle_adjust`) removes.
+    """
+    frames = []
+    for k in sorted(sfm.poses):
+        if k not in maps:
+            continue
+        pc = camera_points(sfm, k)
+        pc = pc[pc[:, 2] * scale_start < max_depth_m]
+        if len(pc) >= 20:
+            frames.append((pc, maps[k]))
+    r0 = np.asarray(T_start, dtype=np.float64)[:3, :3]
+    t0 = np.asarray(T_start, dtype=np.float64)[:3, 3]
+    if len(frames) < 2:
+        return np.asarray(T_start, dtype=np.float64), scale_start, {"failed": True, "n_points": 0, "n_total": 0}
+    p, stats = _solve(frames, r0, t0, scale_start)
+    T, s = _pose_from(p, r0, scale_start)  # noqa: N806
+    stats["rotation_change_deg"] = float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(r0.T @ T[:3, :3]))))
+    stats["translation_change_m"] = float(np.linalg.norm(T[:3, 3] - t0))
+    stats["scale_change"] = s / scale_start - 1.0
+    return T, s, stats

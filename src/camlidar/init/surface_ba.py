@@ -1,0 +1,361 @@
+"""Bundle adjustment on LiDAR surfaces: intrinsics and extrinsic from SfM tracks and scans.
+
+SfM alone leaves the intrinsics weakly determined under forward motion, and its model of
+the scene inherits their error (a focal length 1 % off stretches depth against width by
+1 %), which biases any registration of that model to the LiDAR. Here the camera poses are
+not free: camera k sits at ``T_world_lidar,k · X^-1`` with the LiDAR odometry's metric poses,
+so the scale is fixed and the unknowns are the intrinsics, X = T_cam_lidar and the track
+points. Each track point must re-project onto its observed pixels (Cauchy, 1 px) and lie on
+the LiDAR surface it is nearest to (point-to-plane, Cauchy, a few cm); the surfaces pin the
+points' depths, so the focal length, the principal point and the translation are all
+determined, also on straight drives. Associations are redone between solves (shrinking
+gates); the spread of the result is measured by solving again on each half of the frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
+from camlidar.init.structure import LocalMap
+
+SIGMA_PX = 1.0
+SIGMA_SURFACE_M = 0.03
+GATES_M = (0.3, 0.2, 0.1)
+FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7)  # fx fy cx cy k1 k2 p1 p2; k3 is left to the joint solve
+PP_PRIOR_PX = 50.0
+ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
+ROT_PRIOR_FLOOR_DEG = 0.1
+MAX_TRANS_SPREAD = 0.05
+MAX_FOCAL_SPREAD = 0.01
+
+
+@dataclass
+class SurfaceBAResult:
+    camera: Camera
+    T_cam_lidar: np.ndarray
+    n_points: int
+    n_observations: int
+    n_on_surface: int
+    median_reprojection_px: float
+    median_surface_m: float
+    translation_spread_m: np.ndarray  # (3,) |difference| of the two halves, camera axes
+    rotation_spread_deg: float
+    focal_spread: float  # relative
+    warnings: list[str] = field(default_factory=list)
+    diagnostics: dict = field(default_factory=dict)
+
+    @property
+    def translation_claimed(self) -> np.ndarray:
+        return self.translation_spread_m < MAX_TRANS_SPREAD
+
+
+@dataclass
+class _Problem:
+    frames: np.ndarray  # (F,) frame indices
+    w_from_l: np.ndarray  # (F,4,4) LiDAR world poses
+    obs_f: np.ndarray  # (O,) row into frames
+    obs_p: np.ndarray  # (O,) point index
+    obs_xy: np.ndarray  # (O,2)
+    n_points: int
+
+    def __post_init__(self):
+        self.l_from_w = np.array([invert(w) for w in self.w_from_l])
+
+
+def _tracks(sfm, frames: list[int], rng: np.random.Generator, max_points: int, min_views: int = 2,
+            max_error_px: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Observations (frame row, SfM point index, pixel) of points seen in >= min_views frames."""
+    f_l, p_l, xy_l = [], [], []
+    for r, k in enumerate(frames):
+        idx, xy = sfm.observations[k]
+        f_l.append(np.full(len(idx), r))
+        p_l.append(idx)
+        xy_l.append(xy)
+    obs_f, obs_p, obs_xy = np.concatenate(f_l), np.concatenate(p_l), np.concatenate(xy_l)
+    views = np.bincount(obs_p, minlength=len(sfm.points))
+    good = views >= min_views
+    if sfm.point_errors is not None:
+        good &= sfm.point_errors < max_error_px
+    pts = np.nonzero(good)[0]
+    if len(pts) > max_points:
+        pts = np.sort(rng.choice(pts, max_points, replace=False))
+    keep = np.isin(obs_p, pts)
+    return obs_f[keep], obs_p[keep], obs_xy[keep], pts
+
+
+def skew_batch(v: np.ndarray) -> np.ndarray:
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
+
+
+@dataclass
+class _State:
+    camera: Camera
+    R: np.ndarray
+    t: np.ndarray
+    points: np.ndarray  # (M,3) LiDAR world
+
+
+@dataclass
+class _Surfaces:
+    q: np.ndarray  # (M,3) nearest flat LiDAR point (world)
+    n: np.ndarray  # (M,3) its normal (world)
+    ok: np.ndarray  # (M,) bool
+
+
+@dataclass
+class _Priors:
+    pp0: np.ndarray  # principal point start
+    R0: np.ndarray  # rotation of the motion alignment
+    rot_whiten: np.ndarray  # (3,3): rows = principal axes (camera frame) / their sigma (radians)
+
+    def residuals(self, st: _State) -> tuple[np.ndarray, np.ndarray]:
+        """Whitened prior residuals (6,) and their Jacobian (6, n_globals) in the global parameters."""
+        cam = st.camera
+        r = np.concatenate([(np.array([cam.cx, cam.cy]) - self.pp0) / PP_PRIOR_PX,
+                            self.rot_whiten @ matrix_to_rotvec(st.R @ self.R0.T),
+                            [(cam.fy - cam.fx) / (cam.fx * ASPECT_PRIOR)]])
+        free = list(FREE_INTRINSICS)
+        g = len(free)
+        j = np.zeros((6, g + 6))
+        # Columns of the intrinsics that are free (the priors on fixed ones are constant).
+        for row, name in ((0, 2), (1, 3)):
+            if name in free:
+                j[row, free.index(name)] = 1.0 / PP_PRIOR_PX
+        j[2:5, g:g + 3] = self.rot_whiten  # small-angle: log(exp(d) R R0^T) ~ log(R R0^T) + d
+        if 0 in free and 1 in free:
+            j[5, free.index(0)] = -cam.fy / (cam.fx**2 * ASPECT_PRIOR)
+            j[5, free.index(1)] = 1.0 / (cam.fx * ASPECT_PRIOR)
+        return r, j
+
+
+def _residuals(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, jac: bool):
+    """Whitened residuals (observations (O,2), surfaces (M,), priors) and, with ``jac``, their blocks."""
+    lw = prob.l_from_w[prob.obs_f]
+    xl = np.einsum("oij,oj->oi", lw[:, :3, :3], st.points[prob.obs_p]) + lw[:, :3, 3]
+    xc = xl @ st.R.T + st.t
+    if jac:
+        uv, valid, j_pt, j_in = st.camera.project_with_jacobians(xc)
+    else:
+        uv, valid = st.camera.project(xc)
+    r_o = np.where(valid[:, None], (uv - prob.obs_xy) / SIGMA_PX, 0.0)
+    r_s = np.where(surf.ok, np.einsum("ij,ij->i", st.points - surf.q, surf.n) / SIGMA_SURFACE_M, 0.0)
+    r_pp, j_pri = pri.residuals(st)
+    if not jac:
+        return r_o, r_s, r_pp, valid
+    j_pt = j_pt * valid[:, None, None] / SIGMA_PX
+    j_g = np.concatenate([j_in[:, :, list(FREE_INTRINSICS)] * valid[:, None, None] / SIGMA_PX,
+                          -np.einsum("oij,ojk->oik", j_pt, skew_batch(xl @ st.R.T)), j_pt], axis=2)  # (O,2,G)
+    j_p = np.einsum("oij,ojk->oik", j_pt, st.R[None] @ lw[:, :3, :3])  # (O,2,3)
+    return r_o, r_s, r_pp, valid, j_g, j_p, j_pri
+
+
+def _robust_cost(r_o, r_s, r_pp) -> float:
+    return float(np.log1p(np.einsum("ij,ij->i", r_o, r_o)).sum() + np.log1p(r_s**2).sum() + (r_pp**2).sum())
+
+
+def _apply(st: _State, dg: np.ndarray, dp: np.ndarray) -> _State:
+    params = st.camera.params.copy()
+    g = len(FREE_INTRINSICS)
+    params[list(FREE_INTRINSICS)] += dg[:g]
+    return _State(st.camera.with_params(params), rotvec_to_matrix(dg[g:g + 3]) @ st.R, st.t + dg[g + 3:g + 6],
+                  st.points + dp)
+
+
+def _lm(prob: _Problem, st: _State, surf: _Surfaces, pp0: _Priors, iterations: int = 30) -> tuple[_State, np.ndarray]:
+    """Levenberg-Marquardt with the points eliminated (Schur complement), Cauchy by reweighting.
+
+    Returns the state and the covariance of the global parameters (free intrinsics, rotation,
+    translation; unit-variance scale).
+    """
+    m = prob.n_points
+    lam = 1e-3
+    cost = _robust_cost(*_residuals(prob, st, surf, pp0, jac=False)[:3])
+    ng = len(FREE_INTRINSICS) + 6
+    cov = np.full((ng, ng), np.nan)
+    for _ in range(iterations):
+        r_o, r_s, r_pp, valid, j_g, j_p, j_pri = _residuals(prob, st, surf, pp0, jac=True)
+        w_o = 1.0 / (1.0 + np.einsum("ij,ij->i", r_o, r_o))  # Cauchy IRLS weight of each 2-D residual
+        w_s = 1.0 / (1.0 + r_s**2)
+        a = np.einsum("oki,o,okj->ij", j_g, w_o, j_g)
+        a += j_pri.T @ j_pri
+        g = np.einsum("oki,o,ok->i", j_g, w_o, r_o) + j_pri.T @ r_pp
+        bo = np.einsum("oki,o,okj->oij", j_g, w_o, j_p)  # (O,G,3)
+        co = np.einsum("oki,o,okj->oij", j_p, w_o, j_p)  # (O,3,3)
+        c = np.zeros((m, 3, 3))
+        b = np.zeros((m, ng, 3))
+        gp = np.zeros((m, 3))
+        np.add.at(c, prob.obs_p, co)
+        np.add.at(b, prob.obs_p, bo)
+        np.add.at(gp, prob.obs_p, np.einsum("oki,o,ok->oi", j_p, w_o, r_o))
+        ns = surf.n / SIGMA_SURFACE_M
+        c += np.einsum("m,mi,mj->mij", w_s * surf.ok, ns, ns)
+        gp += (w_s * surf.ok * r_s)[:, None] * ns
+        c += 1e-9 * np.eye(3)  # points seen nowhere valid
+        improved = False
+        for _try in range(8):
+            cd = c + lam * np.einsum("mii->mi", c)[:, :, None] * np.eye(3)
+            ad = a + lam * np.diag(np.diag(a))
+            cinv = np.linalg.inv(cd)
+            bc = np.einsum("mij,mjk->mik", b, cinv)  # (M,G,3)
+            s_mat = ad - np.einsum("mij,mkj->ik", bc, b)
+            rhs = g - np.einsum("mij,mj->i", bc, gp)
+            dg = -np.linalg.solve(s_mat, rhs)
+            dp = -np.einsum("mij,mj->mi", cinv, gp + np.einsum("mji,j->mi", b, dg))
+            new = _apply(st, dg, dp)
+            new_cost = _robust_cost(*_residuals(prob, new, surf, pp0, jac=False)[:3])
+            if np.isfinite(new_cost) and new_cost < cost:
+                st, lam, improved = new, max(lam / 3, 1e-7), True
+                break
+            lam *= 5
+        if not improved or (cost - new_cost) < 1e-6 * cost:
+            if improved:
+                cost = new_cost
+            break
+        cost = new_cost
+    # Covariance of the globals at the solution (no damping).
+    try:
+        cinv = np.linalg.inv(c)
+        s_mat = a - np.einsum("mij,mjk,mlk->il", b, cinv, b)
+        cov = np.linalg.inv(s_mat)
+    except np.linalg.LinAlgError:
+        pass
+    return st, cov
+
+
+def _associate(pts_w: np.ndarray, ref_row: np.ndarray, prob: _Problem, maps: dict[int, LocalMap],
+               gate: float) -> _Surfaces:
+    """Nearest flat LiDAR point (world) and its normal for each track point, in its reference frame's map.
+
+    The nearest point may be up to 3 gates away (scan rings are sparse); the point must be
+    within ``gate`` of its plane.
+    """
+    q = np.zeros_like(pts_w)
+    nrm = np.zeros_like(pts_w)
+    ok = np.zeros(len(pts_w), dtype=bool)
+    for r in np.unique(ref_row):
+        sel = np.nonzero(ref_row == r)[0]
+        w = prob.w_from_l[r]
+        lm = maps[int(prob.frames[r])]
+        pl = (pts_w[sel] - w[:3, 3]) @ w[:3, :3]
+        d, j = lm.tree.query(pl, distance_upper_bound=3 * gate)
+        good = np.isfinite(d)
+        jj = np.where(good, j, 0)
+        plane = np.abs(np.einsum("ij,ij->i", pl - lm.points[jj], lm.normals[jj]))
+        good &= plane < gate
+        jj = jj[good]
+        q[sel[good]] = lm.points[jj] @ w[:3, :3].T + w[:3, 3]
+        nrm[sel[good]] = lm.normals[jj] @ w[:3, :3].T
+        ok[sel[good]] = True
+    return _Surfaces(q, nrm, ok)
+
+
+def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pp0: _Priors):
+    surf = None
+    cov = np.full((len(FREE_INTRINSICS) + 6,) * 2, np.nan)
+    for gate in gates:
+        surf = _associate(st.points, ref_row, prob, maps, gate)
+        st, cov = _lm(prob, st, surf, pp0)
+    r_o, r_s, r_pri, valid = _residuals(prob, st, surf, pp0, jac=False)
+    rep = np.linalg.norm(r_o[valid], axis=1) * SIGMA_PX
+    surf_res = np.abs(r_s[surf.ok]) * SIGMA_SURFACE_M
+    stats = {"median_reprojection_px": float(np.median(rep)) if len(rep) else float("nan"),
+             "median_surface_m": float(np.median(surf_res)) if len(surf_res) else float("nan"),
+             "on_surface": int(surf.ok.sum()), "cost": _robust_cost(r_o, r_s, r_pri)}
+    return st, cov, stats
+
+
+def lidar_bundle_adjust(
+    sfm,
+    maps: dict[int, LocalMap],
+    lidar_poses: np.ndarray,
+    camera: Camera,
+    T_cam_lidar: np.ndarray,  # noqa: N803
+    scale: float,
+    rotation_prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    max_points: int = 3000,
+    seed: int = 0,
+) -> SurfaceBAResult:
+    """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
+
+    ``lidar_poses`` (N,4,4) LiDAR world poses at the image times of all frames; ``maps`` the
+    local maps of the registered frames; ``T_cam_lidar`` and ``scale`` (metres per SfM
+    unit) a starting registration of the SfM model (:func:`camlidar.init.structure.align_structure`).
+    ``rotation_prior`` (R, std (3,) radians, principal axes (3,3) rows in the camera frame):
+    the motion alignment's rotation and its uncertainty become a prior (a principal-point
+    shift and a small rotation look alike to distant points, so the surfaces alone leave
+    that pair weakly determined).
+    """
+    rng = np.random.default_rng(seed)
+    frames = [k for k in sorted(sfm.poses) if k in maps]
+    obs_f, obs_p, obs_xy, pts_idx = _tracks(sfm, frames, rng, max_points)
+    warnings: list[str] = []
+    if len(pts_idx) < 50:
+        raise ValueError(f"only {len(pts_idx)} SfM points are seen in two or more frames")
+    remap = np.full(len(sfm.points), -1)
+    remap[pts_idx] = np.arange(len(pts_idx))
+    prob = _Problem(np.array(frames), np.asarray(lidar_poses)[frames], obs_f, remap[obs_p], obs_xy, len(pts_idx))
+    # Start: each track point through its first frame's SfM pose, scaled, into the LiDAR world.
+    ref_row = np.full(len(pts_idx), -1)
+    for r in range(len(frames) - 1, -1, -1):
+        ref_row[prob.obs_p[prob.obs_f == r]] = r
+    x_inv = invert(T_cam_lidar)
+    pts_w = np.zeros((len(pts_idx), 3))
+    for r in np.unique(ref_row):
+        sel = np.nonzero(ref_row == r)[0]
+        pose = sfm.poses[frames[r]]  # camera-to-world (SfM)
+        pc = (sfm.points[pts_idx[sel]] - pose[:3, 3]) @ pose[:3, :3] * scale
+        pl = pc @ x_inv[:3, :3].T + x_inv[:3, 3]
+        w = prob.w_from_l[r]
+        pts_w[sel] = pl @ w[:3, :3].T + w[:3, 3]
+    if rotation_prior is None:
+        rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
+    r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
+    whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
+    pp0 = _Priors(np.array([camera.cx, camera.cy]), r_pri, whiten)
+    start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
+    st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pp0)
+    cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806
+
+    # Two independent halves of the frames, each from the full solution.
+    halves = []
+    for parity in (0, 1):
+        keep = (prob.obs_f % 2) == parity
+        views = np.bincount(prob.obs_p[keep], minlength=prob.n_points)
+        pts_ok = views >= 2
+        keep &= pts_ok[prob.obs_p]
+        rem = np.full(prob.n_points, -1)
+        rem[pts_ok] = np.arange(pts_ok.sum())
+        sub = _Problem(prob.frames, prob.w_from_l, prob.obs_f[keep], rem[prob.obs_p[keep]], prob.obs_xy[keep],
+                       int(pts_ok.sum()))
+        ref_sub = np.full(sub.n_points, -1)
+        for r in range(len(frames) - 1, -1, -1):
+            ref_sub[sub.obs_p[sub.obs_f == r]] = r
+        sh, _, _ = _run(sub, maps, _State(st.camera, st.R, st.t, st.points[pts_ok]), ref_sub, GATES_M[-1:], pp0)
+        halves.append((sh.camera, make_pose(sh.R, sh.t)))
+    (ca, ta), (cb, tb) = halves
+    spread_t = np.abs(ta[:3, 3] - tb[:3, 3])
+    spread_r = float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(ta[:3, :3].T @ tb[:3, :3]))))
+    spread_f = float(abs(ca.fx - cb.fx) / cam_f.fx)
+    on_surface_share = stats["on_surface"] / max(prob.n_points, 1)
+    if on_surface_share < 0.3:
+        warnings.append(f"only {100 * on_surface_share:.0f} % of the SfM points lie on LiDAR surfaces")
+    if stats["median_reprojection_px"] > 2.0:
+        warnings.append(f"the tracks re-project with a median error of {stats['median_reprojection_px']:.1f} px")
+    if spread_r > 0.5:
+        warnings.append(f"two halves of the frames disagree by {spread_r:.2f} deg on the rotation")
+    if spread_f > MAX_FOCAL_SPREAD:
+        warnings.append(f"two halves of the frames disagree by {100 * spread_f:.1f} % on the focal length")
+    diag = {**stats, "frames": frames, "formal_std": np.sqrt(np.abs(np.diag(cov))).tolist(),
+            "halves_translation_m": [ta[:3, 3].tolist(), tb[:3, 3].tolist()],
+            "halves_fx": [ca.fx, cb.fx]}
+    return SurfaceBAResult(cam_f, T_f, prob.n_points, len(prob.obs_f), stats["on_surface"],
+                           stats["median_reprojection_px"], stats["median_surface_m"], spread_t, spread_r, spread_f,
+                           warnings, diag)

@@ -1,0 +1,164 @@
+"""Structure registration and the LiDAR-surface bundle adjustment on an exact synthetic street.
+
+A street of planes (road, two facades, a cross wall, boxes) is "scanned" densely (the local
+maps) and "reconstructed" by a fake SfM in its own world and units; the tracks are the
+exact projections with pixel noise. Started from intrinsics 3 % off and an extrinsic 15 cm /
+0.5 deg off, the bundle adjustment must recover the camera and the extrinsic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
+from camlidar.init.sfm import SfMResult
+from camlidar.init.structure import LocalMap, align_structure
+from camlidar.init.surface_ba import lidar_bundle_adjust
+from camlidar.metrics import rotation_error_deg, translation_error
+
+# Camera axes from the LiDAR's (x forward, y left, z up): x_c = -y_l, y_c = -z_l, z_c = x_l.
+R_CL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+T_TRUE = make_pose(rotvec_to_matrix(np.array([0.004, -0.006, 0.003])) @ R_CL, np.array([0.03, -0.08, -0.27]))
+CAM = Camera(720.0, 720.0, 615.0, 182.0, (-0.30, 0.10, 0.0005, -0.0004, 0.0), width=1242, height=375)
+
+
+def _planes():
+    """(point, normal, u-axis, v-axis, u-range, v-range) of the street's surfaces (LiDAR world)."""
+    ex, ey, ez = np.eye(3)
+    return [
+        (np.array([0, 0, -1.7]), ez, ex, ey, (-10, 70), (-8, 8)),  # road
+        (np.array([0, 8.0, 0]), -ey, ex, ez, (-10, 70), (-1.7, 8)),  # left facade
+        (np.array([0, -7.0, 0]), ey, ex, ez, (-10, 70), (-1.7, 8)),  # right facade
+        (np.array([60.0, 0, 0]), -ex, ey, ez, (-8, 8), (-1.7, 8)),  # cross wall at the end
+        (np.array([20.0, 3.0, 0]), -ex, ey, ez, (-1.5, 1.5), (-1.7, 0.3)),  # a box face
+        (np.array([35.0, -3.0, 0]), -ex, ey, ez, (-1.5, 1.5), (-1.7, 0.5)),
+        (np.array([20.0, 1.5, 0]), -ey, ex, ez, (-1.5, 1.5), (-1.7, 0.3)),
+    ]
+
+
+def _sample(rng, spacing: float | None, n: int | None):
+    pts, nrm = [], []
+    for o, nv, u, v, ur, vr in _planes():
+        if spacing is not None:
+            a, b = np.meshgrid(np.arange(*ur, spacing), np.arange(*vr, spacing))
+            a, b = a.ravel(), b.ravel()
+        else:
+            area = (ur[1] - ur[0]) * (vr[1] - vr[0])
+            m = max(10, int(n * area / 1600))
+            a, b = rng.uniform(*ur, m), rng.uniform(*vr, m)
+        pts.append(o + a[:, None] * u + b[:, None] * v)
+        nrm.append(np.repeat(nv[None], len(a), axis=0))
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def _street(seed: int = 0):
+    rng = np.random.default_rng(seed)
+    n_frames = 12
+    poses = []
+    for k in range(n_frames):
+        yaw = 0.03 * np.sin(k / 3.0)
+        poses.append(make_pose(rotvec_to_matrix(np.array([0.0, 0.0, yaw])), np.array([1.5 * k, 0.3 * np.sin(k), 0])))
+    poses = np.array(poses)
+    map_pts, map_n = _sample(rng, spacing=0.25, n=None)
+    maps = {}
+    for k, w in enumerate(poses):
+        lw = invert(w)
+        p = map_pts @ lw[:3, :3].T + lw[:3, 3]
+        keep = (np.linalg.norm(p, axis=1) < 50) & (p[:, 0] > -2)
+        maps[k] = LocalMap(p[keep], map_n[keep] @ lw[:3, :3].T, cKDTree(p[keep]))
+    track_pts, _ = _sample(rng, spacing=None, n=3000)
+    # Fake SfM world: a similarity of the LiDAR world (units of 1/3.2 m).
+    s_true = 3.2
+    sim_r = rotvec_to_matrix(np.array([0.3, -0.2, 0.5]))
+    sim_t = np.array([4.0, -1.0, 2.0])
+
+    def to_sfm(x):
+        return (x @ sim_r.T + sim_t) / s_true
+
+    observations, sfm_poses = {}, {}
+    for k, w in enumerate(poses):
+        cam_w = w @ invert(T_TRUE)  # camera-to-LiDAR-world
+        c2w = np.eye(4)
+        c2w[:3, :3] = sim_r @ cam_w[:3, :3]
+        c2w[:3, 3] = to_sfm(cam_w[:3, 3])
+        sfm_poses[k] = c2w
+        xc = (track_pts - cam_w[:3, 3]) @ cam_w[:3, :3]
+        uv, ok = CAM.project(xc, in_image=True)
+        ok &= (xc[:, 2] > 1.0) & (xc[:, 2] < 45.0)
+        idx = np.nonzero(ok)[0]
+        observations[k] = (idx, uv[idx] + rng.normal(0, 0.3, (len(idx), 2)))
+    sfm = SfMResult(CAM, sfm_poses, to_sfm(track_pts), 0.3, n_frames, observations=observations,
+                    point_errors=np.full(len(track_pts), 0.3))
+    return sfm, maps, poses, s_true
+
+
+def _start():
+    cam0 = Camera(CAM.fx * 1.03, CAM.fy * 1.03, CAM.cx + 6, CAM.cy - 4, (-0.26, 0.08, 0.0, 0.0, 0.0),
+                  width=CAM.width, height=CAM.height)
+    err = make_pose(rotvec_to_matrix(np.deg2rad([0.3, -0.3, 0.2])), np.array([0.10, -0.06, 0.09]))
+    return cam0, err @ T_TRUE
+
+
+def test_structure_registration_recovers_scale_and_rotation():
+    sfm, maps, _, s_true = _street()
+    _, t0 = _start()
+    t1, s1, stats = align_structure(sfm, maps, t0, s_true * 1.02)
+    assert not stats["failed"]
+    # The SfM model here is exact, so the registration alone is accurate.
+    assert abs(s1 / s_true - 1) < 0.003
+    assert rotation_error_deg(T_TRUE, t1) < 0.05
+    assert translation_error(T_TRUE, t1) < 0.01
+
+
+def test_surface_bundle_adjustment_recovers_intrinsics_and_extrinsic():
+    sfm, maps, poses, s_true = _street()
+    cam0, t0 = _start()
+    # The structure as a wrong camera would have built it is not available here, so the
+    # test starts the adjustment from the exact SfM model with wrong intrinsics and extrinsic.
+    res = lidar_bundle_adjust(sfm, maps, poses, cam0, t0, s_true * 1.01)
+    assert not res.warnings, res.warnings
+    assert abs(res.camera.fx / CAM.fx - 1) < 0.003
+    assert abs(res.camera.fy / CAM.fy - 1) < 0.003
+    assert abs(res.camera.cx - CAM.cx) < 2.0 and abs(res.camera.cy - CAM.cy) < 2.0
+    assert abs(res.camera.distortion[0] - CAM.distortion[0]) < 0.02
+    assert rotation_error_deg(T_TRUE, res.T_cam_lidar) < 0.1
+    assert translation_error(T_TRUE, res.T_cam_lidar) < 0.015
+    assert res.median_reprojection_px < 0.6
+    assert (res.translation_spread_m < 0.03).all()
+
+
+def test_point_to_plane_icp_recovers_a_known_motion():
+    from camlidar.geometry.pointcloud import estimate_normals, point_to_plane_icp
+
+    rng = np.random.default_rng(3)
+    pts, _ = _sample(rng, spacing=0.2, n=None)
+    pts = pts[np.linalg.norm(pts, axis=1) < 40]
+    normals, flat = estimate_normals(pts)
+    true = make_pose(rotvec_to_matrix(np.deg2rad([0.4, -0.3, 2.0])), np.array([1.2, 0.15, -0.05]))
+    source = (pts[::3] - true[:3, 3]) @ true[:3, :3]  # target = true * source
+    source = source + rng.normal(0, 0.01, source.shape)
+    # Started as KISS-ICP would start it: 10 cm and a fraction of a degree off (along a street
+    # the motion is nearly unconstrained by road and facades, so no ICP starts from nothing).
+    init = make_pose(rotvec_to_matrix(np.deg2rad([0.2, 0.2, -0.3])), np.array([0.08, -0.05, 0.03])) @ true
+    est, stats = point_to_plane_icp(source, pts[flat], normals[flat], init)
+    assert not stats["failed"]
+    assert np.linalg.norm(est[:3, 3] - true[:3, 3]) < 0.01
+    assert rotation_error_deg(true, est) < 0.02
+
+
+def test_rotation_agreement_flags_a_wrong_focal_length():
+    from camlidar.init.sfm import rotation_disagreement_deg
+
+    yaw = np.deg2rad(np.linspace(0, 40, 10))
+    lidar = {k: make_pose(rotvec_to_matrix(np.array([0, 0, a])), np.zeros(3)) for k, a in enumerate(yaw)}
+    # The camera sees the same turns about its own (rotated) axis: same angles.
+    same = {k: make_pose(R_CL @ p[:3, :3] @ R_CL.T, np.zeros(3)) for k, p in lidar.items()}
+    # A focal length 30 % too long shrinks the recovered rotations by about as much.
+    short = {k: make_pose(rotvec_to_matrix(R_CL @ np.array([0, 0, 0.7 * a])), np.zeros(3))
+             for k, a in enumerate(yaw)}
+    assert rotation_disagreement_deg(same, lidar) < 1e-6
+    assert rotation_disagreement_deg(short, lidar) > 3.0
+    straight = {k: np.eye(4) for k in range(10)}
+    assert rotation_disagreement_deg(straight, straight) is None
