@@ -120,8 +120,12 @@ def refine(
     stage_ranges: Sequence[tuple[float, float]],
     config: RefineConfig | None = None,
     progress: Callable[[str], None] | None = None,
+    init_uncertainty: tuple[float, float] | None = None,
 ) -> RefineResult:
     """The coupled loop: predict correspondences, solve jointly, repeat.
+
+    ``init_uncertainty`` (degrees, metres): how far the initialization may be off; it picks
+    the first cascade stage as a step of that size would (None: the coarsest stage).
 
     With ``config.guard`` an update is accepted only if it does not lower the edge
     alignment of the scans with the images (:mod:`camlidar.alignment`), a check that is
@@ -137,7 +141,7 @@ def refine(
     rng = np.random.default_rng(cfg.seed)
     iterations: list[dict[str, Any]] = []
     warnings: list[str] = []
-    last_change: tuple[float, float] | None = None
+    last_change: tuple[float, float] | None = init_uncertainty
     stage = 0
     pp_center = init.camera.params[2:4].copy()  # the paper anchors the prior at the initialization
     result = accepted = None
@@ -340,6 +344,19 @@ def _complete_init(
     return Calibration(cam, np.asarray(t, dtype=np.float64).copy()), report, list(res.warnings)
 
 
+def init_uncertainty(report: dict) -> tuple[float, float] | None:
+    """How far (degrees, metres) an initialization is expected to be off, from its report.
+
+    When the SfM tracks were adjusted on the LiDAR surfaces the simulated benchmarks put it
+    within about 0.5 deg and 10 cm (``benchmarks/results_init.md``): (0.5 deg, 5 cm) makes
+    :func:`choose_stage` pick the finest stage covering three times that (1.5 deg, 15 cm),
+    stage 2 of the shipped cascade. Otherwise nothing is known: the coarsest stage.
+    """
+    if report.get("structure", {}).get("used"):
+        return (0.5, 0.05)
+    return None
+
+
 def _weight_paths(weights: str | Path | None) -> list[Path] | None:
     if weights is None:
         return None
@@ -439,7 +456,8 @@ def calibrate(
             bar.advance(task)
             bar.update(task, description=msg)
 
-        ref = refine(images, scans, initial, predictor, ranges, rcfg, progress=step)
+        ref = refine(images, scans, initial, predictor, ranges, rcfg, progress=step,
+                     init_uncertainty=init_uncertainty(init_report))
     times["refinement"] = time.perf_counter() - t0
     if ref.converged_early:
         console.print(f"converged after {len(ref.iterations)} iterations")

@@ -198,17 +198,17 @@ def initialize(
         report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
                                     "interpolated": bool(max_shift > 0)}
 
-        factors = (1.2, 0.6, 0.9)
+        hint = None
         if camera is None:
             with st.stage("focal length from turns") as adv:
                 f_turns, f_info = focal_from_turns(drive, lidar_at_images)
             report["focal_from_turns"] = {"focal_px": f_turns, **f_info}
             if f_turns is not None:
-                factors = (f_turns / max(drive.image_size()), *factors)
+                hint = f_turns / max(drive.image_size())
 
         with st.stage("structure-from-motion", total=4) as adv:
             sfm = run_sfm(drive, sel.indices, max_image_size=max_image_size, camera=camera,
-                          on_step=lambda s: adv(description=s), focal_factors=factors,
+                          on_step=lambda s: adv(description=s), focal_hint=hint,
                           lidar_poses={k: lidar_at_images[k] for k in sel.indices})
         cam = sfm.camera
         if sfm.problems:

@@ -137,21 +137,24 @@ def rotation_disagreement_deg(cam_poses: dict[int, np.ndarray], lidar_poses: dic
     """Median |angle(camera rotation) - angle(LiDAR rotation)| over frame pairs that turned.
 
     A rigid rig turns both sensors by the same angle whatever the extrinsic, so this needs no
-    calibration; a wrong focal length scales the rotations SfM recovers. None when fewer than
-    three pairs turned by ``min_angle_deg`` (straight driving says nothing here).
+    calibration; a wrong focal length scales the rotations SfM recovers. Over pairs that
+    turned by ``min_angle_deg`` or more; on a straight drive (fewer than three such pairs)
+    over all pairs, which still exposes a model with spurious rotations. None with fewer
+    than three pairs.
     """
     if not lidar_poses:
         return None
     ks = [k for k in sorted(cam_poses) if k in lidar_poses]
-    diffs = []
+    diffs, small = [], []
     for a, i in enumerate(ks):
         for j in ks[a + 1:a + 1 + max_gap]:
             ra = cam_poses[i][:3, :3].T @ cam_poses[j][:3, :3]
             rb = lidar_poses[i][:3, :3].T @ lidar_poses[j][:3, :3]
             ang_a = np.rad2deg(np.arccos(np.clip((np.trace(ra) - 1) / 2, -1, 1)))
             ang_b = np.rad2deg(np.arccos(np.clip((np.trace(rb) - 1) / 2, -1, 1)))
-            if ang_b >= min_angle_deg:
-                diffs.append(abs(ang_a - ang_b))
+            (diffs if ang_b >= min_angle_deg else small).append(abs(ang_a - ang_b))
+    if len(diffs) < 3:
+        diffs += small
     return float(np.median(diffs)) if len(diffs) >= 3 else None
 
 
@@ -159,17 +162,31 @@ def _rec_poses(rec, names: dict[str, int]) -> dict[int, np.ndarray]:
     return {names[img.name]: _pose_matrix(img) for img in rec.images.values() if img.has_pose}
 
 
-def _staged_intrinsics(rec, w: int, h: int):
+def _staged_intrinsics(rec, w: int, h: int, disagreement: Callable[[object], float | None] | None = None,
+                       distortion_first: bool = False):
     """Free focal, then principal point, then distortion in global BA; stop before implausible.
 
-    Returns the reconstruction and the name of the last accepted stage ("none", "focal",
-    "focal+pp", "all").
+    ``disagreement(rec)`` (optional): the model's rotation disagreement with the LiDAR
+    (degrees, None if unknown); a stage that pushes it beyond the limit, and further than
+    before, is reverted. ``distortion_first`` (when the focal length is already known, e.g.
+    from the LiDAR's turns) frees the distortion before the focal length. Returns the
+    reconstruction and the name of the last accepted stage ("none", "focal", "focal+pp",
+    "distortion", "distortion+focal", "all").
     """
 
+    def accept(before, after) -> bool:
+        if disagreement is None:
+            return True
+        d0, d1 = disagreement(before), disagreement(after)
+        return d1 is None or d1 < MAX_ROTATION_DISAGREEMENT_DEG or (d0 is not None and d1 <= d0)
+
     stages = [("focal", (True, False, False)), ("focal+pp", (True, True, False)), ("all", (True, True, True))]
+    if distortion_first:
+        stages = [("distortion", (False, False, True)), ("distortion+focal", (True, False, True)),
+                  ("all", (True, True, True))]
     accepted = "none"
     for name, (f, pp, extra) in stages:
-        rec, kept = _robust_ba_or_revert(rec, w, h, f, pp, extra)
+        rec, kept = _robust_ba_or_revert(rec, w, h, f, pp, extra, accept)
         if not kept:
             break
         accepted = name
@@ -182,9 +199,20 @@ def _final_ba(rec, w: int, h: int):
     return _robust_ba_or_revert(rec, w, h, True, True, True)[0]
 
 
-def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool, extra: bool):
+def _drop_bad_points(rec, max_error_px: float = 4.0) -> int:
+    """Delete 3-D points whose re-projection error is above ``max_error_px`` (or not finite)."""
+    rec.update_point_3d_errors()
+    bad = [pid for pid, p in rec.points3D.items() if not np.isfinite(p.error) or p.error > max_error_px]
+    for pid in bad:
+        rec.delete_point3D(pid)
+    return len(bad)
+
+
+def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool, extra: bool,
+                         accept: Callable[[object, object], bool] | None = None):
     """A Cauchy-loss BA refining the chosen intrinsics; if the camera comes out implausible (or
-    the BA diverged), the reconstruction from before it is returned. Returns (rec, kept)."""
+    the BA diverged, or ``accept(before, after)`` says no), the reconstruction from before it
+    is returned. Returns (rec, kept)."""
     import pycolmap
 
     backup = pycolmap.Reconstruction(rec)  # re-fitting poses after restoring the camera diverged
@@ -194,8 +222,15 @@ def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool
     opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
     opts.print_summary = False
     pycolmap.bundle_adjustment(rec, opts)
+    if _drop_bad_points(rec) > 0:
+        # A few points thrown far out (at the lens' fold, or behind a camera) overflow the mean
+        # error and the next solve; without them the same BA converges.
+        pycolmap.bundle_adjustment(rec, opts)
+        _drop_bad_points(rec)
     err = rec.compute_mean_reprojection_error()
     if plausibility_problems(_camera_from_colmap(rec.cameras[cam_id], w, h)) or not np.isfinite(err) or err > 10:
+        return backup, False
+    if accept is not None and not accept(backup, rec):
         return backup, False
     return rec, True
 
@@ -212,6 +247,7 @@ def run_sfm(
     retries: int = 3,
     on_step: Callable[[str], None] | None = None,
     lidar_poses: dict[int, np.ndarray] | None = None,
+    focal_hint: float | None = None,
 ) -> SfMResult:
     """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
 
@@ -219,6 +255,9 @@ def run_sfm(
     ``max_image_size`` bounds the longer side of the images given to SfM. ``lidar_poses``
     (frame -> LiDAR world pose, optional): a model whose rotation angles disagree with the
     LiDAR's by over 1 deg (:func:`rotation_disagreement_deg`) counts as implausible.
+    ``focal_hint`` (a factor of the longer image side, e.g. from
+    :func:`camlidar.init.focal.focal_from_turns`) is tried first, with the intrinsics held
+    while mapping.
     """
     import pycolmap
 
@@ -272,9 +311,36 @@ def run_sfm(
         starts = [None] if camera is not None else list(focal_factors)
         recs_all: list[tuple[float, str, object]] = []
         attempts_log: list[dict] = []
+
+        def disagreement(rec) -> float | None:
+            return rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
+
+        def fixed_attempt(trial: int, ff: float | None, distortion_first: bool = False) -> bool:
+            """Map with the intrinsics held at the start, then free them in stages; True if good."""
+            _set_start(db, ff, small_w, small_h)
+            if on_step:
+                on_step(f"mapping, fixed intrinsics (start {trial + 1})")
+            rec = _map(db, img_dir, tmp_p / f"fixed{trial}", 1, seed, refine_intrinsics=False)
+            if rec is None:
+                return False
+            rec, stage = _staged_intrinsics(rec, small_w, small_h, disagreement if lidar_poses else None,
+                                            distortion_first)
+            err = rec.compute_mean_reprojection_error()
+            dis = disagreement(rec)
+            agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
+            # Rank by agreement with the LiDAR's turns, registered frames, then re-projection error.
+            recs_all.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
+            attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
+                                 "registered": rec.num_reg_images(), "reproj_px": err,
+                                 "rotation_disagreement_deg": dis})
+            return agree and dis is not None and rec.num_reg_images() >= 0.9 * len(indices)
+
+        # A focal length measured from the LiDAR's turns is trusted first: mapping with it
+        # held fixed avoids the two-view intrinsics BA that fails under forward motion.
+        done = focal_hint is not None and camera is None and fixed_attempt(0, focal_hint, distortion_first=True)
         # Incremental mapping depends on its random initial-pair trials: a few cheap
         # retries with other seeds rescue runs that got stuck after the first two views.
-        attempts = [(ff, seed + r) for r in range(retries) for ff in starts]
+        attempts = [] if done else [(ff, seed + r) for r in range(retries) for ff in starts]
         for trial, (ff, sd) in enumerate(attempts):
             _set_start(db, ff, small_w, small_h)
             if on_step:
@@ -282,7 +348,7 @@ def run_sfm(
             rec = _map(db, img_dir, tmp_p / f"sparse{trial}", 1, sd, refine_intrinsics=True)
             if rec is not None:
                 cam_try = _camera_from_colmap(next(iter(rec.cameras.values())), small_w, small_h)
-                dis = rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
+                dis = disagreement(rec)
                 ok = not plausibility_problems(cam_try) and (dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG)
                 err = rec.compute_mean_reprojection_error()
                 recs_all.append((rec.num_reg_images() * (2 if ok else 1) - _tie(err), "incremental", rec))
@@ -292,27 +358,13 @@ def run_sfm(
                 if ok and rec.num_reg_images() >= 0.9 * len(indices):
                     break
         best = max(recs_all, key=lambda x: x[0]) if recs_all else None
-        if best is None or best[0] < 2 * min_registered:
+        if not done and (best is None or best[0] < 2 * min_registered):
             # Weak geometry (forward motion, little rotation): bundle adjustment of the
             # intrinsics on the first two views ruins them and nothing else registers. Map
             # with the intrinsics held at the start, then free them in stages, keeping the
-            # last stage whose camera is still plausible.
+            # last stage whose camera is still plausible (and agrees with the LiDAR's turns).
             for trial, ff in enumerate(starts):
-                _set_start(db, ff, small_w, small_h)
-                if on_step:
-                    on_step(f"mapping, fixed intrinsics (start {trial + 1}/{len(starts)})")
-                rec = _map(db, img_dir, tmp_p / f"fixed{trial}", 1, seed, refine_intrinsics=False)
-                if rec is None:
-                    continue
-                rec, stage = _staged_intrinsics(rec, small_w, small_h)
-                err = rec.compute_mean_reprojection_error()
-                dis = rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
-                agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
-                # Rank by agreement with the LiDAR's turns, registered frames, then re-projection error.
-                recs_all.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
-                attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
-                                     "registered": rec.num_reg_images(), "reproj_px": err,
-                                     "rotation_disagreement_deg": dis})
+                fixed_attempt(trial + 1, ff)
             best = max(recs_all, key=lambda x: x[0]) if recs_all else None
         timings["mapping_s"] = time.perf_counter() - t2
     hint = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "

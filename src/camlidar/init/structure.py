@@ -126,8 +126,12 @@ def _solve(frames: list[tuple[np.ndarray, LocalMap]], r0: np.ndarray, t0: np.nda
         def fun(x, pc_c=pc_c, q_c=q_c, n_c=n_c):
             return np.einsum("ij,ij->i", _transform(x, r0, s0, pc_c) - q_c, n_c)
 
-        sol = least_squares(fun, p, loss="cauchy", f_scale=f_scale, x_scale=[0.01] * 3 + [0.05] * 3 + [0.01],
-                            max_nfev=50)
+        # Bounded: shrinking the model towards one point on a plane zeroes every residual, so the
+        # scale may move only by 20 % from the motion's, the rotation 6 deg, the translation 1 m.
+        lo = np.concatenate([np.full(3, -0.1), t0 - 1.0, [-0.2]])
+        hi = np.concatenate([np.full(3, 0.1), t0 + 1.0, [0.2]])
+        sol = least_squares(fun, np.clip(p, lo + 1e-9, hi - 1e-9), loss="cauchy", f_scale=f_scale,
+                            x_scale=[0.01] * 3 + [0.05] * 3 + [0.01], max_nfev=50, bounds=(lo, hi))
         p = sol.x
         res = fun(p)
         stats.update(n_points=int(len(pc_c)), n_total=n_total, gate_m=gate,
