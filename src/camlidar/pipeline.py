@@ -189,6 +189,12 @@ def refine(
         d_trans = float(np.linalg.norm(new.T_cam_lidar[:3, 3] - calib.T_cam_lidar[:3, 3]))
         new_score = edge_alignment(align_frames, new) if cfg.guard else float("nan")
         accept = not cfg.guard or new_score >= score * (1.0 - cfg.guard_tolerance)
+        # A stage trained on errors up to (r_max, t_max) cannot have found a larger correction:
+        # a step beyond 1.5x its range comes from bad matches, whatever the edges say (seen in
+        # the demo: a 1.8 deg step by the 0.5 deg stage, edge score up 0.7 %, rotation error x4).
+        r_max, t_max = stage_ranges[stage]
+        in_range = d_rot <= 1.5 * r_max and d_trans <= 1.5 * t_max
+        accept = accept and (in_range or not cfg.guard)
         if accept:
             calib = Calibration(new.camera, new.T_cam_lidar)
             score = new_score
@@ -214,11 +220,13 @@ def refine(
             "cost_final": float(summary.get("final_cost", float("nan"))),
             "change_rot_deg": d_rot,
             "change_trans_m": d_trans,
+            "step_within_stage_range": bool(in_range),
             "seconds_predict": t_pred,
             "seconds": time.perf_counter() - t0,
         })
         if progress:
-            verdict = "" if accept else " — rejected (edge alignment fell)"
+            verdict = "" if accept else (" — rejected (edge alignment fell)" if in_range
+                                         else " — rejected (step beyond the stage's range)")
             progress(f"iteration {it + 1}/{cfg.n_total} stage {stage + 1} ({free}): "
                      f"{len(points)} matches, step {d_rot:.3f} deg / {100 * d_trans:.2f} cm{verdict}")
         if accept and (it >= cfg.n_intr and stage == n_stages - 1

@@ -85,11 +85,15 @@ def focal_from_turns(
         K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])  # noqa: N806
         errs = []
         for p1, p2, ang_l in matches:
-            E, mask = cv2.findEssentialMat(p1, p2, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)  # noqa: N806
-            if E is None or E.shape != (3, 3):
+            try:
+                E, mask = cv2.findEssentialMat(p1, p2, K, method=cv2.RANSAC, prob=0.999, threshold=1.0)  # noqa: N806
+                if E is None or E.shape != (3, 3):
+                    errs.append(np.inf)
+                    continue
+                _, R, _, _ = cv2.recoverPose(E, p1, p2, K, mask=mask)  # noqa: N806
+            except cv2.error:  # a degenerate RANSAC sample (the 5-point solver's polynomial)
                 errs.append(np.inf)
                 continue
-            _, R, _, _ = cv2.recoverPose(E, p1, p2, K, mask=mask)  # noqa: N806
             errs.append(abs(np.rad2deg(rotation_angle(R)) - ang_l))
         return float(np.median(errs))
 

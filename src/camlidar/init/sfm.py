@@ -309,6 +309,8 @@ def run_sfm(
         # wide lens (KITTI: 0.58 x width) then fails to register. Try a few starting focal
         # lengths on the same matches; keep the model that registers most frames.
         starts = [None] if camera is not None else list(focal_factors)
+        if focal_hint is not None and camera is None:
+            starts = [focal_hint, *starts]
         recs_all: list[tuple[float, str, object]] = []
         attempts_log: list[dict] = []
 
@@ -333,7 +335,8 @@ def run_sfm(
             attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
                                  "registered": rec.num_reg_images(), "reproj_px": err,
                                  "rotation_disagreement_deg": dis})
-            return agree and dis is not None and rec.num_reg_images() >= 0.9 * len(indices)
+            # Good enough to stop: every intrinsic freed, the turns agree, nearly all frames in.
+            return stage == "all" and agree and dis is not None and rec.num_reg_images() >= 0.9 * len(indices)
 
         # A focal length measured from the LiDAR's turns is trusted first: mapping with it
         # held fixed avoids the two-view intrinsics BA that fails under forward motion.
@@ -364,7 +367,8 @@ def run_sfm(
             # with the intrinsics held at the start, then free them in stages, keeping the
             # last stage whose camera is still plausible (and agrees with the LiDAR's turns).
             for trial, ff in enumerate(starts):
-                fixed_attempt(trial + 1, ff)
+                if not (trial == 0 and focal_hint is not None and camera is None):  # already tried
+                    fixed_attempt(trial + 1, ff)
             best = max(recs_all, key=lambda x: x[0]) if recs_all else None
         timings["mapping_s"] = time.perf_counter() - t2
     hint = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "

@@ -345,7 +345,7 @@ def lidar_bundle_adjust(
     spread_r = float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(ta[:3, :3].T @ tb[:3, :3]))))
     spread_f = float(abs(ca.fx - cb.fx) / cam_f.fx)
     on_surface_share = stats["on_surface"] / max(prob.n_points, 1)
-    if on_surface_share < 0.3:
+    if on_surface_share < 0.15:
         warnings.append(f"only {100 * on_surface_share:.0f} % of the SfM points lie on LiDAR surfaces")
     if stats["median_reprojection_px"] > 2.0:
         warnings.append(f"the tracks re-project with a median error of {stats['median_reprojection_px']:.1f} px")
