@@ -103,16 +103,20 @@ def _mapping_options(num_threads: int, seed: int, refine_intrinsics: bool = True
     return opts
 
 
-def _set_start(db: Path, factor: float | None, w: int, h: int) -> None:
-    """Set the database camera to a pinhole start with focal ``factor`` x the longer side."""
-    if factor is None:
+def _set_start(db: Path, factor: float | None, w: int, h: int, params: np.ndarray | None = None) -> None:
+    """Set the database camera to a pinhole start with focal ``factor`` x the longer side
+    (or to the OPENCV ``params``, COLMAP's convention, when given)."""
+    if factor is None and params is None:
         return
     import pycolmap
 
     db_h = pycolmap.Database.open(str(db))
     for cam_db in db_h.read_all_cameras():
-        f0 = factor * max(w, h)
-        cam_db.params = np.array([f0, f0, w / 2 - 0.5, h / 2 - 0.5, 0, 0, 0, 0], dtype=np.float64)
+        if params is not None:
+            cam_db.params = np.asarray(params, dtype=np.float64)
+        else:
+            f0 = factor * max(w, h)
+            cam_db.params = np.array([f0, f0, w / 2 - 0.5, h / 2 - 0.5, 0, 0, 0, 0], dtype=np.float64)
         # A "prior" focal makes the mapper trust it (calibrated two-view geometry at the start).
         cam_db.has_prior_focal_length = True
         db_h.update_camera(cam_db)
@@ -317,19 +321,28 @@ def run_sfm(
         def disagreement(rec) -> float | None:
             return rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
 
-        def fixed_attempt(trial: int, ff: float | None, distortion_first: bool = False) -> bool:
-            """Map with the intrinsics held at the start, then free them in stages; True if good."""
+        def fixed_attempt(trial: int, ff: float | None, distortion_first: bool = False, passes: int = 1) -> bool:
+            """Map with the intrinsics held at the start, then free them in stages; True if good.
+
+            With ``passes`` > 1, a model whose turns still disagree with the LiDAR's is mapped
+            again from the intrinsics it reached: a strong barrel lens mapped as a pinhole
+            gives a bent model, mapped with the distortion found on it a consistent one.
+            """
             _set_start(db, ff, small_w, small_h)
-            if on_step:
-                on_step(f"mapping, fixed intrinsics (start {trial + 1})")
-            rec = _map(db, img_dir, tmp_p / f"fixed{trial}", 1, seed, refine_intrinsics=False)
-            if rec is None:
-                return False
-            rec, stage = _staged_intrinsics(rec, small_w, small_h, disagreement if lidar_poses else None,
-                                            distortion_first)
+            for p in range(passes):
+                if on_step:
+                    on_step(f"mapping, fixed intrinsics (start {trial + 1}, pass {p + 1})")
+                rec = _map(db, img_dir, tmp_p / f"fixed{trial}_{p}", 1, seed, refine_intrinsics=False)
+                if rec is None:
+                    return False
+                rec, stage = _staged_intrinsics(rec, small_w, small_h, disagreement if lidar_poses else None,
+                                                distortion_first)
+                dis = disagreement(rec)
+                agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
+                if (agree and stage == "all") or stage == "none" or p == passes - 1:
+                    break
+                _set_start(db, None, small_w, small_h, params=np.array(next(iter(rec.cameras.values())).params))
             err = rec.compute_mean_reprojection_error()
-            dis = disagreement(rec)
-            agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
             # Rank by agreement with the LiDAR's turns, registered frames, then re-projection error.
             recs_all.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
             attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
@@ -340,7 +353,8 @@ def run_sfm(
 
         # A focal length measured from the LiDAR's turns is trusted first: mapping with it
         # held fixed avoids the two-view intrinsics BA that fails under forward motion.
-        done = focal_hint is not None and camera is None and fixed_attempt(0, focal_hint, distortion_first=True)
+        done = focal_hint is not None and camera is None and fixed_attempt(0, focal_hint, distortion_first=True,
+                                                                            passes=3)
         # Incremental mapping depends on its random initial-pair trials: a few cheap
         # retries with other seeds rescue runs that got stuck after the first two views.
         attempts = [] if done else [(ff, seed + r) for r in range(retries) for ff in starts]
