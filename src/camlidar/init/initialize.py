@@ -112,8 +112,10 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure)."""
     T, cam = he.T_cam_lidar, sfm.camera  # noqa: N806
     rep: dict = {"used": False}
-    if he.diagnostics["rotation_residual_deg_median"] > MAX_MEDIAN_ROT_RESIDUAL_DEG:
-        # The SfM model is wrong (its rotations disagree with the LiDAR's): nothing to register.
+    if he.diagnostics["rotation_residual_deg_median"] > 3.0 * MAX_MEDIAN_ROT_RESIDUAL_DEG:
+        # The SfM model is wrong (its rotations disagree with the LiDAR's by degrees): nothing to
+        # register (a model with a wrong focal length but consistent motion is what the
+        # adjustment below repairs, so only a clear disagreement stops it).
         return T, cam, rep, ["structure alignment skipped: the camera and LiDAR motions disagree"]
     reg = sorted(sfm.poses)
     maps = build_local_maps(reg, lidar_poses, lambda k: drive[k].load_scan(), view_dir=T[2, :3], progress=adv)
@@ -261,6 +263,11 @@ def initialize(
             T, cam, sa_report, sa_warnings = _structure_stage(drive, sfm, lidar_at_images, he, adv)  # noqa: N806
         report["structure"] = sa_report
         warnings += sa_warnings
+        if sa_report.get("used") and all(sa_report.get("translation_claimed", [])):
+            # The motion could not fix the translation, the surfaces did: its warning no longer holds.
+            gone = [w for w in warnings if w.startswith("the translation is not observable from this motion")]
+            warnings = [w for w in warnings if w not in gone]
+            report["hand_eye"]["superseded_warnings"] = gone
         if T_init is not None:
             from camlidar.metrics import rotation_error_deg, translation_error
 

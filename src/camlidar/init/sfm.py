@@ -141,24 +141,23 @@ def rotation_disagreement_deg(cam_poses: dict[int, np.ndarray], lidar_poses: dic
     """Median |angle(camera rotation) - angle(LiDAR rotation)| over frame pairs that turned.
 
     A rigid rig turns both sensors by the same angle whatever the extrinsic, so this needs no
-    calibration; a wrong focal length scales the rotations SfM recovers. Over pairs that
-    turned by ``min_angle_deg`` or more; on a straight drive (fewer than three such pairs)
-    over all pairs, which still exposes a model with spurious rotations. None with fewer
-    than three pairs.
+    calibration; a wrong focal length scales the rotations SfM recovers. None when fewer than
+    three pairs turned by ``min_angle_deg`` (on a straight drive every model of a wrong focal
+    length shows spurious rotations of several degrees, so the measure cannot rank them; the
+    surface bundle adjustment fixes the focal length there).
     """
     if not lidar_poses:
         return None
     ks = [k for k in sorted(cam_poses) if k in lidar_poses]
-    diffs, small = [], []
+    diffs = []
     for a, i in enumerate(ks):
         for j in ks[a + 1:a + 1 + max_gap]:
             ra = cam_poses[i][:3, :3].T @ cam_poses[j][:3, :3]
             rb = lidar_poses[i][:3, :3].T @ lidar_poses[j][:3, :3]
             ang_a = np.rad2deg(np.arccos(np.clip((np.trace(ra) - 1) / 2, -1, 1)))
             ang_b = np.rad2deg(np.arccos(np.clip((np.trace(rb) - 1) / 2, -1, 1)))
-            (diffs if ang_b >= min_angle_deg else small).append(abs(ang_a - ang_b))
-    if len(diffs) < 3:
-        diffs += small
+            if ang_b >= min_angle_deg:
+                diffs.append(abs(ang_a - ang_b))
     return float(np.median(diffs)) if len(diffs) >= 3 else None
 
 
