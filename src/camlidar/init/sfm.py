@@ -320,14 +320,20 @@ def run_sfm(
         def disagreement(rec) -> float | None:
             return rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
 
-        def fixed_attempt(trial: int, ff: float | None, distortion_first: bool = False, passes: int = 1) -> bool:
+        def fixed_attempt(trial: int, ff: float | None, distortion_first: bool = False, passes: int = 1,
+                          k1: float = 0.0) -> bool:
             """Map with the intrinsics held at the start, then free them in stages; True if good.
 
             With ``passes`` > 1, a model whose turns still disagree with the LiDAR's is mapped
             again from the intrinsics it reached: a strong barrel lens mapped as a pinhole
             gives a bent model, mapped with the distortion found on it a consistent one.
             """
-            _set_start(db, ff, small_w, small_h)
+            if k1 and ff is not None:
+                f0 = ff * max(small_w, small_h)
+                _set_start(db, None, small_w, small_h,
+                           params=np.array([f0, f0, small_w / 2, small_h / 2, k1, 0.0, 0.0, 0.0]))
+            else:
+                _set_start(db, ff, small_w, small_h)
             for p in range(passes):
                 if on_step:
                     on_step(f"mapping, fixed intrinsics (start {trial + 1}, pass {p + 1})")
@@ -344,7 +350,7 @@ def run_sfm(
             err = rec.compute_mean_reprojection_error()
             # Rank by agreement with the LiDAR's turns, registered frames, then re-projection error.
             recs_all.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
-            attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "seed": seed,
+            attempts_log.append({"strategy": f"fixed-then-{stage}", "start": ff, "start_k1": k1, "seed": seed,
                                  "registered": rec.num_reg_images(), "reproj_px": err,
                                  "rotation_disagreement_deg": dis})
             # Good enough to stop: every intrinsic freed, the turns agree, nearly all frames in.
@@ -352,8 +358,15 @@ def run_sfm(
 
         # A focal length measured from the LiDAR's turns is trusted first: mapping with it
         # held fixed avoids the two-view intrinsics BA that fails under forward motion.
-        done = focal_hint is not None and camera is None and fixed_attempt(0, focal_hint, distortion_first=True,
-                                                                            passes=3)
+        done = False
+        if focal_hint is not None and camera is None:
+            # A strong barrel lens mapped as a pinhole bends the model past repair by freeing the
+            # distortion afterwards (seen on a 1920x1200 wide lens, k1 = -0.3): further starts
+            # with barrel distortion, tried only while the turns still disagree.
+            for j, k1 in enumerate((0.0, -0.15, -0.3)):
+                done = fixed_attempt(10 * j, focal_hint, distortion_first=True, passes=3 if j == 0 else 2, k1=k1)
+                if done:
+                    break
         # Incremental mapping depends on its random initial-pair trials: a few cheap
         # retries with other seeds rescue runs that got stuck after the first two views.
         attempts = [] if done else [(ff, seed + r) for r in range(retries) for ff in starts]
