@@ -320,6 +320,8 @@ def run_sfm(
         def disagreement(rec) -> float | None:
             return rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
 
+        last_agree = [False]  # whether the last fixed attempt's turns agreed with the LiDAR's
+
         def fixed_attempt(trial: int, ff: float | None, distortion_first: bool = False, passes: int = 1,
                           k1: float = 0.0) -> bool:
             """Map with the intrinsics held at the start, then free them in stages; True if good.
@@ -354,6 +356,7 @@ def run_sfm(
                                  "registered": rec.num_reg_images(), "reproj_px": err,
                                  "rotation_disagreement_deg": dis})
             # Good enough to stop: every intrinsic freed, the turns agree, nearly all frames in.
+            last_agree[0] = agree
             return stage == "all" and agree and dis is not None and rec.num_reg_images() >= 0.9 * len(indices)
 
         # A focal length measured from the LiDAR's turns is trusted first: mapping with it
@@ -365,7 +368,7 @@ def run_sfm(
             # with barrel distortion, tried only while the turns still disagree.
             for j, k1 in enumerate((0.0, -0.15, -0.3)):
                 done = fixed_attempt(10 * j, focal_hint, distortion_first=True, passes=3 if j == 0 else 2, k1=k1)
-                if done:
+                if done or last_agree[0]:
                     break
         # Incremental mapping depends on its random initial-pair trials: a few cheap
         # retries with other seeds rescue runs that got stuck after the first two views.
