@@ -154,3 +154,12 @@ def test_perturb_pose_ranges():
     d = tf.matrix_to_rotvec(a[:3, :3] @ base[:3, :3].T)
     assert abs(d[0]) < 1e-12 and abs(d[1]) < 1e-12
     assert (a[:3, 3] - base[:3, 3])[[0, 2]].tolist() == [0.0, 0.0]
+
+
+def test_skew_of_rows_is_the_cross_product_of_each():
+    from camlidar.geometry.transforms import skew
+
+    rng = np.random.default_rng(4)
+    v, w = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    assert np.allclose(np.einsum("nij,nj->ni", skew(v), w), np.cross(v, w))
+    assert np.allclose(skew(v[0]) @ w[0], np.cross(v[0], w[0]))

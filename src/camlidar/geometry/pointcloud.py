@@ -44,14 +44,13 @@ def point_to_plane_icp(
     init: np.ndarray,
     gates: tuple[float, ...] = (1.0, 0.5, 0.3, 0.2, 0.15, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1),
     scale: float = 0.05,
-    tree: cKDTree | None = None,
 ) -> tuple[np.ndarray, dict]:
     """The pose T (4x4) with target ~ T * source, by Gauss-Newton on point-to-plane distances.
 
     Cauchy weights of scale ``scale`` metres; one re-association per gate (metres).
     Returns T and statistics (inliers, median residual).
     """
-    tree = tree or cKDTree(target)
+    tree = cKDTree(target)
     T = np.asarray(init, dtype=np.float64).copy()  # noqa: N806
     stats: dict = {}
     for gate in gates:

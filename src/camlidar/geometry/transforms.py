@@ -10,8 +10,11 @@ import numpy as np
 
 
 def skew(v: np.ndarray) -> np.ndarray:
-    x, y, z = np.asarray(v, dtype=np.float64)
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    """Cross-product matrix [v]x of a 3-vector (3,3), or of each row of (N,3) -> (N,3,3)."""
+    v = np.asarray(v, dtype=np.float64)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = np.zeros_like(x)
+    return np.stack([np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)], -2)
 
 
 def rotvec_to_matrix(rv: np.ndarray) -> np.ndarray:

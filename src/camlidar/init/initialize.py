@@ -21,13 +21,13 @@ from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotation_angle
+from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec
 from camlidar.init.focal import focal_from_turns
 from camlidar.init.frames import select_frames
 from camlidar.init.ground import camera_ground, lidar_ground
-from camlidar.init.handeye import MAX_MEDIAN_ROT_RESIDUAL_DEG, MAX_RIG_TRANSLATION_M, GroundPlane, hand_eye
+from camlidar.init.handeye import MAX_MEDIAN_ROT_RESIDUAL_DEG, GroundPlane, hand_eye
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
-from camlidar.init.sfm import SfMResult, plausibility_problems, run_sfm
+from camlidar.init.sfm import SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
 from camlidar.init.surface_ba import lidar_bundle_adjust
 from camlidar.outputs import jsonable as _jsonable
@@ -131,8 +131,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()
-    err = ba.translation_spread_m / 2  # two independent halves: the full solution errs about half their gap
-    claimed = err < 0.05
+    err, claimed = ba.translation_error_m, ba.translation_claimed
     rep.update({
         "points": ba.n_points, "observations": ba.n_observations, "on_surface": ba.n_on_surface,
         "median_reprojection_px": ba.median_reprojection_px, "median_surface_m": ba.median_surface_m,
@@ -141,15 +140,8 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
         "translation_m": ba.T_cam_lidar[:3, 3].tolist(),
         "translation_claimed": claimed.tolist(), "warnings": ba.warnings, "diagnostics": ba.diagnostics,
     })
-    problems = list(ba.warnings)
-    if np.linalg.norm(ba.T_cam_lidar[:3, 3]) > MAX_RIG_TRANSLATION_M:
-        problems.append(f"it put the camera {np.linalg.norm(ba.T_cam_lidar[:3, 3]):.1f} m from the LiDAR")
-    moved = float(np.rad2deg(rotation_angle(T[:3, :3].T @ ba.T_cam_lidar[:3, :3])))
-    if moved > 5.0:
-        problems.append(f"it turned the extrinsic by {moved:.1f} deg from the motion alignment")
-    problems += [f"its camera is implausible: {p}" for p in plausibility_problems(ba.camera)]
-    if problems:
-        return T, cam, rep, ["surface bundle adjustment not used: " + w for w in problems]
+    if ba.warnings:
+        return T, cam, rep, ["surface bundle adjustment not used: " + w for w in ba.warnings]
     rep["used"] = True
     warns = []
     t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])

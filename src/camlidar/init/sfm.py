@@ -21,7 +21,7 @@ import numpy as np
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import invert
+from camlidar.geometry.transforms import invert, rotation_angle
 
 MAX_ROTATION_DISAGREEMENT_DEG = 1.0
 
@@ -152,10 +152,8 @@ def rotation_disagreement_deg(cam_poses: dict[int, np.ndarray], lidar_poses: dic
     diffs = []
     for a, i in enumerate(ks):
         for j in ks[a + 1:a + 1 + max_gap]:
-            ra = cam_poses[i][:3, :3].T @ cam_poses[j][:3, :3]
-            rb = lidar_poses[i][:3, :3].T @ lidar_poses[j][:3, :3]
-            ang_a = np.rad2deg(np.arccos(np.clip((np.trace(ra) - 1) / 2, -1, 1)))
-            ang_b = np.rad2deg(np.arccos(np.clip((np.trace(rb) - 1) / 2, -1, 1)))
+            ang_a = np.rad2deg(rotation_angle(cam_poses[i][:3, :3].T @ cam_poses[j][:3, :3]))
+            ang_b = np.rad2deg(rotation_angle(lidar_poses[i][:3, :3].T @ lidar_poses[j][:3, :3]))
             if ang_b >= min_angle_deg:
                 diffs.append(abs(ang_a - ang_b))
     return float(np.median(diffs)) if len(diffs) >= 3 else None
@@ -313,18 +311,18 @@ def run_sfm(
         # lengths on the same matches; keep the model that registers most frames.
         starts = [None] if camera is not None else list(focal_factors)
         if focal_hint is not None and camera is None:
-            starts = [focal_hint, *starts]
+            starts = [focal_hint, *starts]  # for the incremental tries; its fixed try comes first
         recs_all: list[tuple[float, str, object]] = []
         attempts_log: list[dict] = []
 
         def disagreement(rec) -> float | None:
             return rotation_disagreement_deg(_rec_poses(rec, names), lidar_poses)
 
-        last_agree = [False]  # whether the last fixed attempt's turns agreed with the LiDAR's
-
         def fixed_attempt(trial: int, ff: float | None, distortion_first: bool = False, passes: int = 1,
-                          k1: float = 0.0) -> bool:
-            """Map with the intrinsics held at the start, then free them in stages; True if good.
+                          k1: float = 0.0) -> tuple[bool, bool]:
+            """Map with the intrinsics held at the start, then free them in stages.
+
+            Returns (good enough to stop, its turns agree with the LiDAR's).
 
             With ``passes`` > 1, a model whose turns still disagree with the LiDAR's is mapped
             again from the intrinsics it reached: a strong barrel lens mapped as a pinhole
@@ -341,7 +339,7 @@ def run_sfm(
                     on_step(f"mapping, fixed intrinsics (start {trial + 1}, pass {p + 1})")
                 rec = _map(db, img_dir, tmp_p / f"fixed{trial}_{p}", 1, seed, refine_intrinsics=False)
                 if rec is None:
-                    return False
+                    return False, False
                 rec, stage = _staged_intrinsics(rec, small_w, small_h, disagreement if lidar_poses else None,
                                                 distortion_first)
                 dis = disagreement(rec)
@@ -356,19 +354,21 @@ def run_sfm(
                                  "registered": rec.num_reg_images(), "reproj_px": err,
                                  "rotation_disagreement_deg": dis})
             # Good enough to stop: every intrinsic freed, the turns agree, nearly all frames in.
-            last_agree[0] = agree
-            return stage == "all" and agree and dis is not None and rec.num_reg_images() >= 0.9 * len(indices)
+            good = stage == "all" and agree and dis is not None and rec.num_reg_images() >= 0.9 * len(indices)
+            return good, agree
 
         # A focal length measured from the LiDAR's turns is trusted first: mapping with it
         # held fixed avoids the two-view intrinsics BA that fails under forward motion.
         done = False
-        if focal_hint is not None and camera is None:
+        use_hint = focal_hint is not None and camera is None
+        if use_hint:
             # A strong barrel lens mapped as a pinhole bends the model past repair by freeing the
             # distortion afterwards (seen on a 1920x1200 wide lens, k1 = -0.3): further starts
             # with barrel distortion, tried only while the turns still disagree.
             for j, k1 in enumerate((0.0, -0.15, -0.3)):
-                done = fixed_attempt(10 * j, focal_hint, distortion_first=True, passes=3 if j == 0 else 2, k1=k1)
-                if done or last_agree[0]:
+                done, agree = fixed_attempt(10 * j, focal_hint, distortion_first=True, passes=3 if j == 0 else 2,
+                                            k1=k1)
+                if done or agree:
                     break
         # Incremental mapping depends on its random initial-pair trials: a few cheap
         # retries with other seeds rescue runs that got stuck after the first two views.
@@ -396,7 +396,7 @@ def run_sfm(
             # with the intrinsics held at the start, then free them in stages, keeping the
             # last stage whose camera is still plausible (and agrees with the LiDAR's turns).
             for trial, ff in enumerate(starts):
-                if not (trial == 0 and focal_hint is not None and camera is None):  # already tried
+                if not (trial == 0 and use_hint):  # the hint's fixed try ran above
                     fixed_attempt(trial + 1, ff)
             best = max(recs_all, key=lambda x: x[0]) if recs_all else None
         timings["mapping_s"] = time.perf_counter() - t2
@@ -421,7 +421,7 @@ def run_sfm(
     if factor < 1.0:
         s = cam_small.scaled(width / small_w)
         cam_full = Camera(s.fx, s.fy, s.cx, s.cy, s.distortion, width=width, height=height)
-    poses = {names[img.name]: _pose_matrix(img) for img in rec.images.values() if img.has_pose}
+    poses = _rec_poses(rec, names)
     point_ids = list(rec.points3D.keys())
     row = {pid: i for i, pid in enumerate(point_ids)}
     points = np.array([rec.points3D[p].xyz for p in point_ids]) if point_ids else np.zeros((0, 3))

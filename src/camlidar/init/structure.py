@@ -10,14 +10,14 @@ coordinates, times the scale) to the LiDAR scans around that frame determines ro
 translation and scale at once from the geometry of single frames: no odometry drift enters,
 and a straight drive is enough as long as the scene has surfaces facing several ways.
 
-The registration is point-to-plane ICP with a Cauchy loss over all frames at once; its
-uncertainty is taken from the disagreement of two independent halves of the frames (the
-formal covariance of thousands of correlated points is far too optimistic).
+The registration is point-to-plane ICP with a Cauchy loss over all frames at once. It
+inherits the SfM model's distortion by wrong intrinsics; :mod:`camlidar.init.surface_ba`
+then refines intrinsics and extrinsic together and measures the uncertainty.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -26,8 +26,6 @@ from scipy.spatial import cKDTree
 from camlidar.geometry.pointcloud import estimate_normals, voxel_downsample
 from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
 
-MAX_TRANS_SPREAD = 0.05  # metres: a component is claimed when the two halves agree this well
-MAX_ROT_SPREAD_DEG = 0.5
 MIN_POINTS = 200
 ICP_DISTANCES = (1.0, 0.5, 0.3, 0.2, 0.1)  # association gates, metres
 
@@ -39,25 +37,6 @@ class LocalMap:
     points: np.ndarray  # (N,3)
     normals: np.ndarray  # (N,3)
     tree: cKDTree
-
-
-@dataclass
-class StructureResult:
-    T_cam_lidar: np.ndarray
-    scale: float  # metres per SfM unit
-    translation_spread_m: np.ndarray  # (3,) |difference| of the two halves, camera axes
-    rotation_spread_deg: float
-    translation_claimed: np.ndarray  # (3,) bool, camera axes
-    n_points: int
-    n_frames: int
-    median_residual_m: float
-    inlier_fraction: float
-    warnings: list[str] = field(default_factory=list)
-    diagnostics: dict = field(default_factory=dict)
-
-    @property
-    def usable(self) -> bool:
-        return not self.warnings
 
 
 def local_map(scans: list[np.ndarray], poses: list[np.ndarray], ref_pose: np.ndarray, voxel: float = 0.1,

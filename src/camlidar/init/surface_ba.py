@@ -19,7 +19,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
+from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotation_angle, rotvec_to_matrix, skew
+from camlidar.init.handeye import MAX_RIG_TRANSLATION_M
+from camlidar.init.sfm import plausibility_problems
 from camlidar.init.structure import LocalMap
 
 SIGMA_PX = 1.0
@@ -29,8 +31,10 @@ FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7)  # fx fy cx cy k1 k2 p1 p2; k3 is lef
 PP_PRIOR_PX = 50.0
 ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
 ROT_PRIOR_FLOOR_DEG = 0.1
-MAX_TRANS_SPREAD = 0.05
+MAX_TRANS_ERROR = 0.05  # metres: a translation component is claimed below this estimated error
+MAX_ROT_SPREAD_DEG = 0.5
 MAX_FOCAL_SPREAD = 0.01
+MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
 
 
 @dataclass
@@ -49,8 +53,13 @@ class SurfaceBAResult:
     diagnostics: dict = field(default_factory=dict)
 
     @property
+    def translation_error_m(self) -> np.ndarray:
+        """Estimated error per camera axis: two independent halves disagree by about twice it."""
+        return self.translation_spread_m / 2
+
+    @property
     def translation_claimed(self) -> np.ndarray:
-        return self.translation_spread_m < MAX_TRANS_SPREAD
+        return self.translation_error_m < MAX_TRANS_ERROR
 
 
 @dataclass
@@ -64,6 +73,14 @@ class _Problem:
 
     def __post_init__(self):
         self.l_from_w = np.array([invert(w) for w in self.w_from_l])
+
+
+def _first_rows(prob: _Problem) -> np.ndarray:
+    """For each track point, the row of the first frame that observes it (its reference frame)."""
+    ref = np.full(prob.n_points, -1)
+    for r in range(len(prob.frames) - 1, -1, -1):
+        ref[prob.obs_p[prob.obs_f == r]] = r
+    return ref
 
 
 def _tracks(sfm, frames: list[int], rng: np.random.Generator, max_points: int, min_views: int = 2,
@@ -85,14 +102,6 @@ def _tracks(sfm, frames: list[int], rng: np.random.Generator, max_points: int, m
         pts = np.sort(rng.choice(pts, max_points, replace=False))
     keep = np.isin(obs_p, pts)
     return obs_f[keep], obs_p[keep], obs_xy[keep], pts
-
-
-def skew_batch(v: np.ndarray) -> np.ndarray:
-    out = np.zeros((len(v), 3, 3))
-    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
-    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
-    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
-    return out
 
 
 @dataclass
@@ -152,7 +161,7 @@ def _residuals(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, jac: b
         return r_o, r_s, r_pp, valid
     j_pt = j_pt * valid[:, None, None] / SIGMA_PX
     j_g = np.concatenate([j_in[:, :, list(FREE_INTRINSICS)] * valid[:, None, None] / SIGMA_PX,
-                          -np.einsum("oij,ojk->oik", j_pt, skew_batch(xl @ st.R.T)), j_pt], axis=2)  # (O,2,G)
+                          -np.einsum("oij,ojk->oik", j_pt, skew(xl @ st.R.T)), j_pt], axis=2)  # (O,2,G)
     j_p = np.einsum("oij,ojk->oik", j_pt, st.R[None] @ lw[:, :3, :3])  # (O,2,3)
     return r_o, r_s, r_pp, valid, j_g, j_p, j_pri
 
@@ -169,7 +178,7 @@ def _apply(st: _State, dg: np.ndarray, dp: np.ndarray) -> _State:
                   st.points + dp)
 
 
-def _lm(prob: _Problem, st: _State, surf: _Surfaces, pp0: _Priors, iterations: int = 30) -> tuple[_State, np.ndarray]:
+def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, iterations: int = 30) -> tuple[_State, np.ndarray]:
     """Levenberg-Marquardt with the points eliminated (Schur complement), Cauchy by reweighting.
 
     Returns the state and the covariance of the global parameters (free intrinsics, rotation,
@@ -177,11 +186,11 @@ def _lm(prob: _Problem, st: _State, surf: _Surfaces, pp0: _Priors, iterations: i
     """
     m = prob.n_points
     lam = 1e-3
-    cost = _robust_cost(*_residuals(prob, st, surf, pp0, jac=False)[:3])
+    cost = _robust_cost(*_residuals(prob, st, surf, pri, jac=False)[:3])
     ng = len(FREE_INTRINSICS) + 6
     cov = np.full((ng, ng), np.nan)
     for _ in range(iterations):
-        r_o, r_s, r_pp, valid, j_g, j_p, j_pri = _residuals(prob, st, surf, pp0, jac=True)
+        r_o, r_s, r_pp, valid, j_g, j_p, j_pri = _residuals(prob, st, surf, pri, jac=True)
         w_o = 1.0 / (1.0 + np.einsum("ij,ij->i", r_o, r_o))  # Cauchy IRLS weight of each 2-D residual
         w_s = 1.0 / (1.0 + r_s**2)
         a = np.einsum("oki,o,okj->ij", j_g, w_o, j_g)
@@ -210,7 +219,7 @@ def _lm(prob: _Problem, st: _State, surf: _Surfaces, pp0: _Priors, iterations: i
             dg = -np.linalg.solve(s_mat, rhs)
             dp = -np.einsum("mij,mj->mi", cinv, gp + np.einsum("mji,j->mi", b, dg))
             new = _apply(st, dg, dp)
-            new_cost = _robust_cost(*_residuals(prob, new, surf, pp0, jac=False)[:3])
+            new_cost = _robust_cost(*_residuals(prob, new, surf, pri, jac=False)[:3])
             if np.isfinite(new_cost) and new_cost < cost:
                 st, lam, improved = new, max(lam / 3, 1e-7), True
                 break
@@ -257,13 +266,13 @@ def _associate(pts_w: np.ndarray, ref_row: np.ndarray, prob: _Problem, maps: dic
     return _Surfaces(q, nrm, ok)
 
 
-def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pp0: _Priors):
+def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: _Priors):
     surf = None
     cov = np.full((len(FREE_INTRINSICS) + 6,) * 2, np.nan)
     for gate in gates:
         surf = _associate(st.points, ref_row, prob, maps, gate)
-        st, cov = _lm(prob, st, surf, pp0)
-    r_o, r_s, r_pri, valid = _residuals(prob, st, surf, pp0, jac=False)
+        st, cov = _lm(prob, st, surf, pri)
+    r_o, r_s, r_pri, valid = _residuals(prob, st, surf, pri, jac=False)
     rep = np.linalg.norm(r_o[valid], axis=1) * SIGMA_PX
     surf_res = np.abs(r_s[surf.ok]) * SIGMA_SURFACE_M
     stats = {"median_reprojection_px": float(np.median(rep)) if len(rep) else float("nan"),
@@ -303,9 +312,7 @@ def lidar_bundle_adjust(
     remap[pts_idx] = np.arange(len(pts_idx))
     prob = _Problem(np.array(frames), np.asarray(lidar_poses)[frames], obs_f, remap[obs_p], obs_xy, len(pts_idx))
     # Start: each track point through its first frame's SfM pose, scaled, into the LiDAR world.
-    ref_row = np.full(len(pts_idx), -1)
-    for r in range(len(frames) - 1, -1, -1):
-        ref_row[prob.obs_p[prob.obs_f == r]] = r
+    ref_row = _first_rows(prob)
     x_inv = invert(T_cam_lidar)
     pts_w = np.zeros((len(pts_idx), 3))
     for r in np.unique(ref_row):
@@ -319,9 +326,9 @@ def lidar_bundle_adjust(
         rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
     r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
     whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
-    pp0 = _Priors(np.array([camera.cx, camera.cy]), r_pri, whiten)
+    pri = _Priors(np.array([camera.cx, camera.cy]), r_pri, whiten)
     start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
-    st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pp0)
+    st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pri)
     cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806
 
     # Two independent halves of the frames, each from the full solution.
@@ -335,10 +342,8 @@ def lidar_bundle_adjust(
         rem[pts_ok] = np.arange(pts_ok.sum())
         sub = _Problem(prob.frames, prob.w_from_l, prob.obs_f[keep], rem[prob.obs_p[keep]], prob.obs_xy[keep],
                        int(pts_ok.sum()))
-        ref_sub = np.full(sub.n_points, -1)
-        for r in range(len(frames) - 1, -1, -1):
-            ref_sub[sub.obs_p[sub.obs_f == r]] = r
-        sh, _, _ = _run(sub, maps, _State(st.camera, st.R, st.t, st.points[pts_ok]), ref_sub, GATES_M[-1:], pp0)
+        sh, _, _ = _run(sub, maps, _State(st.camera, st.R, st.t, st.points[pts_ok]), _first_rows(sub),
+                        GATES_M[-1:], pri)
         halves.append((sh.camera, make_pose(sh.R, sh.t)))
     (ca, ta), (cb, tb) = halves
     spread_t = np.abs(ta[:3, 3] - tb[:3, 3])
@@ -349,10 +354,16 @@ def lidar_bundle_adjust(
         warnings.append(f"only {100 * on_surface_share:.0f} % of the SfM points lie on LiDAR surfaces")
     if stats["median_reprojection_px"] > 2.0:
         warnings.append(f"the tracks re-project with a median error of {stats['median_reprojection_px']:.1f} px")
-    if spread_r > 0.5:
+    if spread_r > MAX_ROT_SPREAD_DEG:
         warnings.append(f"two halves of the frames disagree by {spread_r:.2f} deg on the rotation")
     if spread_f > MAX_FOCAL_SPREAD:
         warnings.append(f"two halves of the frames disagree by {100 * spread_f:.1f} % on the focal length")
+    if np.linalg.norm(T_f[:3, 3]) > MAX_RIG_TRANSLATION_M:
+        warnings.append(f"it put the camera {np.linalg.norm(T_f[:3, 3]):.1f} m from the LiDAR")
+    moved = float(np.rad2deg(rotation_angle(r_pri.T @ T_f[:3, :3])))
+    if moved > MAX_ROT_CHANGE_DEG:
+        warnings.append(f"it turned the extrinsic by {moved:.1f} deg from the motion alignment")
+    warnings += [f"its camera is implausible: {p}" for p in plausibility_problems(cam_f)]
     diag = {**stats, "frames": frames, "formal_std": np.sqrt(np.abs(np.diag(cov))).tolist(),
             "halves_translation_m": [ta[:3, 3].tolist(), tb[:3, 3].tolist()],
             "halves_fx": [ca.fx, cb.fx]}
