@@ -127,6 +127,13 @@ def test_calibrate_wrong_kitti_camera(kitti_day: Path, tmp_path: Path):
     _assert_one_line_error(proc, "image_07")
 
 
+def test_calibrate_rejects_an_unknown_matcher(tmp_path: Path):
+    drive = _fake_drive(tmp_path / "d", 4, 4)
+    proc = _cli("calibrate", str(drive), "--out", str(tmp_path / "out"), "--matcher", "sift")
+    _assert_one_line_error(proc, "--matcher", "sift")
+    assert not (tmp_path / "out").exists()
+
+
 def test_missing_dataset(tmp_path: Path):
     proc = _cli("calibrate", str(tmp_path / "nope"), "--out", str(tmp_path / "o"))
     _assert_one_line_error(proc, "nope", "not found")

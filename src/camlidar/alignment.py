@@ -29,12 +29,17 @@ def image_edge_map(image_rgb: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
     return np.clip(mag / scale, 0.0, 1.0)
 
 
-def lidar_edge_points(points: np.ndarray, jump_m: float = 0.5, az_bins: int = 1800, el_bins: int = 128) -> np.ndarray:
+def lidar_edge_points(points: np.ndarray, jump_m: float = 0.5, az_bins: int = 1800, el_bins: int = 128,
+                      vertical: bool = False) -> np.ndarray:
     """Foreground points at depth discontinuities, (M,3).
 
     The scan is binned into a range image by azimuth and elevation (no ring index needed);
     a point is an edge when a horizontal neighbour lies at least ``jump_m`` farther, i.e. it
-    is the near side of an occluding contour, where image edges are expected.
+    is the near side of an occluding contour, where image edges are expected. With
+    ``vertical`` the neighbours above and below count too (the tops of cars and walls, which
+    give the shift along the vertical contours): the nearest filled bin within three, and
+    only where the other side continues the surface (a small change), because on the ground
+    every next ring up is much farther without any contour.
     """
     p = np.asarray(points, dtype=np.float64)[:, :3]
     rng = np.linalg.norm(p, axis=1)
@@ -58,6 +63,24 @@ def lidar_edge_points(points: np.ndarray, jump_m: float = 0.5, az_bins: int = 18
         jump_l = np.isfinite(left) & ((left - img) > jump_m)
         jump_r = np.isfinite(right) & ((right - img) > jump_m)
     edge = finite & (jump_l | jump_r)
+    if vertical:
+        def nearest_filled(direction: int) -> np.ndarray:
+            out = np.full_like(img, np.inf)
+            for k in (3, 2, 1):  # nearest written last
+                sh = np.roll(img, direction * k, axis=0)
+                if direction > 0:
+                    sh[:k] = np.inf
+                else:
+                    sh[-k:] = np.inf
+                out = np.where(np.isfinite(sh), sh, out)
+            return out
+
+        below, above = nearest_filled(1), nearest_filled(-1)
+        with np.errstate(invalid="ignore"):
+            for far, near in ((above, below), (below, above)):
+                step = far - img
+                edge |= finite & np.isfinite(far) & np.isfinite(near) & (step > jump_m) & (
+                    step > 4.0 * np.abs(img - near))
     return p[idx[edge]]
 
 

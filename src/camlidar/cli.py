@@ -223,6 +223,9 @@ def calibrate(
     iterations: int = typer.Option(11, "--iterations", help="Total refinement iterations (N_total)."),
     intrinsic_iterations: int = typer.Option(5, "--intrinsic-iterations", help="Iterations with free intrinsics."),
     weights: Path | None = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt)."),
+    matcher: str = typer.Option("network", "--matcher",
+                                help="Correspondences: 'network' (learned cascade) or 'edges' (LiDAR contours "
+                                     "matched to image edges, no weights)."),
     force: bool = typer.Option(False, "--force", help="Overwrite an earlier result in --out."),
 ) -> None:
     """Calibrate camera intrinsics and LiDAR-to-camera extrinsics jointly, with no target and no guess."""
@@ -231,7 +234,7 @@ def calibrate(
     from camlidar.pipeline import calibrate as run_calibrate
 
     init_calib = Calibration.load(init) if init is not None else None
-    cfg = CalibrateConfig(n_frames=n_frames, device=device,
+    cfg = CalibrateConfig(n_frames=n_frames, device=device, matcher=matcher,
                           refine=RefineConfig(n_total=iterations, n_intr=intrinsic_iterations))
     res = run_calibrate(
         dataset, out, init=init_calib, camera=camera, frames=parse_frames(frames), seed=seed, device=device,

@@ -35,6 +35,8 @@ PRODUCTS = (
     "report.html",
 )
 
+MATCHERS = ("network", "edges")
+
 # predictor(images, scans, calibration, stage) -> per frame (points_lidar, pixels, confidence)
 Predictor = Callable[[Sequence[np.ndarray], Sequence[np.ndarray], Calibration, int], list[tuple]]
 
@@ -60,6 +62,9 @@ class CalibrateConfig:
     n_frames: int = 12
     n_init: int = 15
     device: str = "cpu"
+    # "network": the learned cascade; "edges": LiDAR contours matched to image edges
+    # (camlidar.matching.edges), no weights needed.
+    matcher: str = "network"
     refine: RefineConfig = field(default_factory=RefineConfig)
 
 
@@ -121,8 +126,14 @@ def refine(
     config: RefineConfig | None = None,
     progress: Callable[[str], None] | None = None,
     init_uncertainty: tuple[float, float] | None = None,
+    stage_free: Sequence[Sequence[str] | None] | None = None,
 ) -> RefineResult:
     """The coupled loop: predict correspondences, solve jointly, repeat.
+
+    ``stage_free`` (one entry per stage, None = no limit): the parameters a stage's
+    correspondences can determine (names as :func:`joint_optimize` takes them), e.g. only
+    ("rotation",) for the edge matcher's coarse level, whose large patches carry no parallax;
+    the iteration then frees only those.
 
     ``init_uncertainty`` (degrees, metres): how far the initialization may be off; it picks
     the first cascade stage as a step of that size would (None: the coarsest stage).
@@ -172,7 +183,9 @@ def refine(
                 f"only {len(points)} correspondences at iteration {it + 1}: the scans do not project into "
                 "the images under the current calibration (check the initial guess or the --camera choice)"
             )
-        free = "all" if it < cfg.n_intr else "extrinsics"
+        free: str | list[str] = "all" if it < cfg.n_intr else "extrinsics"
+        if stage_free is not None and stage_free[stage] is not None:
+            free = list(stage_free[stage])
         solve = dict(weights=weights, loss_scale_px=cfg.loss_scale_px, pp_prior_sigma_px=cfg.pp_prior_sigma_px,
                      pp_prior_center=pp_center)
         result = joint_optimize(points, pixels, calib, free=free, **solve)
@@ -206,10 +219,11 @@ def refine(
             if stage < n_stages - 1:
                 stage += 1  # this stage's matches do not help here: try the finer one
         summary = result.summary if isinstance(result.summary, dict) else asdict(result.summary)
+        free_name = free if isinstance(free, str) else "+".join(free)
         iterations.append({
             "iteration": it + 1,
             "stage": stage + 1,
-            "free": free,
+            "free": free_name,
             "accepted": bool(accept),
             "edge_alignment": new_score,
             "params": calibration_params(calib),
@@ -227,7 +241,7 @@ def refine(
         if progress:
             verdict = "" if accept else (" — rejected (edge alignment fell)" if in_range
                                          else " — rejected (step beyond the stage's range)")
-            progress(f"iteration {it + 1}/{cfg.n_total} stage {stage + 1} ({free}): "
+            progress(f"iteration {it + 1}/{cfg.n_total} stage {stage + 1} ({free_name}): "
                      f"{len(points)} matches, step {d_rot:.3f} deg / {100 * d_trans:.2f} cm{verdict}")
         if accept and (it >= cfg.n_intr and stage == n_stages - 1
                        and d_rot < cfg.converge_rot_deg and d_trans < cfg.converge_trans_m):
@@ -410,6 +424,8 @@ def calibrate(
     if not pp_prior:
         rcfg.pp_prior_sigma_px = None
     out = Path(out)
+    if cfg.matcher not in MATCHERS:
+        raise CamlidarError(f"--matcher must be one of {', '.join(MATCHERS)}, got '{cfg.matcher}'")
     check_output_dir(out, PRODUCTS, force)  # fail before any heavy work
     console = Console(stderr=True, quiet=not progress)
     t_start = time.perf_counter()
@@ -431,10 +447,12 @@ def calibrate(
     if lens_problems:
         warnings.append("the initial lens is implausible: " + "; ".join(lens_problems))
 
-    t0 = time.perf_counter()
-    stages = load_cascade(_weight_paths(weights), device=device)
-    ranges = stage_ranges(stages)
-    times["load_network"] = time.perf_counter() - t0
+    stages = []
+    if cfg.matcher == "network":
+        t0 = time.perf_counter()
+        stages = load_cascade(_weight_paths(weights), device=device)
+        ranges = stage_ranges(stages)
+        times["load_network"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     idx = list(frames) if frames is not None else select_frames(len(drive), cfg.n_frames)
@@ -456,7 +474,14 @@ def calibrate(
     times["load_frames"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    predictor = make_predictor(stages, device=device)
+    stage_free = None
+    if cfg.matcher == "network":
+        predictor = make_predictor(stages, device=device)
+    else:
+        from camlidar.matching.edges import level_free, level_ranges, make_edge_predictor
+
+        predictor = make_edge_predictor(images, scans)
+        ranges, stage_free = level_ranges(), level_free()
     with Progress(console=console, transient=True) as bar:
         task = bar.add_task("coupled refinement", total=rcfg.n_total)
 
@@ -465,7 +490,7 @@ def calibrate(
             bar.update(task, description=msg)
 
         ref = refine(images, scans, initial, predictor, ranges, rcfg, progress=step,
-                     init_uncertainty=init_uncertainty(init_report))
+                     init_uncertainty=init_uncertainty(init_report), stage_free=stage_free)
     times["refinement"] = time.perf_counter() - t0
     if ref.converged_early:
         console.print(f"converged after {len(ref.iterations)} iterations")
@@ -500,6 +525,7 @@ def calibrate(
         "warnings": warnings,
         "seconds": times,
         "environment": environment(),
+        "matcher": cfg.matcher,
         "stages": [str(s.path.name) for s in stages],
     }
     if ground_truth is not None:

@@ -221,6 +221,7 @@ def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length, opts.refine_principal_point, opts.refine_extra_params = focal, principal_point, extra
     opts.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+    opts.ceres.solver_options.num_threads = 1  # multi-threaded sums differ from run to run
     opts.print_summary = False
     pycolmap.bundle_adjustment(rec, opts)
     if _drop_bad_points(rec) > 0:
@@ -299,11 +300,17 @@ def run_sfm(
         timings["features_s"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         matching = pycolmap.FeatureMatchingOptions()
-        matching.num_threads = num_threads
+        # One thread and a fixed RANSAC seed: with several, the pairs' order and the
+        # verification's random draws change from run to run, and so did the whole
+        # initialization (the same straight drive gave fy +0.4 % in one run, -22 % in the next).
+        matching.num_threads = 1
         matching.use_gpu = False
+        verification = pycolmap.TwoViewGeometryOptions()
+        verification.ransac.random_seed = seed
         if on_step:
             on_step("matching")
-        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(db, matching_options=matching, verification_options=verification,
+                                  device=pycolmap.Device.cpu)
         timings["matching_s"] = time.perf_counter() - t1
         t2 = time.perf_counter()
         # COLMAP starts from a focal length of 1.2 x the image size when nothing is known; a
