@@ -159,7 +159,7 @@ def refine(
     converged_early = False
     align_frames = prepare_frames(images, scans) if cfg.guard else []
     score = edge_alignment(align_frames, calib) if cfg.guard else float("nan")
-    score_initial = score
+    score_initial = best_score = score
     rejected_in_row = 0
     n_stages = len(stage_ranges)
     for it in range(cfg.n_total):
@@ -201,7 +201,9 @@ def refine(
         d_rot = math.degrees(rotation_angle(calib.T_cam_lidar[:3, :3].T @ new.T_cam_lidar[:3, :3]))
         d_trans = float(np.linalg.norm(new.T_cam_lidar[:3, 3] - calib.T_cam_lidar[:3, 3]))
         new_score = edge_alignment(align_frames, new) if cfg.guard else float("nan")
-        accept = not cfg.guard or new_score >= score * (1.0 - cfg.guard_tolerance)
+        # Against the best score so far, not the last one: small allowed losses must not add
+        # up over the iterations (seen with the edge matcher: -1.5 % over 11 accepted steps).
+        accept = not cfg.guard or new_score >= best_score * (1.0 - cfg.guard_tolerance)
         # A stage trained on errors up to (r_max, t_max) cannot have found a larger correction:
         # a step beyond 1.5x its range comes from bad matches, whatever the edges say (seen in
         # the demo: a 1.8 deg step by the 0.5 deg stage, edge score up 0.7 %, rotation error x4).
@@ -211,6 +213,7 @@ def refine(
         if accept:
             calib = Calibration(new.camera, new.T_cam_lidar)
             score = new_score
+            best_score = max(best_score, new_score)
             accepted = result
             last_change = (d_rot, d_trans)
             rejected_in_row = 0

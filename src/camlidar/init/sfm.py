@@ -24,6 +24,7 @@ from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, rotation_angle
 
 MAX_ROTATION_DISAGREEMENT_DEG = 1.0
+MAX_HAND_EYE_FIT_DEG = 0.5  # median hand-eye rotation residual of an acceptable model
 
 
 class SfMError(CamlidarError):
@@ -138,7 +139,8 @@ def _map(db: Path, img_dir: Path, out_dir: Path, num_threads: int, seed: int, re
 
 def rotation_disagreement_deg(cam_poses: dict[int, np.ndarray], lidar_poses: dict[int, np.ndarray] | None,
                               max_gap: int = 10, min_angle_deg: float = 2.0) -> float | None:
-    """Median |angle(camera rotation) - angle(LiDAR rotation)| over frame pairs that turned.
+    """Median |angle(camera rotation) - angle(LiDAR rotation)| over frame pairs that turned,
+    or the hand-eye rotation residual where that is larger (degrees).
 
     A rigid rig turns both sensors by the same angle whatever the extrinsic, so this needs no
     calibration; a wrong focal length scales the rotations SfM recovers. None when fewer than
@@ -156,7 +158,22 @@ def rotation_disagreement_deg(cam_poses: dict[int, np.ndarray], lidar_poses: dic
             ang_b = np.rad2deg(rotation_angle(lidar_poses[i][:3, :3].T @ lidar_poses[j][:3, :3]))
             if ang_b >= min_angle_deg:
                 diffs.append(abs(ang_a - ang_b))
-    return float(np.median(diffs)) if len(diffs) >= 3 else None
+    if len(diffs) < 3:
+        return None
+    # Right angles about the wrong axes also happen: a model bent by a wrong lens turned by
+    # the LiDAR's angles (0.7 deg median) while no rigid mounting fitted its motion (seen on
+    # simulated turns seed 1: hand-eye rotation residual 4.8 deg, the extrinsic 32 deg off; a
+    # good model fits to 0.05 deg). The hand-eye's own residual (what initialize checks
+    # later, without the ground plane) counts too.
+    from camlidar.init.handeye import hand_eye
+
+    try:
+        he = hand_eye(np.array([cam_poses[k] for k in ks]), np.array([lidar_poses[k] for k in ks]))
+        fit = float(he.diagnostics["rotation_residual_deg_median"])
+    except (ValueError, np.linalg.LinAlgError):
+        fit = 0.0
+    # Scaled so that one limit serves both: a good model fits to ~0.05 deg, bent ones from 1 deg.
+    return max(float(np.median(diffs)), fit * MAX_ROTATION_DISAGREEMENT_DEG / MAX_HAND_EYE_FIT_DEG)
 
 
 def _rec_poses(rec, names: dict[str, int]) -> dict[int, np.ndarray]:
