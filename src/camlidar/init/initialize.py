@@ -25,7 +25,7 @@ from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec
 from camlidar.init.focal import focal_from_turns
 from camlidar.init.frames import select_frames
 from camlidar.init.ground import camera_ground, lidar_ground
-from camlidar.init.handeye import MAX_MEDIAN_ROT_RESIDUAL_DEG, GroundPlane, hand_eye
+from camlidar.init.handeye import MAX_MEDIAN_ROT_RESIDUAL_DEG, STRAIGHT_MAX_ROT_DEG, GroundPlane, hand_eye
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
 from camlidar.init.sfm import SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
@@ -144,11 +144,19 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
         return T, cam, rep, ["surface bundle adjustment not used: " + w for w in ba.warnings]
     rep["used"] = True
     warns = []
-    t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])
-    if not claimed.all():
+    if he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
+        # Without turns the pitch, the principal point's cy and the SfM points' placement trade
+        # freely, and the halves agree on a wrong translation (simulated straight drive: 46 cm
+        # off, claimed to 5 cm, against 27 cm for no translation at all): keep the motion's.
+        claimed = np.zeros(3, dtype=bool)
+        rep["translation_claimed"] = claimed.tolist()
+        warns.append("on a nearly straight drive the SfM points on the LiDAR surfaces do not fix the translation: "
+                     "it comes from the motion and the ground plane")
+    elif not claimed.all():
         warns.append("the SfM points on the LiDAR surfaces fix the translation only partly (estimated error "
                      + ", ".join(f"{100 * v:.0f}" for v in err) + " cm along camera x, y, z): the rest comes from "
                      "the motion")
+    t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])
     return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
 
 

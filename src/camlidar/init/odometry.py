@@ -24,6 +24,10 @@ def kiss_icp_config(max_range: float = 100.0, min_range: float = 1.0, voxel_size
     # than KISS-ICP's max_range/100: on simulated 64-beam streets that halves the error of
     # the 1-3 m relative motions the hand-eye uses (5 cm -> 2 cm), at about twice the time.
     cfg.mapping.voxel_size = float(voxel_size) if voxel_size else float(max_range / 200.0)
+    # One thread: the parallel reduction's sums change with the scheduling, and through SfM's
+    # LiDAR checks the whole initialization changed from run to run (kitti preset, seed 11:
+    # 0.24 deg in one run, 0.28 deg in the next).
+    cfg.registration.max_num_threads = 1
     return cfg
 
 
