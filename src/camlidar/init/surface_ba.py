@@ -32,7 +32,10 @@ PP_PRIOR_PX = 50.0
 ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
 ROT_PRIOR_FLOOR_DEG = 0.1
 MAX_TRANS_ERROR = 0.05  # metres: a translation component is claimed below this estimated error
-MAX_ROT_SPREAD_DEG = 0.5
+# Halves 1 deg apart still put the whole solution within ~0.5 deg, and refusing the adjustment
+# falls back to the motion alone (61 cm off on the small simulated drive of the initialize
+# test, where the halves' spread moves between 0.4 and 0.6 deg from run to run).
+MAX_ROT_SPREAD_DEG = 1.0
 MAX_FOCAL_SPREAD = 0.01
 MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
 
