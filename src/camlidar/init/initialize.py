@@ -249,6 +249,16 @@ def initialize(
         with st.stage("hand-eye") as adv:
             he = hand_eye(cam_poses, lid_poses, g_cam, g_lidar) if (g_cam and g_lidar) else first
         warnings += he.warnings
+        if he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG and sfm.problems and he.translation_claimed.any():
+            # Without turns SfM cannot check its own camera, and the camera's height above the
+            # road it gives is then no better than that camera (simulated straight drive, cy
+            # 30 px off: the height 80 cm off, the translation 82 cm off against 27 cm for none).
+            he.T_cam_lidar = he.T_cam_lidar.copy()
+            he.T_cam_lidar[:3, 3] = 0.0
+            he.translation_claimed = np.zeros(3, dtype=bool)
+            warnings.append("on a nearly straight drive the camera's height above the road rests on an SfM camera "
+                            "the motion cannot check: the translation is set to zero (drive with turns, or give "
+                            "an initial camera)")
         T = he.T_cam_lidar  # noqa: N806
 
         report["hand_eye"] = {
