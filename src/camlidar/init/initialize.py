@@ -151,7 +151,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
         claimed = np.zeros(3, dtype=bool)
         rep["translation_claimed"] = claimed.tolist()
         warns.append("on a nearly straight drive the SfM points on the LiDAR surfaces do not fix the translation: "
-                     "it comes from the motion and the ground plane")
+                     "it comes from the motion alignment")
     elif not claimed.all():
         warns.append("the SfM points on the LiDAR surfaces fix the translation only partly (estimated error "
                      + ", ".join(f"{100 * v:.0f}" for v in err) + " cm along camera x, y, z): the rest comes from "
