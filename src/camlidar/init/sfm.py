@@ -260,7 +260,7 @@ def run_sfm(
     max_image_size: int = 1600,
     camera: Camera | None = None,
     min_registered: int | None = None,
-    num_threads: int = 2,
+    num_threads: int = 1,
     seed: int = 0,
     focal_factors: tuple[float, ...] = (1.2, 0.6, 0.9),
     retries: int = 3,
@@ -271,7 +271,9 @@ def run_sfm(
     """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
 
     ``camera`` (optional) is an initial guess of the intrinsics; SfM still refines it.
-    ``max_image_size`` bounds the longer side of the images given to SfM. ``lidar_poses``
+    ``max_image_size`` bounds the longer side of the images given to SfM. ``num_threads`` for
+    feature extraction and matching: more are faster, but then runs differ (the default 1
+    repeats bit for bit). ``lidar_poses``
     (frame -> LiDAR world pose, optional): a model whose rotation angles disagree with the
     LiDAR's by over 1 deg (:func:`rotation_disagreement_deg`) counts as implausible.
     ``focal_hint`` (a factor of the longer image side, e.g. from
@@ -308,7 +310,7 @@ def run_sfm(
             c = camera.scaled(small_w / width) if factor < 1 else camera
             reader.camera_params = ",".join(f"{v:.9g}" for v in [c.fx, c.fy, c.cx + 0.5, c.cy + 0.5, *c.distortion[:4]])
         extraction = pycolmap.FeatureExtractionOptions()
-        extraction.num_threads = num_threads
+        extraction.num_threads = num_threads  # see matching below: one thread for repeatable runs
         extraction.use_gpu = False
         if on_step:
             on_step("features")
@@ -320,7 +322,7 @@ def run_sfm(
         # One thread and a fixed RANSAC seed: with several, the pairs' order and the
         # verification's random draws change from run to run, and so did the whole
         # initialization (the same straight drive gave fy +0.4 % in one run, -22 % in the next).
-        matching.num_threads = 1
+        matching.num_threads = num_threads
         matching.use_gpu = False
         verification = pycolmap.TwoViewGeometryOptions()
         verification.ransac.random_seed = seed
