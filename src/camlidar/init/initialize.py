@@ -12,7 +12,7 @@ import json
 import os
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -253,9 +253,8 @@ def initialize(
             # Without turns SfM cannot check its own camera, and the camera's height above the
             # road it gives is then no better than that camera (simulated straight drive, cy
             # 30 px off: the height 80 cm off, the translation 82 cm off against 27 cm for none).
-            he.T_cam_lidar = he.T_cam_lidar.copy()
-            he.T_cam_lidar[:3, 3] = 0.0
-            he.translation_claimed = np.zeros(3, dtype=bool)
+            he = replace(he, T_cam_lidar=make_pose(he.T_cam_lidar[:3, :3], np.zeros(3)),
+                         translation_claimed=np.zeros(3, dtype=bool))
             warnings.append("on a nearly straight drive the camera's height above the road rests on an SfM camera "
                             "the motion cannot check: the translation is set to zero (drive with turns, or give "
                             "an initial camera)")

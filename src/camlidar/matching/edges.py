@@ -38,14 +38,13 @@ class EdgeMatcherConfig:
     """One search level (a "stage" of the classical matcher)."""
 
     search_px: int = 12  # half-width of the searched shift window (pixels)
-    patch_px: int = 64  # patch side; one shift per patch (0: one shift for the whole image)
+    patch_px: int = 64  # patch side; one shift per patch
     edge_sigma_px: float = 2.0  # blur of the image gradient magnitude (basin of the score)
     min_points: int = 12  # contour points a patch needs
     min_contrast: float = 0.15  # peak score minus the patch's median score, on the [0,1] edge map
     plateau: float = 0.25  # shifts scoring within this fraction of the contrast below the peak
     max_spread_px: float = 3.0  # refuse a patch whose plateau is this wide across its best direction
     ridge_ratio: float = 2.5  # plateau longer than this times its width: a ridge, keep the across part
-    jump_m: float = 0.5  # depth jump that makes a contour point
     depth_bands_m: tuple[float, ...] = (7.0, 14.0, 28.0)  # one shift per patch and depth band
     # (rotation deg, translation m) this level can correct: the pipeline's step limit per stage.
     rotation_deg: float = 2.0
@@ -57,9 +56,9 @@ class EdgeMatcherConfig:
 
 
 # Coarse to fine, as the cascade's stages are: a wide basin and window first, then a sharp one.
-# The first level finds one shift per image: summed over all contours the score has one clear
-# peak even where single patches would lock onto a wrong edge; the finer levels then find the
-# smooth remainder (roll, translation parallax, intrinsics) patch by patch.
+# The first level's large patches sum many contours, so their score has one clear peak where
+# small patches would lock onto a wrong edge; it solves the rotation only (no parallax in such
+# patches). The finer levels then find the remainder (roll, translation parallax) patch by patch.
 DEFAULT_LEVELS = (
     EdgeMatcherConfig(search_px=32, patch_px=256, edge_sigma_px=3.0, min_contrast=0.05, min_points=40,
                       rotation_deg=2.0, translation_m=0.2, free=("rotation",)),
@@ -76,8 +75,9 @@ class PreparedFrame:
     edge_maps: dict[float, np.ndarray]
 
 
-def prepare_frame(image: np.ndarray, scan: np.ndarray, levels=DEFAULT_LEVELS) -> PreparedFrame:
-    pts = lidar_edge_points(np.asarray(scan, dtype=np.float64)[:, :3], jump_m=levels[0].jump_m, vertical=True)
+def prepare_frame(image: np.ndarray, scan: np.ndarray, levels=DEFAULT_LEVELS, jump_m: float = 0.5) -> PreparedFrame:
+    """Contour points (depth jumps of at least ``jump_m``) and one edge map per level's blur."""
+    pts = lidar_edge_points(np.asarray(scan, dtype=np.float64)[:, :3], jump_m=jump_m, vertical=True)
     maps = {lv.edge_sigma_px: image_edge_map(image, lv.edge_sigma_px) for lv in levels}
     return PreparedFrame(pts, maps)
 
@@ -154,14 +154,11 @@ def edge_correspondences(frame: PreparedFrame, calib: Calibration, cfg: EdgeMatc
     if len(pts) == 0:
         return empty
     edge = frame.edge_maps[cfg.edge_sigma_px]
-    if cfg.patch_px > 0:
-        cell = np.floor(uv / cfg.patch_px).astype(np.int64)
-        key = cell[:, 1] * (cam.width // cfg.patch_px + 2) + cell[:, 0]
-    else:
-        key = np.zeros(len(uv), dtype=np.int64)
+    cell = np.floor(uv / cfg.patch_px).astype(np.int64)
+    key = cell[:, 1] * (cam.width // cfg.patch_px + 2) + cell[:, 0]
     # Points at different depths move differently under a translation error (parallax): one
     # shift per patch and depth band keeps that information.
-    key = key * 8 + np.searchsorted(np.asarray(cfg.depth_bands_m), depth)
+    key = key * (len(cfg.depth_bands_m) + 1) + np.searchsorted(np.asarray(cfg.depth_bands_m), depth)
     order = np.argsort(key, kind="stable")
     bounds = np.flatnonzero(np.diff(key[order])) + 1
     out_p, out_u, out_c = [], [], []
