@@ -299,3 +299,19 @@ def test_prior_center_can_be_anchored_elsewhere(problem):
     assert np.abs(res.calibration.camera.params[2:4] - anchor).max() < 0.1
     with pytest.raises(CamlidarError, match="pp_prior_center"):
         joint_optimize(cs.points_lidar, cs.pixels, init, pp_prior_center=[1.0, 2.0, 3.0])
+
+
+def test_rotation_pp_coupling_depends_on_the_lens():
+    from camlidar.optimize.observability import COUPLING_WEAK_PX_PER_DEG, coupling_warning, rotation_pp_coupling
+    from camlidar.sim.drive import CAMERA_PRESETS
+
+    kitti = rotation_pp_coupling(CAMERA_PRESETS["kitti"])
+    # A 1° yaw is absorbed by a cx shift of about fx·π/180 px (opposite sign: the image moves the other way).
+    assert kitti["yaw"]["pp_shift_px_per_deg"] == pytest.approx(-CAMERA_PRESETS["kitti"].fx * math.pi / 180, rel=0.03)
+    assert kitti["pitch"]["pp_shift_px_per_deg"] == pytest.approx(CAMERA_PRESETS["kitti"].fy * math.pi / 180, rel=0.03)
+    # KITTI's short, strongly distorted image leaves ~0.3 px/° of yaw; the tall wide lens 2 px/°.
+    assert kitti["yaw"]["residual_rms_px_per_deg"] < COUPLING_WEAK_PX_PER_DEG
+    assert "cx" in coupling_warning(kitti) and "yaw" in coupling_warning(kitti)
+    wide = rotation_pp_coupling(CAMERA_PRESETS["wide"])
+    assert min(c["residual_rms_px_per_deg"] for c in wide.values()) > 3 * COUPLING_WEAK_PX_PER_DEG
+    assert coupling_warning(wide) is None

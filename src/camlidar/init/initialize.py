@@ -30,6 +30,7 @@ from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_
 from camlidar.init.sfm import SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
 from camlidar.init.surface_ba import lidar_bundle_adjust
+from camlidar.optimize.observability import coupling_warning, rotation_pp_coupling
 from camlidar.outputs import jsonable as _jsonable
 
 
@@ -283,6 +284,12 @@ def initialize(
             report["hand_eye"]["vs_T_init"] = {"rotation_deg": rotation_error_deg(T_init, T),
                                                "translation_m": translation_error(T_init, T)}
             T = np.asarray(T_init, dtype=np.float64)  # noqa: N806
+    # Whatever the data, the lens decides how well the principal point is told from the
+    # rotation (benchmarks/results_init.md: 6-12 px off on simulated KITTI-lens drives).
+    coupling = rotation_pp_coupling(cam)
+    report["principal_point_coupling"] = coupling
+    if (text := coupling_warning(coupling)) is not None:
+        warnings.append(text)
     report["stage_times_s"] = st.times
     report["warnings"] = warnings
     calib = Calibration(cam, T, extras={"source": "camlidar initialize"})

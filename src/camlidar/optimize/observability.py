@@ -181,3 +181,56 @@ def analyze(
     out["notes"] = notes
     out["warnings"] = warnings
     return out
+
+
+# A rotation that the intrinsics can mimic to within this many pixels RMS per degree leaves
+# the principal point to priors and noise (KITTI's 1242×375 lens: 0.27 px/° about y; a
+# 1920×1200 wide lens: 2.1 px/°). See benchmarks/pp_rotation_coupling.py.
+COUPLING_WEAK_PX_PER_DEG = 0.5
+
+
+def rotation_pp_coupling(camera: Camera, angle_deg: float = 0.5, grid: int = 24) -> dict[str, dict[str, float]]:
+    """How well a rotation of the camera about its y (yaw) and x (pitch) axes is told from its intrinsics.
+
+    The camera is turned by ``angle_deg`` and all nine intrinsics are re-fitted to the same
+    rays (a ``grid`` × ``grid`` pattern over the image): the principal-point shift that absorbs
+    the turn and what is left of it (RMS over the image), both per degree. The lens alone
+    decides this, whatever the data: the residual is the only trace a yaw or pitch leaves
+    that a principal-point error cannot.
+    """
+    from scipy.optimize import least_squares
+
+    from camlidar.geometry.transforms import rotvec_to_matrix
+
+    u, v = np.meshgrid(np.linspace(0, camera.width - 1, grid), np.linspace(0, camera.height - 1, grid))
+    uv = np.stack([u.ravel(), v.ravel()], 1)
+    rays, ok = camera.unproject(uv, return_valid=True)
+    uv, rays = uv[ok], rays[ok]
+    base = camera.params.copy()
+    out: dict[str, dict[str, float]] = {}
+    for axis, name, pp in ((1, "yaw", 2), (0, "pitch", 3)):
+        rv = np.zeros(3)
+        rv[axis] = math.radians(angle_deg)
+        turned = rays @ rotvec_to_matrix(rv).T
+
+        def res(p, turned=turned):
+            return (camera.with_params(p).project(turned)[0] - uv).ravel()
+
+        sol = least_squares(res, base, x_scale="jac")
+        r = sol.fun.reshape(-1, 2)
+        out[name] = {"pp_shift_px_per_deg": float((sol.x[pp] - base[pp]) / angle_deg),
+                     "residual_rms_px_per_deg": float(np.sqrt(np.mean(np.sum(r**2, axis=1))) / angle_deg)}
+    return out
+
+
+def coupling_warning(coupling: dict[str, dict[str, float]]) -> str | None:
+    """A sentence for the weakest of the two couplings, or None when both are told apart."""
+    name = min(coupling, key=lambda k: coupling[k]["residual_rms_px_per_deg"])
+    c = coupling[name]
+    if c["residual_rms_px_per_deg"] >= COUPLING_WEAK_PX_PER_DEG:
+        return None
+    pp = "cx" if name == "yaw" else "cy"
+    shift = abs(c["pp_shift_px_per_deg"])
+    return (f"on this lens a {shift:.0f} px error of {pp} looks like a 1° {name} of the extrinsic to within "
+            f"{c['residual_rms_px_per_deg']:.2f} px over the image: the principal point is weakly determined "
+            f"and its error appears as extrinsic rotation (the overlay can look right while both are off)")
