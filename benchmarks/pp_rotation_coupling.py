@@ -20,23 +20,16 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import rotvec_to_matrix
+from camlidar.optimize.observability import rotation_pp_coupling
 from camlidar.sim.drive import CAMERA_PRESETS
 
 ALL_FREE = [0, 1, 2, 3, 4, 5, 6, 7, 8]
 
 
-def grid(cam: Camera, n: int = 40) -> tuple[np.ndarray, np.ndarray]:
-    u, v = np.meshgrid(np.linspace(0, cam.width - 1, n), np.linspace(0, cam.height - 1, n))
-    uv = np.stack([u.ravel(), v.ravel()], 1)
-    rays, ok = cam.unproject(uv, return_valid=True)
-    return uv[ok], rays[ok]
-
-
-def refit(cam: Camera, rays: np.ndarray, uv: np.ndarray, free: list[int], fixed: dict[int, float] | None = None):
-    """Intrinsics (``free`` of them) that best map ``rays`` to ``uv``: (camera, residuals (K,2))."""
+def refit(cam: Camera, rays: np.ndarray, uv: np.ndarray, free: list[int], fixed: dict[int, float]):
+    """Intrinsics (``free`` of them) that best map ``rays`` to ``uv``: residuals (K,2)."""
     base = cam.params.copy()
-    for i, v in (fixed or {}).items():
+    for i, v in fixed.items():
         base[i] = v
 
     def res(q):
@@ -44,10 +37,7 @@ def refit(cam: Camera, rays: np.ndarray, uv: np.ndarray, free: list[int], fixed:
         p[free] = q
         return (cam.with_params(p).project(rays)[0] - uv).ravel()
 
-    sol = least_squares(res, base[free], x_scale="jac")
-    p = base.copy()
-    p[free] = sol.x
-    return cam.with_params(p), sol.fun.reshape(-1, 2)
+    return least_squares(res, base[free], x_scale="jac").fun.reshape(-1, 2)
 
 
 def main() -> None:
@@ -56,28 +46,26 @@ def main() -> None:
     ap.add_argument("--sigma-px", type=float, default=0.5, help="pixel noise of one observation")
     ap.add_argument("--observations", type=int, default=40000, help="observations spread over the image")
     args = ap.parse_args()
-    print("| camera | axis | pp shift that absorbs it [px] | left after re-fit: RMS / max [px] | "
+    print(f"| camera | axis | pp shift that absorbs {args.deg}° [px] | left after re-fit, RMS [px] | "
           f"Cramér–Rao σ of the angle, {args.observations} obs. at {args.sigma_px} px [°] | σ as pp [px] |")
     print("|---|---|---|---|---|---|")
     for name, cam in CAMERA_PRESETS.items():
-        uv, rays = grid(cam)
-        for axis, label in ((1, "yaw (y)"), (0, "pitch (x)")):
-            rv = np.zeros(3)
-            rv[axis] = np.deg2rad(args.deg)
-            fit, r = refit(cam, rays @ rotvec_to_matrix(rv).T, uv, ALL_FREE)
-            shift = (fit.cx - cam.cx) if axis == 1 else (fit.cy - cam.cy)
-            rms = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
-            # The signature grows linearly with the angle: information per observation
-            # (rms / deg)^2 / sigma^2 per squared degree.
-            sigma_deg = args.sigma_px / (rms / args.deg * np.sqrt(args.observations))
-            f = cam.fx if axis == 1 else cam.fy
-            print(f"| {name} {cam.width}×{cam.height} | {label} | {shift:+.2f} | {rms:.3f} / {np.abs(r).max():.3f} | "
-                  f"{sigma_deg:.4f} | {np.deg2rad(sigma_deg) * f:.2f} |")
+        coupling = rotation_pp_coupling(cam, angle_deg=args.deg, grid=40)
+        for label, c in coupling.items():
+            shift = c["pp_shift_px_per_deg"] * args.deg
+            rms = c["residual_rms_px_per_deg"] * args.deg
+            # The signature grows linearly with the angle: information (rms/deg)^2 / sigma^2 per observation.
+            sigma_deg = args.sigma_px / (c["residual_rms_px_per_deg"] * np.sqrt(args.observations))
+            f = cam.fx if label == "yaw" else cam.fy
+            print(f"| {name} {cam.width}×{cam.height} | {label} | {shift:+.2f} | {rms:.3f} | {sigma_deg:.4f} | "
+                  f"{np.deg2rad(sigma_deg) * f:.2f} |")
     print()
     print("Lens-model error of COLMAP's OPENCV model (k3 = 0) on each preset, re-fit of the other eight:")
     for name, cam in CAMERA_PRESETS.items():
-        uv, rays = grid(cam)
-        fit, r = refit(cam, rays, uv, ALL_FREE[:8], fixed={8: 0.0})
+        u, v = np.meshgrid(np.linspace(0, cam.width - 1, 40), np.linspace(0, cam.height - 1, 40))
+        uv = np.stack([u.ravel(), v.ravel()], 1)
+        rays, ok = cam.unproject(uv, return_valid=True)
+        r = refit(cam, rays[ok], uv[ok], ALL_FREE[:8], fixed={8: 0.0})
         rms = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
         print(f"- {name}: RMS {rms:.3f} px, max {np.abs(r).max():.3f} px (true k3 {cam.distortion[4]:+.4f})")
 
