@@ -27,7 +27,11 @@ from camlidar.init.structure import LocalMap
 SIGMA_PX = 1.0
 SIGMA_SURFACE_M = 0.03
 GATES_M = (0.3, 0.2, 0.1)
-FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7)  # fx fy cx cy k1 k2 p1 p2; k3 is left to the joint solve
+# fx fy cx cy k1 k2 p1 p2 k3. SfM's OPENCV model has no k3 (COLMAP's FULL_OPENCV does not start
+# from scratch); on a wide lens that model is 4.5 px RMS off (benchmarks/pp_rotation_coupling.py),
+# which the principal point and the rotation absorbed (wide simulated drives: cx 6-8 px and
+# 0.44 deg off with k3 held at zero, 0.4-1.1 px and 0.05-0.09 deg with it free).
+FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7, 8)
 PP_PRIOR_PX = 50.0
 ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
 ROT_PRIOR_FLOOR_DEG = 0.1
@@ -295,7 +299,7 @@ def lidar_bundle_adjust(
     max_points: int = 3000,
     seed: int = 0,
 ) -> SurfaceBAResult:
-    """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
+    """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2 k3) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
 
     ``lidar_poses`` (N,4,4) LiDAR world poses at the image times of all frames; ``maps`` the
     local maps of the registered frames; ``T_cam_lidar`` and ``scale`` (metres per SfM
