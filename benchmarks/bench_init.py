@@ -29,7 +29,7 @@ from camlidar.data.drive import open_dataset
 from camlidar.geometry.transforms import make_pose
 from camlidar.init.handeye import hand_eye
 from camlidar.init.initialize import initialize
-from camlidar.metrics import rotation_error_deg, translation_error
+from camlidar.metrics import reprojection_error_px, rotation_error_deg, translation_error
 
 DEFAULT_DRIVES = "turns:0,turns:1,turns:2,scurve:0,scurve:1,scurve:2,straight:0"
 KITTI = "/work/shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync"
@@ -88,7 +88,8 @@ def evaluate(name: str, path: Path, gt: Calibration, n_init: int, save_dir: Path
         "stage_s": res.report["stage_times_s"],
         "total_s": total,
         "warnings": res.warnings,
-        "camera": [cam.fx, cam.fy, cam.cx, cam.cy, *cam.distortion[:4]],
+        "lens_px": reprojection_error_px(g, cam),
+        "camera": [cam.fx, cam.fy, cam.cx, cam.cy, *cam.distortion],
         "camera_gt": [g.fx, g.fy, g.cx, g.cy, *g.distortion],
         "t_est": T[:3, 3].tolist(),
         "t_gt": Tg[:3, 3].tolist(),
@@ -97,16 +98,17 @@ def evaluate(name: str, path: Path, gt: Calibration, n_init: int, save_dir: Path
 
 
 def to_markdown(rows: list[dict]) -> str:
-    head = ("| drive | reg | reproj px | fx % | fy % | cx px | cy px | rot ° | trans cm | fallback rot ° / cm "
+    head = ("| drive | reg | reproj px | fx % | fy % | cx px | cy px | lens px | rot ° | trans cm | fallback rot ° / cm "
             "| hand-eye t claimed | surface BA used / t claimed | unobs. warn | straight warn | ground L/C | total s |")
-    lines = [head, "|" + "---|" * 16]
+    lines = [head, "|" + "---|" * 17]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['drive']} | failed: {r['error']} |" + " |" * 14 + f" {r['total_s']:.0f} |")
+            lines.append(f"| {r['drive']} | failed: {r['error']} |" + " |" * 15 + f" {r['total_s']:.0f} |")
             continue
         lines.append(
             f"| {r['drive']} | {r['registered']} | {r['reproj_px']:.2f} | {r['fx_pct']:+.2f} | {r['fy_pct']:+.2f} "
-            f"| {r['cx_px']:+.1f} | {r['cy_px']:+.1f} | {r['rot_deg']:.2f} | {r['trans_cm']:.1f} "
+            f"| {r['cx_px']:+.1f} | {r['cy_px']:+.1f} | {r.get('lens_px', float('nan')):.2f} | {r['rot_deg']:.2f} "
+            f"| {r['trans_cm']:.1f} "
             f"| {r['fallback_rot_deg']:.2f} / {r['fallback_trans_cm']:.1f} | {r['t_claimed']} "
             f"| {'yes' if r['structure_used'] else 'no'} / {r['structure_claimed']} "
             f"| {'yes' if r['unobservable_warning'] else 'no'} | {'yes' if r['straight_warning'] else 'no'} "
