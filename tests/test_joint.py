@@ -315,3 +315,6 @@ def test_rotation_pp_coupling_depends_on_the_lens():
     wide = rotation_pp_coupling(CAMERA_PRESETS["wide"])
     assert min(c["residual_rms_px_per_deg"] for c in wide.values()) > 3 * COUPLING_WEAK_PX_PER_DEG
     assert coupling_warning(wide) is None
+    # A lens that folds over nearly the whole image has nothing to measure, and no warning.
+    folded = CAMERA_PRESETS["wide"].with_params(np.r_[CAMERA_PRESETS["wide"].params[:4], -50.0, 0, 0, 0, 0])
+    assert rotation_pp_coupling(folded) == {} and coupling_warning({}) is None

@@ -194,7 +194,8 @@ def rotation_pp_coupling(camera: Camera, angle_deg: float = 0.5, grid: int = 24)
 
     The camera is turned by ``angle_deg`` and all nine intrinsics are re-fitted to the same
     rays (a ``grid`` × ``grid`` pattern over the image): the principal-point shift that absorbs
-    the turn and what is left of it (RMS over the image), both per degree. The lens alone
+    the turn and what is left of it (RMS over the image), both per degree; empty when the lens
+    folds over most of the image. The lens alone
     decides this, whatever the data: the residual is the only trace a yaw or pitch leaves
     that a principal-point error cannot.
     """
@@ -208,6 +209,8 @@ def rotation_pp_coupling(camera: Camera, angle_deg: float = 0.5, grid: int = 24)
     uv, rays = uv[ok], rays[ok]
     base = camera.params.copy()
     out: dict[str, dict[str, float]] = {}
+    if len(uv) < 2 * len(base):  # a lens folding over most of the image: nothing to measure
+        return out
     for axis, name, pp in ((1, "yaw", 2), (0, "pitch", 3)):
         rv = np.zeros(3)
         rv[axis] = math.radians(angle_deg)
@@ -225,6 +228,8 @@ def rotation_pp_coupling(camera: Camera, angle_deg: float = 0.5, grid: int = 24)
 
 def coupling_warning(coupling: dict[str, dict[str, float]]) -> str | None:
     """A sentence for the weakest of the two couplings, or None when both are told apart."""
+    if not coupling:
+        return None
     name = min(coupling, key=lambda k: coupling[k]["residual_rms_px_per_deg"])
     c = coupling[name]
     if c["residual_rms_px_per_deg"] >= COUPLING_WEAK_PX_PER_DEG:
