@@ -107,7 +107,7 @@ def to_markdown(rows: list[dict]) -> str:
             continue
         lines.append(
             f"| {r['drive']} | {r['registered']} | {r['reproj_px']:.2f} | {r['fx_pct']:+.2f} | {r['fy_pct']:+.2f} "
-            f"| {r['cx_px']:+.1f} | {r['cy_px']:+.1f} | {r.get('lens_px', float('nan')):.2f} | {r['rot_deg']:.2f} "
+            f"| {r['cx_px']:+.1f} | {r['cy_px']:+.1f} | {r['lens_px']:.2f} | {r['rot_deg']:.2f} "
             f"| {r['trans_cm']:.1f} "
             f"| {r['fallback_rot_deg']:.2f} / {r['fallback_trans_cm']:.1f} | {r['t_claimed']} "
             f"| {'yes' if r['structure_used'] else 'no'} / {r['structure_claimed']} "

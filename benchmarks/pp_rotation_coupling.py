@@ -17,27 +17,9 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from scipy.optimize import least_squares
 
-from camlidar.geometry.camera import Camera
-from camlidar.optimize.observability import rotation_pp_coupling
+from camlidar.optimize.observability import grid_rays, refit_lens, rotation_pp_coupling
 from camlidar.sim.drive import CAMERA_PRESETS
-
-ALL_FREE = [0, 1, 2, 3, 4, 5, 6, 7, 8]
-
-
-def refit(cam: Camera, rays: np.ndarray, uv: np.ndarray, free: list[int], fixed: dict[int, float]):
-    """Intrinsics (``free`` of them) that best map ``rays`` to ``uv``: residuals (K,2)."""
-    base = cam.params.copy()
-    for i, v in fixed.items():
-        base[i] = v
-
-    def res(q):
-        p = base.copy()
-        p[free] = q
-        return (cam.with_params(p).project(rays)[0] - uv).ravel()
-
-    return least_squares(res, base[free], x_scale="jac").fun.reshape(-1, 2)
 
 
 def main() -> None:
@@ -62,10 +44,8 @@ def main() -> None:
     print()
     print("Lens-model error of COLMAP's OPENCV model (k3 = 0) on each preset, re-fit of the other eight:")
     for name, cam in CAMERA_PRESETS.items():
-        u, v = np.meshgrid(np.linspace(0, cam.width - 1, 40), np.linspace(0, cam.height - 1, 40))
-        uv = np.stack([u.ravel(), v.ravel()], 1)
-        rays, ok = cam.unproject(uv, return_valid=True)
-        r = refit(cam, rays[ok], uv[ok], ALL_FREE[:8], fixed={8: 0.0})
+        uv, rays = grid_rays(cam, 40)
+        _, r = refit_lens(cam.with_params(np.r_[cam.params[:8], 0.0]), rays, uv, free=list(range(8)))
         rms = float(np.sqrt(np.mean(np.sum(r**2, axis=1))))
         print(f"- {name}: RMS {rms:.3f} px, max {np.abs(r).max():.3f} px (true k3 {cam.distortion[4]:+.4f})")
 

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from camlidar.geometry.camera import PARAM_NAMES, Camera
+from camlidar.geometry.transforms import rotvec_to_matrix
 
 ALL_NAMES: tuple[str, ...] = PARAM_NAMES + ("rx", "ry", "rz", "tx", "ty", "tz")
 
@@ -189,39 +190,54 @@ def analyze(
 COUPLING_WEAK_PX_PER_DEG = 0.5
 
 
+def grid_rays(camera: Camera, grid: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels of a ``grid`` × ``grid`` pattern spanning the image (corners included) and their rays,
+    where the lens does not fold."""
+    u, v = np.meshgrid(np.linspace(0, camera.width - 1, grid), np.linspace(0, camera.height - 1, grid))
+    uv = np.stack([u.ravel(), v.ravel()], 1)
+    rays, ok = camera.unproject(uv, return_valid=True)
+    return uv[ok], rays[ok]
+
+
+def refit_lens(camera: Camera, rays: np.ndarray, uv: np.ndarray, free: list[int] | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """The ``free`` intrinsics (default all nine; the others as in ``camera``) that best map ``rays`` to ``uv``.
+
+    Returns the parameters (9,) and the residuals (K,2) in pixels.
+    """
+    from scipy.optimize import least_squares
+
+    base = camera.params.copy()
+    idx = list(range(len(base))) if free is None else list(free)
+
+    def res(q):
+        p = base.copy()
+        p[idx] = q
+        return (camera.with_params(p).project(rays)[0] - uv).ravel()
+
+    sol = least_squares(res, base[idx], x_scale="jac")
+    base[idx] = sol.x
+    return base, sol.fun.reshape(-1, 2)
+
+
 def rotation_pp_coupling(camera: Camera, angle_deg: float = 0.5, grid: int = 24) -> dict[str, dict[str, float]]:
     """How well a rotation of the camera about its y (yaw) and x (pitch) axes is told from its intrinsics.
 
     The camera is turned by ``angle_deg`` and all nine intrinsics are re-fitted to the same
-    rays (a ``grid`` × ``grid`` pattern over the image): the principal-point shift that absorbs
-    the turn and what is left of it (RMS over the image), both per degree; empty when the lens
-    folds over most of the image. The lens alone
-    decides this, whatever the data: the residual is the only trace a yaw or pitch leaves
-    that a principal-point error cannot.
+    rays (:func:`grid_rays`): the principal-point shift that absorbs the turn and what is left
+    of it (RMS over the image), both per degree; empty when the lens folds over most of the
+    image. The lens alone decides this, whatever the data: the residual is the only trace a yaw
+    or pitch leaves that a principal-point error cannot.
     """
-    from scipy.optimize import least_squares
-
-    from camlidar.geometry.transforms import rotvec_to_matrix
-
-    u, v = np.meshgrid(np.linspace(0, camera.width - 1, grid), np.linspace(0, camera.height - 1, grid))
-    uv = np.stack([u.ravel(), v.ravel()], 1)
-    rays, ok = camera.unproject(uv, return_valid=True)
-    uv, rays = uv[ok], rays[ok]
-    base = camera.params.copy()
+    uv, rays = grid_rays(camera, grid)
     out: dict[str, dict[str, float]] = {}
-    if len(uv) < 2 * len(base):  # a lens folding over most of the image: nothing to measure
+    if len(uv) < 2 * len(camera.params):  # a lens folding over most of the image: nothing to measure
         return out
     for axis, name, pp in ((1, "yaw", 2), (0, "pitch", 3)):
         rv = np.zeros(3)
         rv[axis] = math.radians(angle_deg)
-        turned = rays @ rotvec_to_matrix(rv).T
-
-        def res(p, turned=turned):
-            return (camera.with_params(p).project(turned)[0] - uv).ravel()
-
-        sol = least_squares(res, base, x_scale="jac")
-        r = sol.fun.reshape(-1, 2)
-        out[name] = {"pp_shift_px_per_deg": float((sol.x[pp] - base[pp]) / angle_deg),
+        params, r = refit_lens(camera, rays @ rotvec_to_matrix(rv).T, uv)
+        out[name] = {"pp_shift_px_per_deg": float((params[pp] - camera.params[pp]) / angle_deg),
                      "residual_rms_px_per_deg": float(np.sqrt(np.mean(np.sum(r**2, axis=1))) / angle_deg)}
     return out
 
