@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
-from camlidar.init.handeye import GroundPlane, hand_eye
+from camlidar.init.handeye import GroundPlane, consistent_frames, hand_eye
 from camlidar.metrics import rotation_error_deg, translation_error
 
 # A KITTI-like extrinsic: LiDAR x forward / z up, camera z forward / y down.
@@ -145,3 +145,37 @@ def test_absurd_translation_is_reset_to_zero():
     res = hand_eye(cam, lidar, gc, gl)
     assert np.linalg.norm(res.T_cam_lidar[:3, 3]) < 1e-9
     assert any("no rig" in w for w in res.warnings)
+
+
+def test_straight_drive_without_ground_takes_the_roll_from_the_mounting():
+    rng = np.random.default_rng(12)
+    lidar = _drive(30, rng, "straight")
+    cam = _camera_poses(lidar, X_TRUE, 0.8, rng, rot_noise=np.deg2rad(0.02), trans_noise=0.003)
+    res = hand_eye(cam, lidar, level_rows_up=np.array([0.0, 0.0, 1.0]))
+    assert any("usual mounting" in w for w in res.warnings)
+    # X_TRUE's rows are 0.6 deg off level; the travel direction pins the other two axes.
+    assert rotation_error_deg(X_TRUE, res.T_cam_lidar) < 1.5
+    # From a start rolled the wrong way up too: the up side is chosen, not the nearest root.
+    flipped = [make_pose(c[:3, :3] @ rotvec_to_matrix([0, 0, np.pi * 0.9]), c[:3, 3]) for c in cam]
+    res_f = hand_eye(np.array(flipped), lidar, level_rows_up=np.array([0.0, 0.0, 1.0]))
+    up_c = res_f.T_cam_lidar[:3, :3] @ np.array([0.0, 0.0, 1.0])
+    assert up_c[1] < -0.95  # the LiDAR's up is the camera's -y: image rows level, right way up
+    # With the road plane seen by both, the data decide and the assumption is not made.
+    gc, gl = _ground(X_TRUE, 0.8, rng)
+    res_g = hand_eye(cam, lidar, gc, gl, level_rows_up=np.array([0.0, 0.0, 1.0]))
+    assert not any("usual mounting" in w for w in res_g.warnings)
+
+
+def test_consistent_frames_cut_a_reconstruction_that_breaks():
+    rng = np.random.default_rng(13)
+    lidar = _drive(20, rng, "straight")
+    cam = _camera_poses(lidar, X_TRUE, 0.3, rng, rot_noise=np.deg2rad(0.02), trans_noise=0.003)
+    assert len(consistent_frames(cam, lidar)) == 20
+    broken = cam.copy()
+    for k in range(7, 20):  # from frame 7 on the camera turns 3 deg a step (the LiDAR does not)
+        broken[k] = make_pose(broken[k][:3, :3] @ rotvec_to_matrix([0, np.deg2rad(3.0) * (k - 6), 0]), broken[k][:3, 3])
+    assert consistent_frames(broken, lidar).tolist() == list(range(7))
+    # A model whose steps change length against the LiDAR's (a wrong scale part-way) is cut too.
+    stretched = cam.copy()
+    stretched[12:, :3, 3] = stretched[11, :3, 3] + 2.0 * (stretched[12:, :3, 3] - stretched[11, :3, 3])
+    assert consistent_frames(stretched, lidar).tolist() == list(range(12))

@@ -162,3 +162,23 @@ def test_rotation_agreement_flags_a_wrong_focal_length():
     assert rotation_disagreement_deg(short, lidar) > 3.0
     straight = {k: make_pose(np.eye(3), np.array([0, 0, float(k)])) for k in range(10)}
     assert rotation_disagreement_deg(straight, straight) is None
+
+
+def test_sfm_subset_keeps_only_what_the_kept_frames_see():
+    sfm, _, _, _ = _street()
+    sub = sfm.subset([0, 1, 2, 3])
+    assert sorted(sub.poses) == [0, 1, 2, 3] and sorted(sub.observations) == [0, 1, 2, 3]
+    views = np.zeros(len(sfm.points), dtype=int)
+    for k in range(4):
+        views[np.unique(sfm.observations[k][0])] += 1
+    assert len(sub.points) == int(np.sum(views >= 2)) < len(sfm.points)
+    # Every kept observation still points at the same 3-D point and pixel as before.
+    old_ids = np.nonzero(views >= 2)[0]
+    for k in range(4):
+        idx, xy = sfm.observations[k]
+        m = views[idx] >= 2
+        new_idx, new_xy = sub.observations[k]
+        assert np.array_equal(sub.points[new_idx], sfm.points[idx[m]])
+        assert np.array_equal(new_xy, xy[m])
+        assert np.array_equal(old_ids[new_idx], idx[m])
+    assert len(sub.point_errors) == len(sub.points)

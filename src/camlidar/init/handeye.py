@@ -46,6 +46,8 @@ STRAIGHT_MAX_ROT_DEG = 5.0
 MAX_MEDIAN_ROT_RESIDUAL_DEG = 1.0
 # No camera sits farther than this from its LiDAR on one rig; a longer claim is a failure.
 MAX_RIG_TRANSLATION_M = 3.0
+# How level a vehicle camera's image rows are with the road, for the mounting fallback below.
+SIGMA_MOUNT_ROLL = np.deg2rad(5.0)
 
 
 @dataclass
@@ -106,6 +108,55 @@ def rotation_diversity(b_motions: np.ndarray) -> dict:
         "axis_singular_values_deg": [float(np.rad2deg(v)) for v in sv[:3]],
         "median_translation_m": float(np.median(trans)) if len(trans) else 0.0,
     }
+
+
+def consistent_frames(cam_poses: np.ndarray, lidar_poses: np.ndarray, max_gap: int = 10,
+                      angle_tol_deg: float = 1.0, angle_tol_rel: float = 0.1, length_tol: float = 0.3,
+                      min_length_m: float = 0.2) -> np.ndarray:
+    """The longest run of consecutive frames whose camera motions agree with the LiDAR's (indices).
+
+    A rigid rig turns both sensors by the same angle and moves them by the same distance
+    (up to the visual scale, and to a lever arm that short motions keep small) whatever the
+    extrinsic, so this needs no calibration. A reconstruction that breaks part-way (seen on
+    the real KITTI drive 0000, slow and straight in traffic: frames 0-6 agree, then the camera
+    turns 3-5 deg per step while the LiDAR turns 0.05 deg) holds a consistent run and a wrong
+    rest; the hand-eye fit over all of it is ruled by the wrong rest (176 deg off).
+    """
+    n = len(cam_poses)
+    if n != len(lidar_poses):
+        raise ValueError("camera and LiDAR poses must pair up")
+    ok = np.ones((n, n), dtype=bool)
+    ratio = np.full((n, n), np.nan)
+    for i in range(n):
+        for j in range(i + 1, min(n, i + max_gap + 1)):
+            a, b = invert(cam_poses[i]) @ cam_poses[j], invert(lidar_poses[i]) @ lidar_poses[j]
+            ang_a = np.rad2deg(np.linalg.norm(matrix_to_rotvec(a[:3, :3])))
+            ang_b = np.rad2deg(np.linalg.norm(matrix_to_rotvec(b[:3, :3])))
+            ok[i, j] = abs(ang_a - ang_b) <= angle_tol_deg + angle_tol_rel * ang_b
+            if np.linalg.norm(b[:3, 3]) >= min_length_m:
+                ratio[i, j] = np.linalg.norm(a[:3, 3]) / np.linalg.norm(b[:3, 3])
+
+    def run_ok(lo: int, hi: int) -> bool:  # frames lo..hi inclusive
+        sub_ok = ok[lo:hi + 1, lo:hi + 1]
+        r = ratio[lo:hi + 1, lo:hi + 1]
+        r = r[np.isfinite(r)]
+        if not sub_ok.all():
+            return False
+        if len(r) == 0:
+            return True
+        med = np.median(r)
+        return bool(med > 0 and np.all(np.abs(r / med - 1.0) <= length_tol))
+
+    best = (0, 0)
+    for lo in range(n):
+        hi = lo
+        while hi + 1 < n and run_ok(lo, hi + 1):
+            hi += 1
+        if hi - lo > best[1] - best[0]:
+            best = (lo, hi)
+        if best[1] - best[0] + 1 >= n - lo:
+            break
+    return np.arange(best[0], best[1] + 1)
 
 
 # ---------------------------------------------------------------------------------------- step 1
@@ -189,7 +240,30 @@ def solve_translation_scale(
 
 
 # ---------------------------------------------------------------------------------------- step 3
-def _residuals(p, r0, a_motions, b_motions, ground_cam, ground_lidar, prior_sigma):
+def level_rows(r_x: np.ndarray, axis_cam: np.ndarray, up_lidar: np.ndarray) -> np.ndarray:
+    """``r_x`` turned about ``axis_cam`` (camera frame) until the camera's image rows are level:
+    its x axis perpendicular to ``up_lidar`` mapped into the camera, the up side towards -y."""
+    a = axis_cam / np.linalg.norm(axis_cam)
+    v = r_x @ (up_lidar / np.linalg.norm(up_lidar))
+    v_par = (v @ a) * a
+    v_perp = v - v_par
+    w = np.cross(a, v_perp)
+    # x of v turned by phi: v_par_x + cos(phi) v_perp_x + sin(phi) w_x = 0
+    amp = np.hypot(v_perp[0], w[0])
+    if amp < 1e-9:
+        return r_x
+    base = np.arctan2(w[0], v_perp[0])
+    delta = np.arccos(np.clip(-v_par[0] / amp, -1.0, 1.0))
+    best, best_up = r_x, -np.inf
+    for phi in (base + delta, base - delta):
+        rot = rotvec_to_matrix(a * phi)
+        up = -(rot @ v)[1]
+        if up > best_up:
+            best, best_up = rot @ r_x, up
+    return best
+
+
+def _residuals(p, r0, a_motions, b_motions, ground_cam, ground_lidar, prior_sigma, up_lidar=None):
     r_x = rotvec_to_matrix(p[:3]) @ r0
     t_x, s = p[3:6], np.exp(p[6])
     ra, ta = a_motions[:, :3, :3], a_motions[:, :3, 3]
@@ -205,6 +279,8 @@ def _residuals(p, r0, a_motions, b_motions, ground_cam, ground_lidar, prior_sigm
         w = np.sqrt(max(len(a_motions), 1))  # the plane is measured in every frame
         out.append(w * (n_c - ground_cam.normal) / SIGMA_NORMAL)
         out.append(w * np.array([(ground_lidar.height - n_c @ t_x - s * ground_cam.height) / SIGMA_HEIGHT]))
+    if up_lidar is not None:
+        out.append(np.array([(r_x @ up_lidar)[0] / SIGMA_MOUNT_ROLL]))
     out.append(t_x / prior_sigma)
     return np.concatenate(out)
 
@@ -218,10 +294,15 @@ def refine(
     ground_cam: GroundPlane | None = None,
     ground_lidar: GroundPlane | None = None,
     prior_sigma: float = 1.0,
+    up_lidar: np.ndarray | None = None,
 ):
-    """Cauchy-robust refinement of (R_X, t_X, s); returns them, the Jacobian and the residuals."""
+    """Cauchy-robust refinement of (R_X, t_X, s); returns them, the Jacobian and the residuals.
+
+    ``up_lidar`` (optional): the mounting prior that the camera's image rows are level with
+    the road whose upward normal in the LiDAR frame it is (one residual, +-5 deg).
+    """
     p0 = np.concatenate([np.zeros(3), t_x, [np.log(max(s, 1e-9))]])
-    args = (r_x, a_motions, b_motions, ground_cam, ground_lidar, prior_sigma)
+    args = (r_x, a_motions, b_motions, ground_cam, ground_lidar, prior_sigma, up_lidar)
     sol = least_squares(_residuals, p0, args=args, loss="cauchy", f_scale=3.0, method="trf", x_scale="jac")
     r_new = rotvec_to_matrix(sol.x[:3]) @ r_x
     return r_new, sol.x[3:6], float(np.exp(sol.x[6])), sol.jac, sol.fun
@@ -246,11 +327,15 @@ def hand_eye(
     ground_lidar: GroundPlane | None = None,
     max_gap: int = 10,
     prior_sigma: float = 1.0,
+    level_rows_up: np.ndarray | None = None,
 ) -> HandEyeResult:
     """X = T_cam_lidar and the visual scale from paired world poses (N,4,4) of both sensors.
 
     ``ground_cam`` is the road plane in the camera frame in SfM units (its height is
     multiplied by the scale), ``ground_lidar`` the same plane in the LiDAR frame in metres.
+    ``level_rows_up`` (the upward road normal in the LiDAR frame): on a nearly straight drive
+    with no ground plane pair nothing in the data turns the camera about the direction of
+    travel; then the usual mounting is assumed (image rows level with the road, +-5 deg) and said.
     """
     cam_poses = np.asarray(cam_poses, dtype=np.float64)
     lidar_poses = np.asarray(lidar_poses, dtype=np.float64)
@@ -265,7 +350,20 @@ def hand_eye(
     warnings: list[str] = []
     div = rotation_diversity(b_m)
 
+    mount = None
+    if not use_ground and level_rows_up is not None and div["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
+        mount = np.asarray(level_rows_up, dtype=np.float64) / np.linalg.norm(level_rows_up)
+
     r0 = initial_rotation(a_m, b_m, gc, gl)
+    if mount is not None:
+        ta = a_m[:, :3, 3]
+        lengths = np.linalg.norm(ta, axis=1)
+        travel_c = (ta[lengths > 0] / lengths[lengths > 0, None]).sum(axis=0)
+        if np.linalg.norm(travel_c) > 1e-9:
+            r0 = level_rows(r0, travel_c, mount)
+        warnings.append("nothing in this drive turns the camera about the direction of travel (no turns, no "
+                        "road plane seen by both sensors): that roll comes from the usual mounting, image rows "
+                        "level with the road (+-5 deg)")
     t0, s0 = solve_translation_scale(a_m, b_m, r0, gc, gl, prior_sigma)
     if not s0 > 0:
         # A negative scale means the initial rotation flipped the travel direction; the
@@ -274,18 +372,24 @@ def hand_eye(
         tb = np.linalg.norm(b_m[:, :3, 3], axis=1)
         s0 = float(np.sum(ta * tb) / max(np.sum(ta * ta), 1e-12))
         warnings.append("the linear hand-eye gave a non-positive visual scale; restarted from travel lengths")
-    r_x, t_x, s, jac, fun = refine(a_m, b_m, r0, t0, s0, gc, gl, prior_sigma)
+    r_x, t_x, s, jac, fun = refine(a_m, b_m, r0, t0, s0, gc, gl, prior_sigma, up_lidar=mount)
 
     # Observability from the data part of the information matrix (the prior rows removed),
     # scaled by the measured residual level when it exceeds the assumed noise.
-    n_prior = 3
+    n_prior = 3 + (mount is not None)  # the zero-translation prior and the mounting prior
     jd, fd = jac[:-n_prior], fun[:-n_prior]
     # A robust (median) residual level, so that the outliers the Cauchy loss rejected do not
     # inflate the uncertainty of everything else.
     sigma2 = max(float((1.4826 * np.median(np.abs(fd))) ** 2), 1.0)
     info = jd.T @ jd
     cov = np.linalg.pinv(info + 1e-12 * np.eye(7)) * sigma2
-    rot_std, rot_axes = _principal(cov[:3, :3])
+    # The rotation's uncertainty keeps the zero-translation prior (a camera sits within about a
+    # metre of its LiDAR): without it, on a straight drive the tiny (R_A - I) t_X terms trade a
+    # rotation error for a translation of tens of metres, and the axes that the direction of
+    # travel pins read as undetermined (the real KITTI drive 0000: +-104 deg for a 3 deg one).
+    jp = jac[-3:]
+    cov_r = np.linalg.pinv(info / sigma2 + jp.T @ jp + 1e-12 * np.eye(7))
+    rot_std, rot_axes = _principal(cov_r[:3, :3])
     tr_std, tr_axes = _principal(cov[3:6, 3:6])
     claimed = tr_std <= MAX_TRANS_STD
 

@@ -25,7 +25,13 @@ from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec
 from camlidar.init.focal import focal_from_turns
 from camlidar.init.frames import select_frames
 from camlidar.init.ground import camera_ground, lidar_ground
-from camlidar.init.handeye import MAX_MEDIAN_ROT_RESIDUAL_DEG, STRAIGHT_MAX_ROT_DEG, GroundPlane, hand_eye
+from camlidar.init.handeye import (
+    MAX_MEDIAN_ROT_RESIDUAL_DEG,
+    STRAIGHT_MAX_ROT_DEG,
+    GroundPlane,
+    consistent_frames,
+    hand_eye,
+)
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
 from camlidar.init.sfm import SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
@@ -225,6 +231,18 @@ def initialize(
             warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
 
         reg = sorted(sfm.poses)
+        run = [reg[i] for i in consistent_frames(np.array([sfm.poses[k] for k in reg]), lidar_at_images[reg])]
+        report["sfm"]["consistent_frames"] = run
+        if len(run) < len(reg):
+            if len(run) >= 3:
+                warnings.append(f"the SfM motion agrees with the LiDAR's only over frames {run[0]}-{run[-1]} "
+                                f"({len(run)} of {len(reg)} registered): the rest of the model is left out of the "
+                                "motion alignment and the structure stages")
+                sfm = sfm.subset(run)
+                reg = run
+            else:
+                warnings.append("the SfM motion agrees with the LiDAR's over fewer than 3 consecutive frames: "
+                                "the whole model is used, and the motion alignment may be wrong")
         cam_poses = np.array([sfm.poses[k] for k in reg])
         lid_poses = lidar_at_images[reg]
 
@@ -248,7 +266,10 @@ def initialize(
                             + ": no ground-plane constraint on roll and height")
 
         with st.stage("hand-eye") as adv:
-            he = hand_eye(cam_poses, lid_poses, g_cam, g_lidar) if (g_cam and g_lidar) else first
+            if g_cam and g_lidar:
+                he = hand_eye(cam_poses, lid_poses, g_cam, g_lidar)
+            else:
+                he = hand_eye(cam_poses, lid_poses, level_rows_up=g_lidar.normal if g_lidar else up_l)
         warnings += he.warnings
         if he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG and sfm.problems and he.translation_claimed.any():
             # Without turns SfM cannot check its own camera, and the camera's height above the

@@ -12,7 +12,7 @@ from __future__ import annotations
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -49,6 +49,22 @@ class SfMResult:
     @property
     def n_registered(self) -> int:
         return len(self.poses)
+
+    def subset(self, frames) -> SfMResult:
+        """The same model with only ``frames`` registered, and only the points two of them see."""
+        keep = sorted(k for k in frames if k in self.poses)
+        obs = {k: self.observations[k] for k in keep if k in self.observations}
+        views = np.zeros(len(self.points), dtype=np.int64)
+        for idx, _ in obs.values():
+            views[np.unique(idx)] += 1
+        kept = views >= 2
+        new_index = np.cumsum(kept) - 1
+        sub_obs = {}
+        for k, (idx, xy) in obs.items():
+            m = kept[idx]
+            sub_obs[k] = (new_index[idx[m]], xy[m])
+        return replace(self, poses={k: self.poses[k] for k in keep}, points=self.points[kept], observations=sub_obs,
+                       point_errors=None if self.point_errors is None else self.point_errors[kept])
 
 
 def plausibility_problems(cam: Camera) -> list[str]:
