@@ -183,3 +183,31 @@ def test_network_scale_and_pixel_mapping_round_trip():
     uv_small, _ = cam.scaled(s).project(pts)
     # the pipeline maps network pixels back with (u + 0.5) / s - 0.5
     assert np.abs((uv_small + 0.5) / s - 0.5 - uv_full).max() < 1e-9
+
+
+def test_a_lens_step_beyond_the_stage_range_is_not_taken():
+    """Exact matches to a lens 30 % off in fy: a stage trained on +-10 % lenses may not take it."""
+    from camlidar.data.calibration import Calibration
+    from camlidar.geometry.camera import Camera
+    from camlidar.geometry.transforms import invert, make_pose
+    from camlidar.pipeline import RefineConfig, refine
+
+    cam = Camera(900.0, 900.0, 620.0, 190.0, (-0.2, 0.05, 0.0, 0.0, 0.0), width=1242, height=375)
+    far = cam.with_params(np.r_[900.0, 1170.0, cam.params[2:]])
+    t = make_pose(np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), [0.0, -0.08, -0.27])
+    rng = np.random.default_rng(0)
+    pts_c = np.stack([rng.uniform(-15, 15, 4000), rng.uniform(-2, 2, 4000), rng.uniform(5, 40, 4000)], 1)
+    uv, ok = far.project(pts_c, in_image=True)
+    pts_l = pts_c[ok] @ invert(t)[:3, :3].T + invert(t)[:3, 3]
+    uv = uv[ok]
+
+    def predictor(images, scans, calib, stage):
+        return [(pts_l, uv, np.ones(len(uv)))]
+
+    images, scans = [np.zeros((375, 1242, 3), np.uint8)], [pts_l]
+    cfg = RefineConfig(n_total=1, n_intr=1)
+    held = refine(images, scans, Calibration(cam, t), predictor, [(10.0, 0.5)], cfg, stage_intrinsics=[0.10])
+    assert held.calibration.camera.fy == pytest.approx(900.0)
+    assert any("beyond 1.5x" in w for w in held.warnings)
+    taken = refine(images, scans, Calibration(cam, t), predictor, [(10.0, 0.5)], cfg, stage_intrinsics=[0.25])
+    assert taken.calibration.camera.fy == pytest.approx(1170.0, rel=0.01)

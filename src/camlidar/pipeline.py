@@ -127,6 +127,7 @@ def refine(
     progress: Callable[[str], None] | None = None,
     init_uncertainty: tuple[float, float] | None = None,
     stage_free: Sequence[Sequence[str] | None] | None = None,
+    stage_intrinsics: Sequence[float] | None = None,
 ) -> RefineResult:
     """The coupled loop: predict correspondences, solve jointly, repeat.
 
@@ -137,6 +138,9 @@ def refine(
 
     ``init_uncertainty`` (degrees, metres): how far the initialization may be off; it picks
     the first cascade stage as a step of that size would (None: the coarsest stage).
+
+    ``stage_intrinsics`` (one fraction per stage, None = no limit): the +-fraction of each
+    intrinsic a stage was trained on; a lens step larger than 1.5x that is not trusted.
 
     With ``config.guard`` an update is accepted only if it does not lower the edge
     alignment of the scans with the images (:mod:`camlidar.alignment`), a check that is
@@ -190,11 +194,22 @@ def refine(
                      pp_prior_center=pp_center)
         result = joint_optimize(points, pixels, calib, free=free, **solve)
         new = result.calibration
+        lens_problem = None
         if free == "all" and not new.camera.is_plausible():
             # Correspondences that pull the lens into folding inside the image are not to be
             # trusted for the intrinsics: keep the lens, move only the extrinsic this time.
-            warnings.append(f"iteration {it + 1}: the joint solve gave an implausible lens "
-                            f"({'; '.join(new.camera.plausibility())}); intrinsics kept for that iteration")
+            lens_problem = f"an implausible lens ({'; '.join(new.camera.plausibility())})"
+        elif free == "all" and stage_intrinsics is not None and cfg.guard:
+            # As for the extrinsic below: a stage trained on lenses +-frac off cannot have found
+            # a larger correction (seen on the real KITTI drive: fy 900 -> 409 px in one step of
+            # the 10 % stage, the edge score up, the re-projection error 17 -> 134 px).
+            lens_step = float(np.max(np.abs(new.camera.params[:4] / calib.camera.params[:4] - 1.0)))
+            if lens_step > 1.5 * stage_intrinsics[stage]:
+                lens_problem = (f"a lens step of {100 * lens_step:.0f} % (fx, fy, cx or cy), beyond 1.5x the stage's "
+                                f"+-{100 * stage_intrinsics[stage]:.0f} % training range")
+        if lens_problem is not None:
+            warnings.append(f"iteration {it + 1}: the joint solve gave {lens_problem}; intrinsics kept for that "
+                            "iteration")
             free = "extrinsics"
             result = joint_optimize(points, pixels, calib, free=free, **solve)
             new = result.calibration
@@ -338,6 +353,11 @@ def make_predictor(stages, device: str = "cpu", batch: int = 4, max_pixels: int 
     return predict
 
 
+def stage_intrinsic_fractions(stages) -> list[float]:
+    """The +-fraction of every intrinsic each stage was trained on, coarse to fine."""
+    return [float(s.perturbation.get("intrinsics_frac", 0.10)) for s in stages]
+
+
 def stage_ranges(stages) -> list[tuple[float, float]]:
     """(rotation deg, translation m) training range of each stage, coarse to fine."""
     out = []
@@ -477,9 +497,10 @@ def calibrate(
     times["load_frames"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    stage_free = None
+    stage_free = stage_intr = None
     if cfg.matcher == "network":
         predictor = make_predictor(stages, device=device)
+        stage_intr = stage_intrinsic_fractions(stages)
     else:
         from camlidar.matching.edges import level_free, level_ranges, make_edge_predictor
 
@@ -493,7 +514,8 @@ def calibrate(
             bar.update(task, description=msg)
 
         ref = refine(images, scans, initial, predictor, ranges, rcfg, progress=step,
-                     init_uncertainty=init_uncertainty(init_report), stage_free=stage_free)
+                     init_uncertainty=init_uncertainty(init_report), stage_free=stage_free,
+                     stage_intrinsics=stage_intr)
     times["refinement"] = time.perf_counter() - t0
     if ref.converged_early:
         console.print(f"converged after {len(ref.iterations)} iterations")

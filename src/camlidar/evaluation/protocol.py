@@ -110,6 +110,19 @@ def cached_initialization(settings: ProtocolSettings, out: Path, progress: bool 
     return Calibration.load(path).require_complete(str(path))
 
 
+def extrinsic_uncertainty(settings: ProtocolSettings, out: Path) -> tuple[float, float] | None:
+    """How far the runs' initial extrinsic may be off, as ``camlidar calibrate`` judges it: it
+    picks the first cascade stage the same way (the motion initialization's own report, or the
+    noise range of ``noise:DEG,M``)."""
+    from camlidar.pipeline import init_uncertainty
+
+    kind, deg, m = parse_extrinsic(settings.extrinsic)
+    if kind == "noise":
+        return (deg, m)
+    report = out / "initialization" / "initialize.json"
+    return init_uncertainty(json.loads(report.read_text(encoding="utf-8"))) if report.is_file() else None
+
+
 def initial_guess(run: int, seed: int, settings: ProtocolSettings, gt: Calibration,
                   cached: Calibration | None) -> Calibration:
     """The run's noisy initial calibration (deterministic in ``seed``)."""
@@ -137,7 +150,7 @@ def _worker_init(dataset: str, camera: str, frames: list[int], weights: str | No
 
     from camlidar.data.drive import open_dataset
     from camlidar.matching.infer import load_cascade
-    from camlidar.pipeline import _weight_paths, make_predictor, stage_ranges
+    from camlidar.pipeline import _weight_paths, make_predictor, stage_intrinsic_fractions, stage_ranges
 
     if threads:
         torch.set_num_threads(threads)
@@ -146,6 +159,7 @@ def _worker_init(dataset: str, camera: str, frames: list[int], weights: str | No
     _WORKER.update(
         predictor=make_predictor(stages, device=device),
         ranges=stage_ranges(stages),
+        intrinsics=stage_intrinsic_fractions(stages),
         images=[drive[i].load_image() for i in frames],
         scans=[drive[i].load_scan()[:, :3].astype(np.float64) for i in frames],
         stages=[s.path.name for s in stages],
@@ -164,7 +178,8 @@ def _do_run(job: dict[str, Any]) -> dict[str, Any]:
                        seed=job["seed"])
     if not job["pp_prior"]:
         cfg.pp_prior_sigma_px = None
-    ref = refine(_WORKER["images"], _WORKER["scans"], init, _WORKER["predictor"], _WORKER["ranges"], cfg)
+    ref = refine(_WORKER["images"], _WORKER["scans"], init, _WORKER["predictor"], _WORKER["ranges"], cfg,
+                 init_uncertainty=job.get("init_uncertainty"), stage_intrinsics=_WORKER["intrinsics"])
     final = Calibration(ref.calibration.camera, ref.calibration.T_cam_lidar)
     seconds = time.perf_counter() - t0
     record = {
@@ -438,10 +453,12 @@ def run_protocol(
         cached = cached_initialization(settings, out, progress)
     done = set(finished_runs(runs_dir))
     todo = [r for r in range(1, runs + 1) if r not in done]
+    uncertainty = extrinsic_uncertainty(settings, out)
     jobs = []
     for r in todo:
         s = seed + r
         jobs.append({"run": r, "seed": s, "init": initial_guess(r, s, settings, gt, cached), "gt": gt,
+                     "init_uncertainty": uncertainty,
                      "iterations": iterations, "intrinsic_iterations": intrinsic_iterations, "pp_prior": pp_prior,
                      "runs_dir": str(runs_dir)})
     init_args = (str(dataset), camera, idx, None if weights is None else str(weights), device, threads)

@@ -231,8 +231,18 @@ def initialize(
             warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
 
         reg = sorted(sfm.poses)
-        run = [reg[i] for i in consistent_frames(np.array([sfm.poses[k] for k in reg]), lidar_at_images[reg])]
+        all_poses = np.array([sfm.poses[k] for k in reg])
+        run = [reg[i] for i in consistent_frames(all_poses, lidar_at_images[reg])]
         report["sfm"]["consistent_frames"] = run
+        if len(run) < len(reg):
+            # Cut only a model that no rigid mounting fits: one slightly bent by a wrong lens
+            # disagrees a little everywhere, and its longest agreeing run can be a few frames
+            # of straight driving that determine less than the whole (simulated wide s-curve
+            # seed 14: cut to 3 frames, the extrinsic went from 2.8 to 162 deg off).
+            fit_all = hand_eye(all_poses, lidar_at_images[reg]).diagnostics["rotation_residual_deg_median"]
+            report["sfm"]["hand_eye_fit_all_frames_deg"] = fit_all
+            if fit_all <= 3.0 * MAX_MEDIAN_ROT_RESIDUAL_DEG:
+                run = reg
         if len(run) < len(reg):
             if len(run) >= 3:
                 warnings.append(f"the SfM motion agrees with the LiDAR's only over frames {run[0]}-{run[-1]} "
