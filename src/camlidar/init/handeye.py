@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import least_squares
 
-from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
+from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotation_angle, rotvec_to_matrix
 
 # Assumed noise of the inputs: they weight the residual groups against each other and
 # set the thresholds below which a quantity counts as determined.
@@ -44,6 +44,8 @@ MAX_TRANS_STD = 0.05
 STRAIGHT_MAX_ROT_DEG = 5.0
 # Motions that disagree by more than this (median) mean one odometry is wrong.
 MAX_MEDIAN_ROT_RESIDUAL_DEG = 1.0
+# ... and by more than this, that the SfM model is wrong, not merely bent by a wrong focal length.
+MODEL_WRONG_ROT_RESIDUAL_DEG = 3.0 * MAX_MEDIAN_ROT_RESIDUAL_DEG
 # No camera sits farther than this from its LiDAR on one rig; a longer claim is a failure.
 MAX_RIG_TRANSLATION_M = 3.0
 # How level a vehicle camera's image rows are with the road, for the mounting fallback below.
@@ -130,8 +132,7 @@ def consistent_frames(cam_poses: np.ndarray, lidar_poses: np.ndarray, max_gap: i
     for i in range(n):
         for j in range(i + 1, min(n, i + max_gap + 1)):
             a, b = invert(cam_poses[i]) @ cam_poses[j], invert(lidar_poses[i]) @ lidar_poses[j]
-            ang_a = np.rad2deg(np.linalg.norm(matrix_to_rotvec(a[:3, :3])))
-            ang_b = np.rad2deg(np.linalg.norm(matrix_to_rotvec(b[:3, :3])))
+            ang_a, ang_b = np.rad2deg(rotation_angle(a[:3, :3])), np.rad2deg(rotation_angle(b[:3, :3]))
             ok[i, j] = abs(ang_a - ang_b) <= angle_tol_deg + angle_tol_rel * ang_b
             if np.linalg.norm(b[:3, 3]) >= min_length_m:
                 ratio[i, j] = np.linalg.norm(a[:3, 3]) / np.linalg.norm(b[:3, 3])

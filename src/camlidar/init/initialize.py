@@ -26,7 +26,7 @@ from camlidar.init.focal import focal_from_turns
 from camlidar.init.frames import select_frames
 from camlidar.init.ground import camera_ground, lidar_ground
 from camlidar.init.handeye import (
-    MAX_MEDIAN_ROT_RESIDUAL_DEG,
+    MODEL_WRONG_ROT_RESIDUAL_DEG,
     STRAIGHT_MAX_ROT_DEG,
     GroundPlane,
     consistent_frames,
@@ -119,7 +119,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure)."""
     T, cam = he.T_cam_lidar, sfm.camera  # noqa: N806
     rep: dict = {"used": False}
-    if he.diagnostics["rotation_residual_deg_median"] > 3.0 * MAX_MEDIAN_ROT_RESIDUAL_DEG:
+    if he.diagnostics["rotation_residual_deg_median"] > MODEL_WRONG_ROT_RESIDUAL_DEG:
         # The SfM model is wrong (its rotations disagree with the LiDAR's by degrees): nothing to
         # register (a model with a wrong focal length but consistent motion is what the
         # adjustment below repairs, so only a clear disagreement stops it).
@@ -234,14 +234,16 @@ def initialize(
         all_poses = np.array([sfm.poses[k] for k in reg])
         run = [reg[i] for i in consistent_frames(all_poses, lidar_at_images[reg])]
         report["sfm"]["consistent_frames"] = run
+        first = None  # the hand-eye of the frames used, without ground planes
         if len(run) < len(reg):
             # Cut only a model that no rigid mounting fits: one slightly bent by a wrong lens
             # disagrees a little everywhere, and its longest agreeing run can be a few frames
             # of straight driving that determine less than the whole (simulated wide s-curve
             # seed 14: cut to 3 frames, the extrinsic went from 2.8 to 162 deg off).
-            fit_all = hand_eye(all_poses, lidar_at_images[reg]).diagnostics["rotation_residual_deg_median"]
+            first = hand_eye(all_poses, lidar_at_images[reg])
+            fit_all = first.diagnostics["rotation_residual_deg_median"]
             report["sfm"]["hand_eye_fit_all_frames_deg"] = fit_all
-            if fit_all <= 3.0 * MAX_MEDIAN_ROT_RESIDUAL_DEG:
+            if fit_all <= MODEL_WRONG_ROT_RESIDUAL_DEG:
                 run = reg
         if len(run) < len(reg):
             if len(run) >= 3:
@@ -250,6 +252,7 @@ def initialize(
                                 "motion alignment and the structure stages")
                 sfm = sfm.subset(run)
                 reg = run
+                first = None
             else:
                 warnings.append("the SfM motion agrees with the LiDAR's over fewer than 3 consecutive frames: "
                                 "the whole model is used, and the motion alignment may be wrong")
@@ -257,7 +260,8 @@ def initialize(
         lid_poses = lidar_at_images[reg]
 
         with st.stage("ground planes", total=2) as adv:
-            first = hand_eye(cam_poses, lid_poses)
+            if first is None:
+                first = hand_eye(cam_poses, lid_poses)
             up_l, up_c = _up_hints(lid_poses, first)
             g_lidar, info_l = lidar_ground([drive[k].load_scan() for k in reg], travel_dir=_travel_dirs(lid_poses),
                                            up_hint=up_l)
