@@ -234,8 +234,8 @@ def evaluate_matches(
     from camlidar.data.drive import open_dataset
     from camlidar.data.kitti import load_ground_truth
     from camlidar.geometry.remap import remap_image
-    from camlidar.matching.infer import load_cascade, predict_correspondences_batch
-    from camlidar.pipeline import _weight_paths
+    from camlidar.matching.infer import load_cascade
+    from camlidar.pipeline import _weight_paths, make_predictor
 
     if trials < 1:
         raise CamlidarError(f"--trials must be at least 1, got {trials}")
@@ -283,6 +283,7 @@ def evaluate_matches(
         task = bar.add_task("evaluating matches", total=len(chosen) * trials * len(idx))
         for si, st in enumerate(chosen):
             ranges = _stage_ranges(st, rot_noise, trans_noise, intr_noise)
+            predictor = make_predictor([st], device=device, batch=batch)
             epes, in_epes, n_points, seconds = [], [], [], 0.0
             for trial in range(trials):
                 rng = np.random.default_rng([seed, st.stage, trial])
@@ -290,8 +291,8 @@ def evaluate_matches(
                 per_frame = []
                 for b in range(0, len(idx), batch):
                     t0 = time.perf_counter()
-                    out = predict_correspondences_batch(st, images[b:b + batch], scans[b:b + batch],
-                                                        [est] * len(images[b:b + batch]), device=device)
+                    # As calibrate does: large frames are matched downscaled (memory), pixels scaled back.
+                    out = predictor(images[b:b + batch], scans[b:b + batch], est, 0)
                     seconds += time.perf_counter() - t0
                     per_frame += out
                     bar.advance(task, len(out))
