@@ -357,3 +357,31 @@ def test_match_loss_rewards_a_volume_peaked_at_the_true_cell():
     wrong[2 * ww + 2, 0, 0, 0] = 20.0
     assert float(match_loss(peaked, batch)) < 1e-6
     assert float(match_loss(wrong, batch)) > math.log(hh * ww)
+
+
+def test_edge_channels_mark_depth_jumps_and_widening_keeps_the_old_network():
+    from camlidar.matching.model import image_edges, lidar_contours, load_widening
+
+    depth = torch.zeros(1, 1, 20, 20)
+    depth[0, 0, ::2, :10] = 5.0  # a near surface on the left
+    depth[0, 0, ::2, 10:] = 20.0  # a far one on the right
+    c = lidar_contours(depth)
+    fg, bg = c[0, 0], c[0, 1]
+    assert fg[:, 6:10].sum() > 0 and fg[:, :5].sum() == 0 and fg[:, 10:].sum() == 0  # near side of the jump
+    assert bg[:, 10:14].sum() > 0 and bg[:, 15:].sum() == 0 and bg[:, :10].sum() == 0  # far side
+    assert c[0, :, 1::2].sum() == 0  # empty pixels are never contours
+    rgb = torch.zeros(1, 3, 16, 16)
+    rgb[..., 8:] = 2.0
+    e = image_edges(rgb)[0, 0]
+    assert e[:, 7:9].min() > 0.5 and e[:, 2:5].max() < 0.05
+
+    torch.manual_seed(0)
+    old = FlowNet(ModelConfig.from_dict(TINY)).eval()
+    new = FlowNet(ModelConfig.from_dict({**TINY, "edge_channels": True})).eval()
+    widened = load_widening(new, old.state_dict())
+    assert sorted(widened) == ["lidar_enc.stem.0.weight", "rgb_enc.stem.0.weight"]
+    batch = _fixed_batch(np.random.default_rng(3))
+    with torch.no_grad():
+        a = old(batch["rgb"], batch["lidar"])[0][-1]
+        b = new(batch["rgb"], batch["lidar"])[0][-1]
+    assert torch.allclose(a, b, atol=1e-5)

@@ -37,6 +37,11 @@ class ModelConfig:
     corr_radius: int = 3
     iters: int = 6  # at inference; training may use fewer (RAFT generalises to more)
     res_quarter: bool = False  # a residual block at 1/4 resolution (costly on a CPU)
+    # Fixed edge channels computed inside the network: the image's gradient magnitude beside the
+    # RGB, and the scan's occluding contours (both sides of a depth jump) beside the Fourier depth.
+    # They give the correlation volume a cross-modal signal from the first step, which the learnt
+    # features alone did not find in CPU-sized trainings (docs/training/README.md).
+    edge_channels: bool = False
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -54,6 +59,41 @@ class ModelConfig:
     @property
     def lidar_channels(self) -> int:
         return 2 * self.fourier_levels + 1
+
+    @property
+    def rgb_in(self) -> int:
+        return 3 + (1 if self.edge_channels else 0)
+
+    @property
+    def lidar_in(self) -> int:
+        return self.lidar_channels + (2 if self.edge_channels else 0)
+
+
+CONTOUR_RATIO = 1.3  # a neighbour this much farther (nearer) makes a point a foreground (background) contour
+CONTOUR_WINDOW = 9  # pixels; LiDAR rows lie a few pixels apart in the image
+
+
+def image_edges(rgb: torch.Tensor) -> torch.Tensor:
+    """(B,3,H,W) normalised RGB -> (B,1,H,W) gradient magnitude scaled by its image mean, in [0,1)."""
+    gray = rgb.mean(1, keepdim=True)
+    k = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], dtype=rgb.dtype, device=rgb.device) / 8
+    gx = F.conv2d(gray, k.view(1, 1, 3, 3), padding=1)
+    gy = F.conv2d(gray, k.t().contiguous().view(1, 1, 3, 3), padding=1)
+    mag = torch.sqrt(gx * gx + gy * gy + 1e-12)
+    mag = mag / (mag.mean(dim=(2, 3), keepdim=True) + 1e-6)
+    return torch.tanh(mag / 3.0)
+
+
+def lidar_contours(depth: torch.Tensor) -> torch.Tensor:
+    """(B,1,H,W) sparse depth (0: empty) -> (B,2,H,W): foreground and background contour points."""
+    occupied = depth > 0
+    r = CONTOUR_WINDOW // 2
+    far = F.max_pool2d(depth, CONTOUR_WINDOW, stride=1, padding=r)
+    big = torch.where(occupied, depth, torch.full_like(depth, 1e6))
+    near = -F.max_pool2d(-big, CONTOUR_WINDOW, stride=1, padding=r)
+    fg = occupied & (far > depth * CONTOUR_RATIO)
+    bg = occupied & (near * CONTOUR_RATIO < depth)
+    return torch.cat([fg, bg], 1).to(depth.dtype)
 
 
 class ResBlock(nn.Module):
@@ -177,9 +217,9 @@ class FlowNet(nn.Module):
         super().__init__()
         self.cfg = cfg or ModelConfig()
         c = self.cfg
-        self.rgb_enc = Encoder(3, c.widths, c.feature_dim, first_kernel=5, norm=True, res_quarter=c.res_quarter)
+        self.rgb_enc = Encoder(c.rgb_in, c.widths, c.feature_dim, first_kernel=5, norm=True, res_quarter=c.res_quarter)
         self.lidar_enc = Encoder(
-            c.lidar_channels, c.widths, c.feature_dim, first_kernel=3, norm=True, res_quarter=c.res_quarter
+            c.lidar_in, c.widths, c.feature_dim, first_kernel=3, norm=True, res_quarter=c.res_quarter
         )
         # Context (GRU initial state + per-iteration input) from the LiDAR image, as in CMRNext.
         self.ctx_enc = nn.Sequential(
@@ -199,6 +239,10 @@ class FlowNet(nn.Module):
         iteration, and the log Laplace scale (B,1,H/8,W/8) of the last one.
         """
         iters = iters or self.cfg.iters
+        if self.cfg.edge_channels:
+            rgb = torch.cat([rgb, image_edges(rgb)], 1)
+            # The last Fourier channel is the normalised depth itself (encoding.fourier_depth).
+            lidar = torch.cat([lidar, lidar_contours(lidar[:, -1:])], 1)
         f_rgb = self.rgb_enc(rgb)
         trunk = self.lidar_enc.stem(lidar)
         f_lid = self.lidar_enc.out(trunk)
@@ -238,6 +282,28 @@ def sample_at(field: torch.Tensor, uv: torch.Tensor, width: int, height: int) ->
     grid = torch.stack([gx, gy], -1)[:, :, None, :]  # (B,M,1,2)
     out = F.grid_sample(field, grid, align_corners=False, padding_mode="border")  # (B,C,M,1)
     return out[..., 0].permute(0, 2, 1)
+
+
+def load_widening(model: nn.Module, state_dict: dict) -> list[str]:
+    """Load ``state_dict`` into ``model``, zero-filling input channels the model has and it lacks.
+
+    Lets a network with the edge channels start from one trained without them: the new
+    channels' first-layer weights start at zero, so it begins as the old network. Returns the
+    names of the widened tensors.
+    """
+    own = model.state_dict()
+    widened = []
+    for name, value in state_dict.items():
+        if name in own and own[name].shape != value.shape:
+            tgt = own[name]
+            same_but_inputs = tgt.dim() == value.dim() == 4 and tgt.shape[0] == value.shape[0]
+            if same_but_inputs and tgt.shape[2:] == value.shape[2:]:
+                new = torch.zeros_like(tgt)
+                new[:, : value.shape[1]] = value
+                state_dict = {**state_dict, name: new}
+                widened.append(name)
+    model.load_state_dict(state_dict)
+    return widened
 
 
 def count_parameters(model: nn.Module) -> int:

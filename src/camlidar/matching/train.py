@@ -28,7 +28,7 @@ from torch.utils.data import DataLoader, IterableDataset
 from camlidar.errors import CamlidarError
 from camlidar.matching.config import TrainConfig
 from camlidar.matching.datasets import CachedFrame, load_sources
-from camlidar.matching.model import FlowNet, ModelConfig, count_parameters, sample_at
+from camlidar.matching.model import FlowNet, ModelConfig, count_parameters, load_widening, sample_at
 from camlidar.matching.samples import Augment, Perturbation, Sample, make_sample
 
 CKPT_FORMAT = "camlidar-matching-v1"
@@ -313,7 +313,7 @@ def train(cfg: TrainConfig, out: str | Path, resume: str | Path | None = None, d
         best = float(ck.get("best_val", math.inf))
     elif cfg.init_from:
         init = load_checkpoint(cfg.init_from)
-        model.load_state_dict(init["state_dict"])
+        load_widening(model, init["state_dict"])
     model.to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=cfg.lr, total_steps=cfg.steps + 1,
