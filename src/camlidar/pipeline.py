@@ -60,7 +60,10 @@ class RefineConfig:
 @dataclass
 class CalibrateConfig:
     n_frames: int = 12
-    n_init: int = 15
+    # As `camlidar initialize`; on the three simulated drives of benchmarks/results_calibrate.md
+    # 20 gave 2.86 cm / 0.615 deg / 10.6 px on average against 3.85 / 0.665 / 11.1 with 15
+    # (wide13 1.79 / 0.052 / 1.57 against 5.08 / 0.202 / 3.66; kitti11 a little worse).
+    n_init: int = 20
     device: str = "cpu"
     # "network": the learned cascade; "edges": LiDAR contours matched to image edges
     # (camlidar.matching.edges), no weights needed.
