@@ -60,10 +60,11 @@ class RefineConfig:
 @dataclass
 class CalibrateConfig:
     n_frames: int = 12
-    # As `camlidar initialize`; on the three simulated drives of benchmarks/results_calibrate.md
-    # 20 gave 2.86 cm / 0.615 deg / 10.6 px on average against 3.85 / 0.665 / 11.1 with 15
-    # (wide13 1.79 / 0.052 / 1.57 against 5.08 / 0.202 / 3.66; kitti11 a little worse).
-    n_init: int = 20
+    # Not initialize's 20: on the simulated drives 20 is better on average, but on the real KITTI
+    # drive (re-imaged, +-10 % camera given) its SfM model agrees with the LiDAR's motion over no
+    # run of frames and the extrinsic starts 117.5 deg off, against 2.77 deg with 15
+    # (benchmarks/results_calibrate.md, session 6).
+    n_init: int = 15
     device: str = "cpu"
     # "network": the learned cascade; "edges": LiDAR contours matched to image edges
     # (camlidar.matching.edges), no weights needed.
