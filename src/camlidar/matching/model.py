@@ -292,17 +292,17 @@ def load_widening(model: nn.Module, state_dict: dict) -> list[str]:
     names of the widened tensors.
     """
     own = model.state_dict()
+    merged = dict(state_dict)
     widened = []
     for name, value in state_dict.items():
-        if name in own and own[name].shape != value.shape:
-            tgt = own[name]
-            same_but_inputs = tgt.dim() == value.dim() == 4 and tgt.shape[0] == value.shape[0]
-            if same_but_inputs and tgt.shape[2:] == value.shape[2:]:
-                new = torch.zeros_like(tgt)
-                new[:, : value.shape[1]] = value
-                state_dict = {**state_dict, name: new}
-                widened.append(name)
-    model.load_state_dict(state_dict)
+        tgt = own.get(name)
+        if tgt is None or tgt.shape == value.shape:
+            continue
+        if tgt.dim() == value.dim() == 4 and tgt.shape[0] == value.shape[0] and tgt.shape[2:] == value.shape[2:]:
+            merged[name] = torch.zeros_like(tgt)
+            merged[name][:, : value.shape[1]] = value
+            widened.append(name)
+    model.load_state_dict(merged)
     return widened
 
 
