@@ -182,3 +182,24 @@ def test_sfm_subset_keeps_only_what_the_kept_frames_see():
         assert np.array_equal(new_xy, xy[m])
         assert np.array_equal(old_ids[new_idx], idx[m])
     assert len(sub.point_errors) == len(sub.points)
+
+
+def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_cy():
+    from camlidar.init.surface_ba import widen_rotation_prior
+
+    sfm, maps, poses, s_true = _street()
+    # SfM held the principal point at a guess 25 px above the truth: the motion alignment's
+    # camera frame is pitched to match, and it claims that rotation to 0.05 deg.
+    cam0 = Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy + 25.0, CAM.distortion, width=CAM.width, height=CAM.height)
+    pitched = make_pose(rotvec_to_matrix(np.array([np.arctan(25.0 / CAM.fy), 0.0, 0.0])), np.zeros(3)) @ T_TRUE
+    tight = (pitched[:3, :3], np.deg2rad([0.05, 0.05, 0.05]), np.eye(3))
+    held = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=tight)
+    wide = widen_rotation_prior(tight, cam0, 0.05 * CAM.width)
+    # Widened about the camera's x and y axes only (the principal point's two directions).
+    cov = wide[2].T @ np.diag(wide[1] ** 2) @ wide[2]
+    assert np.rad2deg(np.sqrt(cov[0, 0])) > 3.0 and np.rad2deg(np.sqrt(cov[1, 1])) > 3.0
+    assert abs(np.rad2deg(np.sqrt(cov[2, 2])) - 0.1) < 1e-6  # the floor of ROT_PRIOR_FLOOR_DEG
+    freed = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=wide)
+    assert abs(held.camera.cy - CAM.cy) > 10.0  # the tight prior keeps the wrong pitch, and cy with it
+    assert abs(freed.camera.cy - CAM.cy) < 3.0, freed.camera.cy - CAM.cy
+    assert rotation_error_deg(T_TRUE, freed.T_cam_lidar) < 0.15

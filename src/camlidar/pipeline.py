@@ -60,11 +60,10 @@ class RefineConfig:
 @dataclass
 class CalibrateConfig:
     n_frames: int = 12
-    # Not initialize's 20: on the simulated drives 20 is better on average, but on the real KITTI
-    # drive (re-imaged, +-10 % camera given) its SfM model agrees with the LiDAR's motion over no
-    # run of frames and the extrinsic starts 117.5 deg off, against 2.77 deg with 15
-    # (benchmarks/results_calibrate.md, session 6).
-    n_init: int = 15
+    # As initialize: on the simulated drives 20 is better on average than 15; on the real KITTI
+    # drive its SfM model agrees with the LiDAR's motion over no run of frames, which
+    # initialize detects and answers with SfM on 15 (benchmarks/results_calibrate.md, session 7).
+    n_init: int = 20
     device: str = "cpu"
     # "network": the learned cascade; "edges": LiDAR contours matched to image edges
     # (camlidar.matching.edges), no weights needed.

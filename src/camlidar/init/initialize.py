@@ -33,9 +33,9 @@ from camlidar.init.handeye import (
     hand_eye,
 )
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
-from camlidar.init.sfm import SfMResult, run_sfm
+from camlidar.init.sfm import SfMError, SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
-from camlidar.init.surface_ba import lidar_bundle_adjust
+from camlidar.init.surface_ba import PP_GUESS_STD_FRAC, lidar_bundle_adjust, widen_rotation_prior
 from camlidar.optimize.observability import coupling_warning, rotation_pp_coupling
 from camlidar.outputs import jsonable as _jsonable
 
@@ -132,9 +132,12 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     if st1.get("failed"):
         return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
                              "near one): extrinsic from the motion alone"]
+    prior = (T[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes)
+    if not sfm.principal_point_refined:
+        prior = widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height))
+        rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
     try:
-        ba = lidar_bundle_adjust(sfm, maps, lidar_poses, cam, t1, s1,
-                                 rotation_prior=(T[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes))
+        ba = lidar_bundle_adjust(sfm, maps, lidar_poses, cam, t1, s1, rotation_prior=prior)
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()
@@ -167,6 +170,76 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
 
 
+def retry_n_init(n_init: int, n_frames: int) -> int | None:
+    """The sparser frame count SfM is run again on when its first model fails (None: no retry)."""
+    n = int(round(0.75 * n_init))
+    return n if 8 <= n < min(n_init, n_frames) else None
+
+
+@dataclass
+class _SfMAttempt:
+    sfm: SfMResult | None
+    reg: list[int]
+    first: object  # the hand-eye of all frames, when it was needed to judge the model
+    warnings: list[str]
+    report: dict
+    failure: str | None  # why this model cannot be used as it is (None: it can)
+    error: Exception | None = None
+
+
+def _sfm_attempt(st, stage: str, drive: Drive, indices: list[int], lidar_at_images: np.ndarray, *,
+                 camera: Camera | None, focal_hint: float | None, max_image_size: int) -> _SfMAttempt:
+    """SfM on ``indices``, its model checked against the LiDAR's motion and cut to the part that agrees."""
+    warnings: list[str] = []
+    with st.stage(stage, total=4) as adv:
+        try:
+            sfm = run_sfm(drive, indices, max_image_size=max_image_size, camera=camera,
+                          on_step=lambda s: adv(description=s), focal_hint=focal_hint,
+                          lidar_poses={k: lidar_at_images[k] for k in indices})
+        except SfMError as e:
+            return _SfMAttempt(None, [], None, [], {"error": str(e)}, str(e), e)
+    cam = sfm.camera
+    if sfm.problems:
+        warnings.append("the SfM camera looks implausible: " + "; ".join(sfm.problems))
+    report = {"registered": sfm.n_registered, "input_frames": sfm.n_input,
+              "mean_reprojection_px": sfm.mean_reprojection_px, "points": int(len(sfm.points)),
+              "camera": _camera_dict(cam), "problems": sfm.problems,
+              "timings_s": {k: round(v, 3) for k, v in sfm.timings.items()},
+              "strategy": sfm.strategy, "attempts": sfm.attempts}
+    if sfm.n_registered < sfm.n_input:
+        warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
+
+    reg = sorted(sfm.poses)
+    all_poses = np.array([sfm.poses[k] for k in reg])
+    run = [reg[i] for i in consistent_frames(all_poses, lidar_at_images[reg])]
+    report["consistent_frames"] = run
+    first = None  # the hand-eye of the frames used, without ground planes
+    failure = None
+    if len(run) < len(reg):
+        # Cut only a model that no rigid mounting fits: one slightly bent by a wrong lens
+        # disagrees a little everywhere, and its longest agreeing run can be a few frames
+        # of straight driving that determine less than the whole (simulated wide s-curve
+        # seed 14: cut to 3 frames, the extrinsic went from 2.8 to 162 deg off).
+        first = hand_eye(all_poses, lidar_at_images[reg])
+        fit_all = first.diagnostics["rotation_residual_deg_median"]
+        report["hand_eye_fit_all_frames_deg"] = fit_all
+        if fit_all <= MODEL_WRONG_ROT_RESIDUAL_DEG:
+            run = reg
+    if len(run) < len(reg):
+        if len(run) >= 3:
+            warnings.append(f"the SfM motion agrees with the LiDAR's only over frames {run[0]}-{run[-1]} "
+                            f"({len(run)} of {len(reg)} registered): the rest of the model is left out of the "
+                            "motion alignment and the structure stages")
+            sfm = sfm.subset(run)
+            reg = run
+            first = None
+        else:
+            failure = "its motion agrees with the LiDAR's over fewer than 3 consecutive frames"
+            warnings.append("the SfM motion agrees with the LiDAR's over fewer than 3 consecutive frames: "
+                            "the whole model is used, and the motion alignment may be wrong")
+    return _SfMAttempt(sfm, reg, first, warnings, report, failure)
+
+
 def initialize(
     drive: Drive,
     n_init: int = 20,
@@ -187,19 +260,20 @@ def initialize(
     report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": n_init}
     with _Stages(progress) as st:
         with st.stage("LiDAR odometry", total=len(drive)) as adv:
-            lidar_poses = lidar_odometry(drive, max_range=max_range, on_frame=adv)
+            raw_poses = lidar_odometry(drive, max_range=max_range, on_frame=adv)
+        lidar_poses = raw_poses
         path_len = float(np.sum(np.linalg.norm(np.diff(lidar_poses[:, :3, 3], axis=0), axis=1)))
         report["lidar_odometry"] = {"path_length_m": path_len, "deskew": False, "max_range_m": max_range}
 
         with st.stage("frame selection") as adv:
-            sel = select_frames(lidar_poses, n_init)
+            sel = select_frames(raw_poses, n_init)
             warnings += sel.warnings
         report["frame_selection"] = {"indices": sel.indices, "step": sel.step_m, "window": list(sel.window),
                                      "total_motion": sel.total_motion}
 
         lo, hi = min(sel.indices) - 2, max(sel.indices) + 2
         with st.stage("LiDAR pose refinement", total=max(1, min(hi, len(drive) - 1) - max(lo, 0))) as adv:
-            lidar_poses, refine_info = refine_poses(drive, lidar_poses, lo, hi, on_frame=adv)
+            lidar_poses, refine_info = refine_poses(drive, raw_poses, lo, hi, on_frame=adv)
         report["lidar_odometry"]["refinement"] = refine_info
 
         with st.stage("time alignment") as adv:
@@ -215,47 +289,46 @@ def initialize(
             if f_turns is not None:
                 hint = f_turns / max(drive.image_size())
 
-        with st.stage("structure-from-motion", total=4) as adv:
-            sfm = run_sfm(drive, sel.indices, max_image_size=max_image_size, camera=camera,
-                          on_step=lambda s: adv(description=s), focal_hint=hint,
-                          lidar_poses={k: lidar_at_images[k] for k in sel.indices})
-        cam = sfm.camera
-        if sfm.problems:
-            warnings.append("the SfM camera looks implausible: " + "; ".join(sfm.problems))
-        report["sfm"] = {"registered": sfm.n_registered, "input_frames": sfm.n_input,
-                         "mean_reprojection_px": sfm.mean_reprojection_px, "points": int(len(sfm.points)),
-                         "camera": _camera_dict(cam), "problems": sfm.problems,
-                         "timings_s": {k: round(v, 3) for k, v in sfm.timings.items()},
-                         "strategy": sfm.strategy, "attempts": sfm.attempts}
-        if sfm.n_registered < sfm.n_input:
-            warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
-
-        reg = sorted(sfm.poses)
-        all_poses = np.array([sfm.poses[k] for k in reg])
-        run = [reg[i] for i in consistent_frames(all_poses, lidar_at_images[reg])]
-        report["sfm"]["consistent_frames"] = run
-        first = None  # the hand-eye of the frames used, without ground planes
-        if len(run) < len(reg):
-            # Cut only a model that no rigid mounting fits: one slightly bent by a wrong lens
-            # disagrees a little everywhere, and its longest agreeing run can be a few frames
-            # of straight driving that determine less than the whole (simulated wide s-curve
-            # seed 14: cut to 3 frames, the extrinsic went from 2.8 to 162 deg off).
-            first = hand_eye(all_poses, lidar_at_images[reg])
-            fit_all = first.diagnostics["rotation_residual_deg_median"]
-            report["sfm"]["hand_eye_fit_all_frames_deg"] = fit_all
-            if fit_all <= MODEL_WRONG_ROT_RESIDUAL_DEG:
-                run = reg
-        if len(run) < len(reg):
-            if len(run) >= 3:
-                warnings.append(f"the SfM motion agrees with the LiDAR's only over frames {run[0]}-{run[-1]} "
-                                f"({len(run)} of {len(reg)} registered): the rest of the model is left out of the "
-                                "motion alignment and the structure stages")
-                sfm = sfm.subset(run)
-                reg = run
-                first = None
+        sfm_args = dict(camera=camera, focal_hint=hint, max_image_size=max_image_size)
+        att = _sfm_attempt(st, "structure-from-motion", drive, sel.indices, lidar_at_images, **sfm_args)
+        n_retry = retry_n_init(n_init, len(drive))
+        if att.failure is not None and n_retry is not None:
+            # Which frames a drive needs is not known beforehand (the real KITTI drive 0000: with
+            # 20 the model agrees with the LiDAR over no 3 frames and the extrinsic is 117 deg
+            # off, with 15 frames 0-6 agree and it is 2.8 deg off), but a model no rigid rig
+            # fits is detected: SfM gets a second, sparser selection.
+            sel2 = select_frames(raw_poses, n_retry)
+            lo2, hi2 = min(sel2.indices) - 2, max(sel2.indices) + 2
+            if lo2 < lo or hi2 > hi:
+                lo, hi = min(lo, lo2), max(hi, hi2)
+                with st.stage("LiDAR pose refinement (retry)",
+                              total=max(1, min(hi, len(drive) - 1) - max(lo, 0))) as adv:
+                    lidar_poses, refine_info = refine_poses(drive, raw_poses, lo, hi, on_frame=adv)
+                report["lidar_odometry"]["refinement"] = refine_info
+                lidar_at_images, _ = poses_at_image_times(drive, lidar_poses)
+            att2 = _sfm_attempt(st, f"structure-from-motion (retry, {n_retry} frames)", drive, sel2.indices,
+                                lidar_at_images, **sfm_args)
+            report["sfm_retry"] = {"first_n_init": n_init, "first_failure": att.failure,
+                                   "first_indices": sel.indices, "retry_n_init": n_retry,
+                                   "retry_failure": att2.failure}
+            if att.error is not None and att2.error is not None:
+                raise SfMError(f"{att.error}; run again on {n_retry} frames: {att2.error}") from att2.error
+            if att2.failure is None or att.error is not None:
+                warnings.append(f"SfM on {n_init} frames failed ({att.failure}): it was run again on "
+                                f"{n_retry} frames" + ("" if att2.failure is None else
+                                                       f", which failed too ({att2.failure})"))
+                att, sel = att2, sel2
+                report["frame_selection"] = {"indices": sel.indices, "step": sel.step_m,
+                                             "window": list(sel.window), "total_motion": sel.total_motion}
+                warnings += sel.warnings
             else:
-                warnings.append("the SfM motion agrees with the LiDAR's over fewer than 3 consecutive frames: "
-                                "the whole model is used, and the motion alignment may be wrong")
+                warnings.append(f"SfM on {n_init} frames failed ({att.failure}) and again on {n_retry} "
+                                f"frames ({att2.failure}): the first model is used")
+        if att.error is not None:
+            raise att.error
+        sfm, reg, first = att.sfm, att.reg, att.first
+        warnings += att.warnings
+        report["sfm"] = att.report
         cam_poses = np.array([sfm.poses[k] for k in reg])
         lid_poses = lidar_at_images[reg]
 

@@ -50,6 +50,12 @@ class SfMResult:
     def n_registered(self) -> int:
         return len(self.poses)
 
+    @property
+    def principal_point_refined(self) -> bool:
+        """False when SfM kept the principal point at its start (the image centre or a given camera)."""
+        return not self.strategy.startswith("fixed-then-") or self.strategy in ("fixed-then-focal+pp",
+                                                                              "fixed-then-all")
+
     def subset(self, frames) -> SfMResult:
         """The same model with only ``frames`` registered, and only the points two of them see."""
         keep = sorted(k for k in frames if k in self.poses)

@@ -42,6 +42,9 @@ MAX_TRANS_ERROR = 0.05  # metres: a translation component is claimed below this 
 MAX_ROT_SPREAD_DEG = 1.0
 MAX_FOCAL_SPREAD = 0.01
 MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
+# A principal point nobody measured lies within about this share of the image size of its guess
+# (the simulated KITTI lens: cy 31 px = 8 % of the height from the centre).
+PP_GUESS_STD_FRAC = 0.05
 
 
 @dataclass
@@ -286,6 +289,24 @@ def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: _Pri
              "median_surface_m": float(np.median(surf_res)) if len(surf_res) else float("nan"),
              "on_surface": int(surf.ok.sum()), "cost": _robust_cost(r_o, r_s, r_pri)}
     return st, cov, stats
+
+
+def widen_rotation_prior(
+    prior: tuple[np.ndarray, np.ndarray, np.ndarray], camera: Camera, pp_std_px: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The motion alignment's rotation prior, made as uncertain as a principal point ``pp_std_px`` unknown.
+
+    The camera's motion comes from SfM, through its camera: with the principal point held at
+    a guess, that camera frame is turned about its x axis by the error of cy over fy and about
+    its y axis by that of cx over fx, however well the motions agree (simulated KITTI-lens
+    s-curve, SfM kept the image centre: cy 25 px and the rotation 1.47 deg off, held there by
+    a 0.05-0.1 deg prior; widened, 4 px and 0.22 deg: benchmarks/results_init.md, session 7).
+    """
+    r, std, axes = (np.asarray(v, float) for v in prior)
+    cov = axes.T @ np.diag(np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG)) ** 2) @ axes
+    cov += np.diag([np.arctan(pp_std_px / camera.fy) ** 2, np.arctan(pp_std_px / camera.fx) ** 2, 0.0])
+    w, v = np.linalg.eigh(cov)
+    return r, np.sqrt(w), v.T
 
 
 def lidar_bundle_adjust(
