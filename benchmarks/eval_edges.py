@@ -39,6 +39,7 @@ def main() -> None:
     ap.add_argument("--intrinsic-iterations", type=int, default=0)
     ap.add_argument("--distort", default=None)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--guard-tolerance", type=float, default=RefineConfig.guard_tolerance)
     a = ap.parse_args()
     gt = load_ground_truth(a.gt)
     drive = open_dataset(a.dataset)
@@ -57,7 +58,7 @@ def main() -> None:
         start, _ = perturb_calibration(rng, truth, Ranges(a.rot, a.trans, a.intr))
         t0 = time.perf_counter()
         res = refine(images, scans, start, make_edge_predictor(images, scans), level_ranges(),
-                     RefineConfig(n_intr=a.intrinsic_iterations), stage_free=level_free())
+                     RefineConfig(n_intr=a.intrinsic_iterations, guard_tolerance=a.guard_tolerance), stage_free=level_free())
         row = {"trial": trial, "before": calibration_errors(truth, start),
                "after": calibration_errors(truth, res.calibration), "iterations": len(res.iterations),
                "accepted": sum(it["accepted"] for it in res.iterations), "seconds": time.perf_counter() - t0}

@@ -52,9 +52,12 @@ class RefineConfig:
     # Early stop once the extrinsic stops moving (after the intrinsics are fixed).
     converge_rot_deg: float = 0.005
     converge_trans_m: float = 0.001
-    # Refuse updates that lower the edge alignment by more than this fraction (see refine).
+    # Refuse updates that lower the edge alignment by more than this fraction (see refine). Not
+    # 0.5 % as before session 7: from initializations within 0.2-0.4 deg the untrained cascade's
+    # steps that lowered it by 0.25-0.3 % made the extrinsic worse (simulated kitti12 0.155 ->
+    # 0.200 deg, a 40-frame turns drive 1.80 -> 2.61 cm; benchmarks/results_calibrate.md).
     guard: bool = True
-    guard_tolerance: float = 0.005
+    guard_tolerance: float = 0.0
 
 
 @dataclass
