@@ -42,8 +42,8 @@ MAX_TRANS_ERROR = 0.05  # metres: a translation component is claimed below this 
 MAX_ROT_SPREAD_DEG = 1.0
 MAX_FOCAL_SPREAD = 0.01
 MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
-# A principal point nobody measured lies within about this share of the image size of its guess
-# (the simulated KITTI lens: cy 31 px = 8 % of the height from the centre).
+# A principal point nobody measured: its guess's 1-sigma error as a share of the larger image
+# side (KITTI camera 02: 11 / 15 px from the centre of 1242x375; the simulated KITTI lens: cy 31 px).
 PP_GUESS_STD_FRAC = 0.05
 
 
@@ -300,7 +300,8 @@ def widen_rotation_prior(
     a guess, that camera frame is turned about its x axis by the error of cy over fy and about
     its y axis by that of cx over fx, however well the motions agree (simulated KITTI-lens
     s-curve, SfM kept the image centre: cy 25 px and the rotation 1.47 deg off, held there by
-    a 0.05-0.1 deg prior; widened, 4 px and 0.22 deg: benchmarks/results_init.md, session 7).
+    a 0.05-0.1 deg prior; widened by 3.7 deg, 3 px and 0.16 deg: benchmarks/results_init.md,
+    session 7).
     """
     r, std, axes = (np.asarray(v, float) for v in prior)
     cov = axes.T @ np.diag(np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG)) ** 2) @ axes
