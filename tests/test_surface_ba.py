@@ -203,3 +203,13 @@ def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_c
     assert abs(held.camera.cy - CAM.cy) > 10.0  # the tight prior keeps the wrong pitch, and cy with it
     assert abs(freed.camera.cy - CAM.cy) < 3.0, freed.camera.cy - CAM.cy
     assert rotation_error_deg(T_TRUE, freed.T_cam_lidar) < 0.15
+
+
+def test_a_tangential_distortion_no_real_lens_has_is_warned_of():
+    from camlidar.init.surface_ba import unusual_lens_warnings
+
+    assert unusual_lens_warnings(CAM) == []
+    bent = Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy, (-0.3, 0.1, 0.0134, -0.0003, 0.0), width=CAM.width,
+                  height=CAM.height)
+    (text,) = unusual_lens_warnings(bent)
+    assert "p1 = 0.0134" in text

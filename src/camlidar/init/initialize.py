@@ -35,7 +35,12 @@ from camlidar.init.handeye import (
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
 from camlidar.init.sfm import SfMError, SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
-from camlidar.init.surface_ba import PP_GUESS_STD_FRAC, lidar_bundle_adjust, widen_rotation_prior
+from camlidar.init.surface_ba import (
+    PP_GUESS_STD_FRAC,
+    lidar_bundle_adjust,
+    unusual_lens_warnings,
+    widen_rotation_prior,
+)
 from camlidar.optimize.observability import coupling_warning, rotation_pp_coupling
 from camlidar.outputs import jsonable as _jsonable
 
@@ -153,7 +158,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     if ba.warnings:
         return T, cam, rep, ["surface bundle adjustment not used: " + w for w in ba.warnings]
     rep["used"] = True
-    warns = []
+    warns = unusual_lens_warnings(ba.camera)
     if he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
         # Without turns the pitch, the principal point's cy and the SfM points' placement trade
         # freely, and the halves agree on a wrong translation (simulated straight drive: 46 cm

@@ -45,6 +45,8 @@ MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
 # A principal point nobody measured: its guess's 1-sigma error as a share of the larger image
 # side (KITTI camera 02: 11 / 15 px from the centre of 1242x375; the simulated KITTI lens: cy 31 px).
 PP_GUESS_STD_FRAC = 0.05
+# Real lenses keep p1, p2 within a few 1e-3 (KITTI's cameras: 1e-3 and below).
+MAX_USUAL_TANGENTIAL = 0.01
 
 
 @dataclass
@@ -289,6 +291,18 @@ def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: _Pri
              "median_surface_m": float(np.median(surf_res)) if len(surf_res) else float("nan"),
              "on_surface": int(surf.ok.sum()), "cost": _robust_cost(r_o, r_s, r_pri)}
     return st, cov, stats
+
+
+def unusual_lens_warnings(camera: Camera) -> list[str]:
+    """Plain-language warnings for a lens the adjustment may have bent to fit something else."""
+    p1, p2 = camera.distortion[2:4]
+    if max(abs(p1), abs(p2)) <= MAX_USUAL_TANGENTIAL:
+        return []
+    # Seen on a simulated pinhole drive with a 32-beam LiDAR: p1 0.013 (true 0) with cy 15 px
+    # and the camera 24 cm too low, both halves of the frames agreeing (results_calibrate.md).
+    return [f"the surface adjustment gave a tangential distortion p1 = {p1:.4f}, p2 = {p2:.4f}, about ten "
+            "times what real lenses show: it may have traded it against the principal point's cy and the "
+            "camera's height (check the overlays, or give an initial camera)"]
 
 
 def widen_rotation_prior(
