@@ -23,12 +23,13 @@ from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec
 from camlidar.init.focal import focal_from_turns
-from camlidar.init.frames import select_frames
+from camlidar.init.frames import FrameSelection, select_frames
 from camlidar.init.ground import camera_ground, lidar_ground
 from camlidar.init.handeye import (
     MODEL_WRONG_ROT_RESIDUAL_DEG,
     STRAIGHT_MAX_ROT_DEG,
     GroundPlane,
+    HandEyeResult,
     consistent_frames,
     hand_eye,
 )
@@ -175,6 +176,16 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
 
 
+def _selection_report(sel: FrameSelection) -> dict:
+    return {"indices": sel.indices, "step": sel.step_m, "window": list(sel.window), "total_motion": sel.total_motion}
+
+
+def _refine_stage(st: _Stages, name: str, drive: Drive, raw_poses: np.ndarray, lo: int, hi: int):
+    """Point-to-plane refinement of the KISS-ICP poses over frames lo..hi, as one timed stage."""
+    with st.stage(name, total=max(1, min(hi, len(drive) - 1) - max(lo, 0))) as adv:
+        return refine_poses(drive, raw_poses, lo, hi, on_frame=adv)
+
+
 def retry_n_init(n_init: int, n_frames: int) -> int | None:
     """The sparser frame count SfM is run again on when its first model fails (None: no retry)."""
     n = int(round(0.75 * n_init))
@@ -185,14 +196,14 @@ def retry_n_init(n_init: int, n_frames: int) -> int | None:
 class _SfMAttempt:
     sfm: SfMResult | None
     reg: list[int]
-    first: object  # the hand-eye of all frames, when it was needed to judge the model
+    first: HandEyeResult | None  # the hand-eye of all frames, when it was needed to judge the model
     warnings: list[str]
     report: dict
     failure: str | None  # why this model cannot be used as it is (None: it can)
     error: Exception | None = None
 
 
-def _sfm_attempt(st, stage: str, drive: Drive, indices: list[int], lidar_at_images: np.ndarray, *,
+def _sfm_attempt(st: _Stages, stage: str, drive: Drive, indices: list[int], lidar_at_images: np.ndarray, *,
                  camera: Camera | None, focal_hint: float | None, max_image_size: int) -> _SfMAttempt:
     """SfM on ``indices``, its model checked against the LiDAR's motion and cut to the part that agrees."""
     warnings: list[str] = []
@@ -266,20 +277,17 @@ def initialize(
     with _Stages(progress) as st:
         with st.stage("LiDAR odometry", total=len(drive)) as adv:
             raw_poses = lidar_odometry(drive, max_range=max_range, on_frame=adv)
-        lidar_poses = raw_poses
-        path_len = float(np.sum(np.linalg.norm(np.diff(lidar_poses[:, :3, 3], axis=0), axis=1)))
+        path_len = float(np.sum(np.linalg.norm(np.diff(raw_poses[:, :3, 3], axis=0), axis=1)))
         report["lidar_odometry"] = {"path_length_m": path_len, "deskew": False, "max_range_m": max_range}
 
         with st.stage("frame selection") as adv:
             sel = select_frames(raw_poses, n_init)
             warnings += sel.warnings
-        report["frame_selection"] = {"indices": sel.indices, "step": sel.step_m, "window": list(sel.window),
-                                     "total_motion": sel.total_motion}
+        report["frame_selection"] = _selection_report(sel)
 
         lo, hi = min(sel.indices) - 2, max(sel.indices) + 2
-        with st.stage("LiDAR pose refinement", total=max(1, min(hi, len(drive) - 1) - max(lo, 0))) as adv:
-            lidar_poses, refine_info = refine_poses(drive, raw_poses, lo, hi, on_frame=adv)
-        report["lidar_odometry"]["refinement"] = refine_info
+        lidar_poses, report["lidar_odometry"]["refinement"] = _refine_stage(st, "LiDAR pose refinement", drive,
+                                                                            raw_poses, lo, hi)
 
         with st.stage("time alignment") as adv:
             lidar_at_images, max_shift = poses_at_image_times(drive, lidar_poses)
@@ -306,10 +314,8 @@ def initialize(
             lo2, hi2 = min(sel2.indices) - 2, max(sel2.indices) + 2
             if lo2 < lo or hi2 > hi:
                 lo, hi = min(lo, lo2), max(hi, hi2)
-                with st.stage("LiDAR pose refinement (retry)",
-                              total=max(1, min(hi, len(drive) - 1) - max(lo, 0))) as adv:
-                    lidar_poses, refine_info = refine_poses(drive, raw_poses, lo, hi, on_frame=adv)
-                report["lidar_odometry"]["refinement"] = refine_info
+                lidar_poses, report["lidar_odometry"]["refinement"] = _refine_stage(
+                    st, "LiDAR pose refinement (retry)", drive, raw_poses, lo, hi)
                 lidar_at_images, _ = poses_at_image_times(drive, lidar_poses)
             att2 = _sfm_attempt(st, f"structure-from-motion (retry, {n_retry} frames)", drive, sel2.indices,
                                 lidar_at_images, **sfm_args)
@@ -323,8 +329,7 @@ def initialize(
                                 f"{n_retry} frames" + ("" if att2.failure is None else
                                                        f", which failed too ({att2.failure})"))
                 att, sel = att2, sel2
-                report["frame_selection"] = {"indices": sel.indices, "step": sel.step_m,
-                                             "window": list(sel.window), "total_motion": sel.total_motion}
+                report["frame_selection"] = _selection_report(sel)
                 warnings += sel.warnings
             else:
                 warnings.append(f"SfM on {n_init} frames failed ({att.failure}) and again on {n_retry} "

@@ -53,8 +53,9 @@ class SfMResult:
     @property
     def principal_point_refined(self) -> bool:
         """False when SfM kept the principal point at its start (the image centre or a given camera)."""
-        return not self.strategy.startswith("fixed-then-") or self.strategy in ("fixed-then-focal+pp",
-                                                                              "fixed-then-all")
+        if not self.strategy.startswith("fixed-then-"):
+            return True  # incremental mapping refines it (ba_refine_principal_point)
+        return INTRINSIC_STAGES.get(self.strategy.removeprefix("fixed-then-"), (False, False, False))[1]
 
     def subset(self, frames) -> SfMResult:
         """The same model with only ``frames`` registered, and only the points two of them see."""
@@ -202,6 +203,13 @@ def _rec_poses(rec, names: dict[str, int]) -> dict[int, np.ndarray]:
     return {names[img.name]: _pose_matrix(img) for img in rec.images.values() if img.has_pose}
 
 
+# What each stage of _staged_intrinsics frees in global BA: (focal length, principal point, distortion).
+INTRINSIC_STAGES = {
+    "focal": (True, False, False), "focal+pp": (True, True, False), "all": (True, True, True),
+    "distortion": (False, False, True), "distortion+focal": (True, False, True),
+}
+
+
 def _staged_intrinsics(rec, w: int, h: int, disagreement: Callable[[object], float | None] | None = None,
                        distortion_first: bool = False):
     """Free focal, then principal point, then distortion in global BA; stop before implausible.
@@ -220,10 +228,8 @@ def _staged_intrinsics(rec, w: int, h: int, disagreement: Callable[[object], flo
         d0, d1 = disagreement(before), disagreement(after)
         return d1 is None or d1 < MAX_ROTATION_DISAGREEMENT_DEG or (d0 is not None and d1 <= d0)
 
-    stages = [("focal", (True, False, False)), ("focal+pp", (True, True, False)), ("all", (True, True, True))]
-    if distortion_first:
-        stages = [("distortion", (False, False, True)), ("distortion+focal", (True, False, True)),
-                  ("all", (True, True, True))]
+    order = ("distortion", "distortion+focal", "all") if distortion_first else ("focal", "focal+pp", "all")
+    stages = [(name, INTRINSIC_STAGES[name]) for name in order]
     accepted = "none"
     for name, (f, pp, extra) in stages:
         rec, kept = _robust_ba_or_revert(rec, w, h, f, pp, extra, accept)
