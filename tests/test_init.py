@@ -127,3 +127,28 @@ def test_outputs_are_written_and_not_overwritten(tmp_path):
     with pytest.raises(CamlidarError, match="--force"):
         write_outputs(res, tmp_path / "o")
     write_outputs(res, tmp_path / "o", force=True)
+
+
+@pytest.mark.slow
+def test_pose_refinement_onto_previous_scans_keeps_a_32_beam_lidar_level(tmp_path):
+    from camlidar.data.drive import open_dataset
+    from camlidar.geometry.transforms import invert, rotation_angle
+    from camlidar.init.odometry import lidar_odometry, refine_poses
+    from camlidar.sim.drive import camera_preset, read_poses, simulate_drive
+
+    path = simulate_drive(tmp_path / "sim", frames=24, seed=20, camera=camera_preset("pinhole").scaled(0.25),
+                          lidar="vlp32", trajectory="scurve", progress=False)
+    drive = open_dataset(path)
+    truth = read_poses(path / "poses.txt")
+    raw = lidar_odometry(drive)
+
+    def drift(poses):
+        e = invert(invert(truth[0]) @ truth[-1]) @ (invert(poses[0]) @ poses[-1])
+        return np.rad2deg(rotation_angle(e[:3, :3])), np.linalg.norm(e[:3, 3])
+
+    # Registering each scan onto the one before drifted in pitch on these sparse rings (1.1 deg
+    # and 17 cm over 40 frames of this street; here 0.8 deg, 25 cm); onto the 15 before, 0.05 deg, 2 cm.
+    one_rot, one_t = drift(refine_poses(drive, raw, 0, len(drive) - 1, window=1)[0])
+    rot, t = drift(refine_poses(drive, raw, 0, len(drive) - 1)[0])
+    assert rot < 0.25 and t < 0.04, (rot, t)
+    assert rot < 0.5 * one_rot, (rot, one_rot, one_t)

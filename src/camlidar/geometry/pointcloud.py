@@ -18,14 +18,18 @@ def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
     return points[np.sort(first)]
 
 
-def estimate_normals(points: np.ndarray, k: int = 12, max_flatness: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+def estimate_normals(points: np.ndarray, k: int = 12, max_flatness: float = 0.05,
+                     at: np.ndarray | None = None, tree: cKDTree | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals by PCA of the k nearest neighbours, and a mask of points on planes.
 
     ``max_flatness`` bounds the smallest eigenvalue's share of the three: edges, corners and
-    vegetation give no reliable plane and are left out.
+    vegetation give no reliable plane and are left out. ``at`` (indices into ``points``)
+    estimates them at those points only, their neighbours still taken from all points
+    (``tree``: a cKDTree of ``points`` already built).
     """
-    tree = cKDTree(points)
-    _, nn = tree.query(points, k=min(k, len(points)))
+    tree = cKDTree(points) if tree is None else tree
+    query = points if at is None else points[at]
+    _, nn = tree.query(query, k=min(k, len(points)))
     nb = points[nn]  # (N,k,3)
     c = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", c, c) / nb.shape[1]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
@@ -63,44 +64,68 @@ def refine_poses(
     first: int,
     last: int,
     voxel: float = 0.15,
+    map_voxel: float = 0.2,
+    window: int = 15,
     max_range: float = 50.0,
     on_frame: Callable[[int], None] | None = None,
 ) -> tuple[np.ndarray, dict]:
-    """Re-estimate the relative poses between consecutive frames first..last by point-to-plane ICP.
+    """Re-estimate the poses of frames first..last by point-to-plane ICP onto the previous scans.
 
     KISS-ICP (point-to-point on a 0.5 m voxel map) tracks the drive well but its frame-to-
     frame steps scatter by several per cent along a street (measured on simulated drives:
     step lengths 0.89-1.14 x the truth), which the structure registration would inherit.
-    Point-to-plane ICP of each scan onto the previous one, started from KISS-ICP's relative
-    pose, is far more precise over a few frames. Frames after ``last`` keep their KISS-ICP
-    motion relative to ``last``. Returns the poses and statistics.
+    Each scan is registered, point to plane and started from KISS-ICP's relative pose, onto
+    the ``window`` scans before it, merged by their refined poses on a ``map_voxel`` grid.
+    One previous scan is not enough: a 32-beam LiDAR's rings are too sparse for its planes,
+    and scan-to-scan steps drifted 1.1 deg in pitch and 17 cm over 40 frames of a simulated
+    street, which put the surface adjustment's camera 27 cm low. Onto 15 scans on a 0.2 m
+    grid: 0.06 deg and 7 mm; a 0.1 m grid is too fine for the normals between sparse rings
+    (0.15 deg, 3 cm; benchmarks/results_init.md, session 8). Frames after ``last`` keep their
+    KISS-ICP motion relative to ``last``.
+    Returns the poses and statistics.
     """
     out = np.asarray(poses, dtype=np.float64).copy()
     first, last = max(0, first), min(len(poses) - 1, last)
 
-    def cloud(k: int) -> np.ndarray:
+    def scan(k: int) -> np.ndarray:
         p = drive[k].load_scan()[:, :3].astype(np.float64)
         r = np.linalg.norm(p, axis=1)
-        return voxel_downsample(p[(r > 1.0) & (r < max_range)], voxel)
+        return p[(r > 1.0) & (r < max_range)]
 
-    prev = cloud(first)
+    def to_world(k: int, pts: np.ndarray) -> np.ndarray:
+        return voxel_downsample(pts, map_voxel) @ out[k][:3, :3].T + out[k][:3, 3]
+
+    world = {first: to_world(first, scan(first))}  # map-voxel clouds of refined frames, world coordinates
     failed, change = 0, []
     for k in range(first + 1, last + 1):
-        cur = cloud(k)
-        normals, flat = estimate_normals(prev)
+        cur = scan(k)
+        for j in [j for j in world if j < k - window]:
+            del world[j]
+        merged = voxel_downsample(np.concatenate(list(world.values())), map_voxel)
+        tree = cKDTree(merged)
         init = invert(poses[k - 1]) @ poses[k]
-        rel, st = point_to_plane_icp(cur[::2], prev[flat], normals[flat], init)
-        if st.get("failed"):
+        src = voxel_downsample(cur, voxel)[::2]
+        guess = src @ (out[k - 1] @ init)[:3, :3].T + (out[k - 1] @ init)[:3, 3]
+        # Normals only where the scan can meet the map: the merged map is 10x the scan.
+        d, j = tree.query(guess, k=8, distance_upper_bound=1.0)
+        near = np.unique(j[np.isfinite(d)])
+        rel = init
+        if len(near) >= 50:
+            normals, flat = estimate_normals(merged, at=near, tree=tree)
+            back = invert(out[k - 1])  # ICP in frame k-1, where the rotation is well conditioned
+            tgt = merged[near[flat]] @ back[:3, :3].T + back[:3, 3]
+            rel, st = point_to_plane_icp(src, tgt, normals[flat] @ back[:3, :3].T, init)
+        if len(near) < 50 or st.get("failed"):
             rel = init
             failed += 1
         change.append(float(np.linalg.norm(rel[:3, 3] - init[:3, 3])))
         out[k] = out[k - 1] @ rel
-        prev = cur
+        world[k] = to_world(k, cur)
         if on_frame is not None:
             on_frame(k)
     if last + 1 < len(poses):
         out[last + 1:] = out[last] @ invert(poses[last]) @ poses[last + 1:]
-    return out, {"frames": [first, last], "failed_pairs": failed,
+    return out, {"frames": [first, last], "failed_pairs": failed, "window": window,
                  "median_step_change_m": float(np.median(change)) if change else 0.0,
                  "max_step_change_m": float(np.max(change)) if change else 0.0}
 
