@@ -184,9 +184,36 @@ def test_sfm_subset_keeps_only_what_the_kept_frames_see():
     assert len(sub.point_errors) == len(sub.points)
 
 
-def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_cy():
+def _pitched_by_sfm_pp(dcy: float):
+    """SfM's camera with cy ``dcy`` px off, and the extrinsic its camera frame gives (pitched to match)."""
+    cam0 = Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy + dcy, CAM.distortion, width=CAM.width, height=CAM.height)
+    pitched = make_pose(rotvec_to_matrix(np.array([np.arctan(dcy / CAM.fy), 0.0, 0.0])), np.zeros(3)) @ T_TRUE
+    return cam0, pitched
+
+
+def test_rotation_prior_coupled_to_the_principal_point_lets_the_surfaces_fix_both(monkeypatch):
+    import camlidar.init.surface_ba as surface_ba
+    from camlidar.init.surface_ba import pp_frame_rotation
+
+    # A cy 12 px off turns SfM's frame by +12 / fy about x (the sign the simulated drives showed:
+    # SfM's cy +18.8 px, motion alignment +0.77 deg about x).
+    assert np.allclose(pp_frame_rotation(np.array([0.0, 12.0]), CAM.fx, CAM.fy), [12.0 / CAM.fy, 0.0, 0.0])
+    sfm, maps, poses, s_true = _street()
+    cam0, pitched = _pitched_by_sfm_pp(12.0)
+    tight = (pitched[:3, :3], np.deg2rad([0.05, 0.05, 0.05]), np.eye(3))
+    coupled = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=tight)
+    monkeypatch.setattr(surface_ba, "PP_COUPLED_PRIOR", False)
+    alone = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=tight)
+    assert abs(alone.camera.cy - CAM.cy) > 5.0  # a prior on R alone holds the pitch, and cy with it
+    assert abs(coupled.camera.cy - CAM.cy) < 2.0, coupled.camera.cy - CAM.cy
+    assert rotation_error_deg(T_TRUE, coupled.T_cam_lidar) < 0.1
+
+
+def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_cy(monkeypatch):
+    import camlidar.init.surface_ba as surface_ba
     from camlidar.init.surface_ba import widen_rotation_prior
 
+    monkeypatch.setattr(surface_ba, "PP_COUPLED_PRIOR", False)  # the widening alone
     sfm, maps, poses, s_true = _street()
     # SfM held the principal point at a guess 25 px above the truth: the motion alignment's
     # camera frame is pitched to match, and it claims that rotation to 0.05 deg.

@@ -130,6 +130,23 @@ class _Surfaces:
     n: np.ndarray  # (M,3) its normal (world)
     ok: np.ndarray  # (M,) bool
 
+# The motion alignment measures the rotation of SfM's camera frame, which SfM's principal-point
+# error turns (pp_frame_rotation), so the prior holds R together with the principal point as SfM
+# had them, not R alone: the surfaces can then move the pair along the direction the motion does
+# not see. On the cached inputs of nine simulated drives: rotation 0.42 -> 0.21 deg on the six
+# benchmark drives, principal point within 5 px on 5 of 6 instead of 3 (results_init.md, session 8).
+PP_COUPLED_PRIOR = True
+
+
+def pp_frame_rotation(d_pp: np.ndarray, fx: float, fy: float) -> np.ndarray:
+    """Rotation vector (camera axes) of the camera frame that a principal point ``d_pp`` px off gives.
+
+    A camera whose principal point is taken (cx + dx, cy + dy) reads every pixel as a ray turned
+    by about -dx / fx about its y axis and +dy / fy about its x axis: SfM run with it recovers
+    that turned frame, and so does any alignment of its motion with the LiDAR's.
+    """
+    return np.array([d_pp[1] / fy, -d_pp[0] / fx, 0.0])
+
 
 @dataclass
 class _Priors:
@@ -140,8 +157,11 @@ class _Priors:
     def residuals(self, st: _State) -> tuple[np.ndarray, np.ndarray]:
         """Whitened prior residuals (6,) and their Jacobian (6, n_globals) in the global parameters."""
         cam = st.camera
+        rot = matrix_to_rotvec(st.R @ self.R0.T)
+        if PP_COUPLED_PRIOR:
+            rot = rot + pp_frame_rotation(self.pp0 - np.array([cam.cx, cam.cy]), cam.fx, cam.fy)
         r = np.concatenate([(np.array([cam.cx, cam.cy]) - self.pp0) / PP_PRIOR_PX,
-                            self.rot_whiten @ matrix_to_rotvec(st.R @ self.R0.T),
+                            self.rot_whiten @ rot,
                             [(cam.fy - cam.fx) / (cam.fx * ASPECT_PRIOR)]])
         free = list(FREE_INTRINSICS)
         g = len(free)
@@ -150,6 +170,10 @@ class _Priors:
         for row, name in ((0, 2), (1, 3)):
             if name in free:
                 j[row, free.index(name)] = 1.0 / PP_PRIOR_PX
+        if PP_COUPLED_PRIOR:
+            for name, d_omega in ((2, [0.0, 1.0 / cam.fx, 0.0]), (3, [-1.0 / cam.fy, 0.0, 0.0])):
+                if name in free:
+                    j[2:5, free.index(name)] = self.rot_whiten @ np.array(d_omega)
         j[2:5, g:g + 3] = self.rot_whiten  # small-angle: log(exp(d) R R0^T) ~ log(R R0^T) + d
         if 0 in free and 1 in free:
             j[5, free.index(0)] = -cam.fy / (cam.fx**2 * ASPECT_PRIOR)
