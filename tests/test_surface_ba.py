@@ -217,8 +217,7 @@ def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_c
     sfm, maps, poses, s_true = _street()
     # SfM held the principal point at a guess 25 px above the truth: the motion alignment's
     # camera frame is pitched to match, and it claims that rotation to 0.05 deg.
-    cam0 = Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy + 25.0, CAM.distortion, width=CAM.width, height=CAM.height)
-    pitched = make_pose(rotvec_to_matrix(np.array([np.arctan(25.0 / CAM.fy), 0.0, 0.0])), np.zeros(3)) @ T_TRUE
+    cam0, pitched = _pitched_by_sfm_pp(25.0)
     tight = (pitched[:3, :3], np.deg2rad([0.05, 0.05, 0.05]), np.eye(3))
     held = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=tight)
     wide = widen_rotation_prior(tight, cam0, 0.05 * CAM.width)

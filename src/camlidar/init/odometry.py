@@ -109,13 +109,13 @@ def refine_poses(
         # Normals only where the scan can meet the map: the merged map is 10x the scan.
         d, j = tree.query(guess, k=8, distance_upper_bound=1.0)
         near = np.unique(j[np.isfinite(d)])
-        rel = init
+        rel, st = init, {"failed": True}
         if len(near) >= 50:
             normals, flat = estimate_normals(merged, at=near, tree=tree)
             back = invert(out[k - 1])  # ICP in frame k-1, where the rotation is well conditioned
             tgt = merged[near[flat]] @ back[:3, :3].T + back[:3, 3]
             rel, st = point_to_plane_icp(src, tgt, normals[flat] @ back[:3, :3].T, init)
-        if len(near) < 50 or st.get("failed"):
+        if st.get("failed"):
             rel = init
             failed += 1
         change.append(float(np.linalg.norm(rel[:3, 3] - init[:3, 3])))

@@ -130,11 +130,13 @@ class _Surfaces:
     n: np.ndarray  # (M,3) its normal (world)
     ok: np.ndarray  # (M,) bool
 
+
 # The motion alignment measures the rotation of SfM's camera frame, which SfM's principal-point
 # error turns (pp_frame_rotation), so the prior holds R together with the principal point as SfM
 # had them, not R alone: the surfaces can then move the pair along the direction the motion does
-# not see. On the cached inputs of nine simulated drives: rotation 0.42 -> 0.21 deg on the six
-# benchmark drives, principal point within 5 px on 5 of 6 instead of 3 (results_init.md, session 8).
+# not see. On the cached inputs of ten simulated drives: rotation 0.38 -> 0.19 deg, principal
+# point within 5 px on 8 of 10 instead of 4 (benchmarks/results_init.md, session 8). It also does
+# what widen_rotation_prior does where SfM kept the principal point (kitti12: the same either way).
 PP_COUPLED_PRIOR = True
 
 
