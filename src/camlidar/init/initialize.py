@@ -143,7 +143,10 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
         prior = widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height))
         rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
     try:
-        ba = lidar_bundle_adjust(sfm, maps, lidar_poses, cam, t1, s1, rotation_prior=prior)
+        straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
+        ba = lidar_bundle_adjust(sfm, maps, lidar_poses, cam, t1, s1, rotation_prior=prior,
+                                 couple_principal_point=not straight)
+        rep["prior_coupled_to_principal_point"] = not straight
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()

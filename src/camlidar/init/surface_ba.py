@@ -131,15 +131,6 @@ class _Surfaces:
     ok: np.ndarray  # (M,) bool
 
 
-# The motion alignment measures the rotation of SfM's camera frame, which SfM's principal-point
-# error turns (pp_frame_rotation), so the prior holds R together with the principal point as SfM
-# had them, not R alone: the surfaces can then move the pair along the direction the motion does
-# not see. On the cached inputs of ten simulated drives: rotation 0.38 -> 0.19 deg, principal
-# point within 5 px on 8 of 10 instead of 4 (benchmarks/results_init.md, session 8). It also does
-# what widen_rotation_prior does where SfM kept the principal point (kitti12: the same either way).
-PP_COUPLED_PRIOR = True
-
-
 def pp_frame_rotation(d_pp: np.ndarray, fx: float, fy: float) -> np.ndarray:
     """Rotation vector (camera axes) of the camera frame that a principal point ``d_pp`` px off gives.
 
@@ -155,12 +146,13 @@ class _Priors:
     pp0: np.ndarray  # principal point start
     R0: np.ndarray  # rotation of the motion alignment
     rot_whiten: np.ndarray  # (3,3): rows = principal axes (camera frame) / their sigma (radians)
+    couple_pp: bool = True  # the prior's rotation follows the principal point (see lidar_bundle_adjust)
 
     def residuals(self, st: _State) -> tuple[np.ndarray, np.ndarray]:
         """Whitened prior residuals (6,) and their Jacobian (6, n_globals) in the global parameters."""
         cam = st.camera
         rot = matrix_to_rotvec(st.R @ self.R0.T)
-        if PP_COUPLED_PRIOR:
+        if self.couple_pp:
             rot = rot + pp_frame_rotation(self.pp0 - np.array([cam.cx, cam.cy]), cam.fx, cam.fy)
         r = np.concatenate([(np.array([cam.cx, cam.cy]) - self.pp0) / PP_PRIOR_PX,
                             self.rot_whiten @ rot,
@@ -172,7 +164,7 @@ class _Priors:
         for row, name in ((0, 2), (1, 3)):
             if name in free:
                 j[row, free.index(name)] = 1.0 / PP_PRIOR_PX
-        if PP_COUPLED_PRIOR:
+        if self.couple_pp:
             for name, d_omega in ((2, [0.0, 1.0 / cam.fx, 0.0]), (3, [-1.0 / cam.fy, 0.0, 0.0])):
                 if name in free:
                     j[2:5, free.index(name)] = self.rot_whiten @ np.array(d_omega)
@@ -360,6 +352,7 @@ def lidar_bundle_adjust(
     rotation_prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     max_points: int = 3000,
     seed: int = 0,
+    couple_principal_point: bool = True,
 ) -> SurfaceBAResult:
     """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2 k3) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
 
@@ -370,6 +363,15 @@ def lidar_bundle_adjust(
     the motion alignment's rotation and its uncertainty become a prior (a principal-point
     shift and a small rotation look alike to distant points, so the surfaces alone leave
     that pair weakly determined).
+
+    ``couple_principal_point``: the motion alignment measured the rotation of SfM's camera
+    frame, which SfM's principal-point error turns (:func:`pp_frame_rotation`), so the prior
+    holds R together with the principal point as SfM had them: as the adjustment moves the
+    principal point, the prior's rotation moves with it and the surfaces decide the pair. On
+    the cached inputs of ten simulated drives with turns: rotation 0.38 -> 0.19 deg, principal
+    point within 5 px on 8 of 10 instead of 4; on a straight drive, where the surfaces do not
+    fix the principal point, the pair wanders (3.0 deg against 2.1): leave it off there
+    (benchmarks/results_init.md, session 8).
     """
     rng = np.random.default_rng(seed)
     frames = [k for k in sorted(sfm.poses) if k in maps]
@@ -395,7 +397,7 @@ def lidar_bundle_adjust(
         rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
     r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
     whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
-    pri = _Priors(np.array([camera.cx, camera.cy]), r_pri, whiten)
+    pri = _Priors(np.array([camera.cx, camera.cy]), r_pri, whiten, couple_principal_point)
     start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
     st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pri)
     cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806
