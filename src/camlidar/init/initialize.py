@@ -142,11 +142,12 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     if not sfm.principal_point_refined:
         prior = widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height))
         rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
+    # Without turns the surfaces fix neither the principal point nor the translation well.
+    straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
+    rep["prior_coupled_to_principal_point"] = not straight
     try:
-        straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
         ba = lidar_bundle_adjust(sfm, maps, lidar_poses, cam, t1, s1, rotation_prior=prior,
                                  couple_principal_point=not straight)
-        rep["prior_coupled_to_principal_point"] = not straight
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()
@@ -163,7 +164,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
         return T, cam, rep, ["surface bundle adjustment not used: " + w for w in ba.warnings]
     rep["used"] = True
     warns = unusual_lens_warnings(ba.camera)
-    if he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
+    if straight:
         # Without turns the pitch, the principal point's cy and the SfM points' placement trade
         # freely, and the halves agree on a wrong translation (simulated straight drive: 46 cm
         # off, claimed to 5 cm, against 27 cm for no translation at all): keep the motion's.
