@@ -63,3 +63,18 @@ def test_edge_alignment_peaks_at_ground_truth_sim(tmp_path: Path):
     gt = Calibration.load(out / "ground_truth.yaml")
     frames = prepare_frames([f.load_image() for f in drive], [f.load_scan() for f in drive])
     _assert_peak(frames, gt)
+
+
+def test_paired_gain_t_tells_a_gain_in_every_frame_from_one_within_the_frames_noise():
+    from camlidar.alignment import paired_gain_t, pooled_score
+
+    before = np.column_stack([np.full(12, 400.0), np.full(12, 1000.0)])  # score 0.4 in each frame
+    steady = before.copy()
+    steady[:, 0] *= 1.01 + 0.002 * np.random.default_rng(0).standard_normal(12)
+    assert paired_gain_t(before, steady) > 10
+    # +2 % and -1.8 % in turn: the pooled score rises, the per-frame gains are noise.
+    mixed = before.copy()
+    mixed[:, 0] *= np.where(np.arange(12) % 2 == 0, 1.02, 0.982)
+    assert pooled_score(mixed) > pooled_score(before)
+    assert abs(paired_gain_t(before, mixed)) < 1
+    assert np.isnan(paired_gain_t(before[:2], steady[:2]))  # two frames: cannot be told

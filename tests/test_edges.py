@@ -81,3 +81,22 @@ def test_edge_refinement_cuts_a_one_degree_rotation_error(sim_drive):
     after = rotation_error_deg(gt.T_cam_lidar, res.calibration.T_cam_lidar)
     assert before > 0.9
     assert after < 0.4 * before, (before, after)
+
+
+def test_the_guard_sees_a_step_back_from_a_small_error_as_significant(sim_drive):
+    """The refinement's noise test (paired t >= 2 over the frames) must let a real 0.2 deg / 2 cm gain through."""
+    from camlidar.alignment import edge_scores, paired_gain_t, prepare_frames
+    from camlidar.data.calibration import Calibration
+    from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
+    from camlidar.pipeline import RefineConfig
+
+    gt = Calibration.load(sim_drive.root / "ground_truth.yaml")
+    frames = prepare_frames([f.load_image() for f in sim_drive], [f.load_scan() for f in sim_drive])
+    at_gt = edge_scores(frames, gt)
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        axis, move = rng.normal(size=3), rng.normal(size=3)
+        rot = rotvec_to_matrix(np.radians(0.2) * axis / np.linalg.norm(axis))
+        err = make_pose(rot, 0.02 * move / np.linalg.norm(move))
+        off = edge_scores(frames, Calibration(gt.camera, err @ gt.T_cam_lidar))
+        assert paired_gain_t(off, at_gt) >= RefineConfig().guard_min_t

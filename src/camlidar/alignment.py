@@ -94,11 +94,11 @@ def prepare_frames(images, scans) -> list[AlignmentFrame]:
     return [AlignmentFrame(image_edge_map(im), lidar_edge_points(sc)) for im, sc in zip(images, scans)]
 
 
-def edge_alignment(frames: list[AlignmentFrame], calib: Calibration) -> float:
-    """Mean edge strength at the projected LiDAR edge points over all frames, in [0, 1]."""
-    total, count = 0.0, 0
+def edge_scores(frames: list[AlignmentFrame], calib: Calibration) -> np.ndarray:
+    """Per frame: the summed edge strength at the projected LiDAR edge points and their count, (n, 2)."""
+    out = np.zeros((len(frames), 2))
     cam = calib.camera
-    for f in frames:
+    for i, f in enumerate(frames):
         if len(f.edge_points) == 0:
             continue
         uv, ok = cam.project(transform_points(calib.T_cam_lidar, f.edge_points), in_image=True)
@@ -106,6 +106,36 @@ def edge_alignment(frames: list[AlignmentFrame], calib: Calibration) -> float:
             continue
         uv = uv[ok].astype(np.float32)
         vals = cv2.remap(f.edge_map, uv[:, 0:1], uv[:, 1:2], cv2.INTER_LINEAR)[:, 0]
-        total += float(vals.sum())
-        count += int(vals.size)
-    return total / count if count else 0.0
+        out[i] = float(vals.sum()), int(vals.size)
+    return out
+
+
+def pooled_score(scores: np.ndarray) -> float:
+    """Mean edge strength over all frames' points (:func:`edge_scores` rows)."""
+    count = scores[:, 1].sum()
+    return float(scores[:, 0].sum() / count) if count else 0.0
+
+
+def edge_alignment(frames: list[AlignmentFrame], calib: Calibration) -> float:
+    """Mean edge strength at the projected LiDAR edge points over all frames, in [0, 1]."""
+    return pooled_score(edge_scores(frames, calib))
+
+
+def paired_gain_t(before: np.ndarray, after: np.ndarray) -> float:
+    """Paired t statistic of the per-frame score gains of ``after`` over ``before`` (:func:`edge_scores`).
+
+    NaN where it cannot be told (fewer than three frames seen by both, or no spread): the
+    pooled score is then all there is. A gain that one frame's noise could make is not an
+    improvement: the untrained cascade's accepted steps had pooled gains of 0.03-0.1 % at
+    t = -0.2 to 0.7, and each made the extrinsic worse; steps back from a calibration
+    0.2 deg / 2 cm off gave t = 4-22 on the same frames (benchmarks/results_calibrate.md,
+    session 9).
+    """
+    ok = (before[:, 1] > 0) & (after[:, 1] > 0)
+    if ok.sum() < 3:
+        return float("nan")
+    d = after[ok, 0] / after[ok, 1] - before[ok, 0] / before[ok, 1]
+    sd = float(d.std(ddof=1))
+    if sd == 0.0:
+        return float("nan")
+    return float(d.mean() / (sd / np.sqrt(len(d))))

@@ -58,6 +58,9 @@ class RefineConfig:
     # 0.200 deg, a 40-frame turns drive 1.80 -> 2.61 cm; benchmarks/results_calibrate.md).
     guard: bool = True
     guard_tolerance: float = 0.0
+    # ... and the per-frame gains must stand out of their noise: paired t over the frames at
+    # least this (alignment.paired_gain_t; None: the pooled score alone, as before session 9).
+    guard_min_t: float | None = 2.0
 
 
 @dataclass
@@ -149,12 +152,13 @@ def refine(
     intrinsic a stage was trained on; a lens step larger than 1.5x that is not trusted.
 
     With ``config.guard`` an update is accepted only if it does not lower the edge
-    alignment of the scans with the images (:mod:`camlidar.alignment`), a check that is
+    alignment of the scans with the images (:mod:`camlidar.alignment`) and its per-frame
+    gains stand out of their noise (``guard_min_t``), a check that is
     independent of the network: a stage whose correspondences make the overlay worse is
     skipped for the next finer one, so refinement never leaves a result worse than its
     start by that measure.
     """
-    from camlidar.alignment import edge_alignment, prepare_frames
+    from camlidar.alignment import edge_scores, paired_gain_t, pooled_score, prepare_frames
     from camlidar.optimize.joint import joint_optimize
 
     cfg = config or RefineConfig()
@@ -168,7 +172,8 @@ def refine(
     result = accepted = None
     converged_early = False
     align_frames = prepare_frames(images, scans) if cfg.guard else []
-    score = edge_alignment(align_frames, calib) if cfg.guard else float("nan")
+    scores = edge_scores(align_frames, calib) if cfg.guard else None
+    score = pooled_score(scores) if cfg.guard else float("nan")
     score_initial = best_score = score
     rejected_in_row = 0
     n_stages = len(stage_ranges)
@@ -221,10 +226,14 @@ def refine(
             new = result.calibration
         d_rot = math.degrees(rotation_angle(calib.T_cam_lidar[:3, :3].T @ new.T_cam_lidar[:3, :3]))
         d_trans = float(np.linalg.norm(new.T_cam_lidar[:3, 3] - calib.T_cam_lidar[:3, 3]))
-        new_score = edge_alignment(align_frames, new) if cfg.guard else float("nan")
+        new_scores = edge_scores(align_frames, new) if cfg.guard else None
+        new_score = pooled_score(new_scores) if cfg.guard else float("nan")
+        gain_t = paired_gain_t(scores, new_scores) if cfg.guard else float("nan")
         # Against the best score so far, not the last one: small allowed losses must not add
         # up over the iterations (seen with the edge matcher: -1.5 % over 11 accepted steps).
         accept = not cfg.guard or new_score >= best_score * (1.0 - cfg.guard_tolerance)
+        significant = cfg.guard_min_t is None or not np.isfinite(gain_t) or gain_t >= cfg.guard_min_t
+        accept = accept and (significant or not cfg.guard)
         # A stage trained on errors up to (r_max, t_max) cannot have found a larger correction:
         # a step beyond 1.5x its range comes from bad matches, whatever the edges say (seen in
         # the demo: a 1.8 deg step by the 0.5 deg stage, edge score up 0.7 %, rotation error x4).
@@ -233,7 +242,7 @@ def refine(
         accept = accept and (in_range or not cfg.guard)
         if accept:
             calib = Calibration(new.camera, new.T_cam_lidar)
-            score = new_score
+            score, scores = new_score, new_scores
             best_score = max(best_score, new_score)
             accepted = result
             last_change = (d_rot, d_trans)
@@ -250,6 +259,7 @@ def refine(
             "free": free_name,
             "accepted": bool(accept),
             "edge_alignment": new_score,
+            "edge_gain_t": gain_t,
             "params": calibration_params(calib),
             "T_cam_lidar": calib.T_cam_lidar.tolist(),
             "correspondences": int(len(points)),
@@ -263,8 +273,9 @@ def refine(
             "seconds": time.perf_counter() - t0,
         })
         if progress:
-            verdict = "" if accept else (" — rejected (edge alignment fell)" if in_range
-                                         else " — rejected (step beyond the stage's range)")
+            verdict = "" if accept else (" — rejected (step beyond the stage's range)" if not in_range
+                                         else " — rejected (edge alignment fell)" if new_score < best_score
+                                         else f" — rejected (edge gain within its noise, t = {gain_t:.1f})")
             progress(f"iteration {it + 1}/{cfg.n_total} stage {stage + 1} ({free_name}): "
                      f"{len(points)} matches, step {d_rot:.3f} deg / {100 * d_trans:.2f} cm{verdict}")
         if accept and (it >= cfg.n_intr and stage == n_stages - 1
