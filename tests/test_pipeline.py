@@ -142,6 +142,8 @@ def test_missing_dataset(tmp_path: Path):
 @pytest.mark.slow
 def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     """A whole calibrate run on a small simulated drive: every output, and the guard's promise."""
+    from html import escape
+
     from camlidar.data.calibration import Calibration
     from camlidar.data.formats import read_opencv_yaml
     from camlidar.geometry.transforms import perturb_pose
@@ -167,6 +169,11 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     before, after = res.refine.edge_alignment
     assert after >= before * (1 - 0.005)  # the guard never accepts a worse overlay
     assert 1 <= len(res.log["iterations"]) <= 3
+    for rec in res.log["iterations"]:  # each iteration says whether its step was kept, and why not
+        assert rec["accepted"] == (rec["verdict"] == "accepted"), rec["verdict"]
+        assert rec["accepted"] or rec["verdict"].startswith("refused: ")
+    html = (out / "report.html").read_text()
+    assert all(escape(rec["verdict"]) in html for rec in res.log["iterations"])
     assert "errors_vs_ground_truth" in res.log
 
 

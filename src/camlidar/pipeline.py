@@ -251,6 +251,14 @@ def refine(
             rejected_in_row += 1
             if stage < n_stages - 1:
                 stage += 1  # this stage's matches do not help here: try the finer one
+        if accept:
+            verdict = "accepted"
+        elif not in_range:
+            verdict = "refused: step beyond the stage's range"
+        elif new_score < best_score * (1.0 - cfg.guard_tolerance):
+            verdict = "refused: edge alignment fell"
+        else:
+            verdict = f"refused: edge gain within its noise (t = {gain_t:.1f})"
         summary = result.summary if isinstance(result.summary, dict) else asdict(result.summary)
         free_name = free if isinstance(free, str) else "+".join(free)
         iterations.append({
@@ -258,6 +266,7 @@ def refine(
             "stage": stage + 1,
             "free": free_name,
             "accepted": bool(accept),
+            "verdict": verdict,
             "edge_alignment": new_score,
             "edge_gain_t": gain_t,
             "params": calibration_params(calib),
@@ -273,11 +282,9 @@ def refine(
             "seconds": time.perf_counter() - t0,
         })
         if progress:
-            verdict = "" if accept else (" — rejected (step beyond the stage's range)" if not in_range
-                                         else " — rejected (edge alignment fell)" if new_score < best_score
-                                         else f" — rejected (edge gain within its noise, t = {gain_t:.1f})")
             progress(f"iteration {it + 1}/{cfg.n_total} stage {stage + 1} ({free_name}): "
-                     f"{len(points)} matches, step {d_rot:.3f} deg / {100 * d_trans:.2f} cm{verdict}")
+                     f"{len(points)} matches, step {d_rot:.3f} deg / {100 * d_trans:.2f} cm"
+                     + ("" if accept else f" — {verdict}"))
         if accept and (it >= cfg.n_intr and stage == n_stages - 1
                        and d_rot < cfg.converge_rot_deg and d_trans < cfg.converge_trans_m):
             converged_early = it + 1 < cfg.n_total

@@ -541,6 +541,9 @@ def _iteration_table(data: ReportData) -> str:
         "cost after",
         "step rot <span class='unit'>deg</span>",
         "step t <span class='unit'>cm</span>",
+        "edge score",
+        "gain t",
+        "verdict",
         "time <span class='unit'>s</span>",
     ]
     if gt is not None:
@@ -559,8 +562,13 @@ def _iteration_table(data: ReportData) -> str:
         inl = _num(m, "{:.0f}")
         if n and m is not None:
             inl += f' <span class="muted">({100.0 * float(m) / float(n):.0f}%)</span>'
-        step_r = np.degrees(rotation_angle(b.T_cam_lidar[:3, :3] @ a.T_cam_lidar[:3, :3].T))
-        step_t = 100.0 * np.linalg.norm(b.T_cam_lidar[:3, 3] - a.T_cam_lidar[:3, 3])
+        # The step the solve proposed, taken or not (older logs: the change of the kept state).
+        if rec.get("change_rot_deg") is not None and rec.get("change_trans_m") is not None:
+            step_r, step_t = float(rec["change_rot_deg"]), 100.0 * float(rec["change_trans_m"])
+        else:
+            step_r = np.degrees(rotation_angle(b.T_cam_lidar[:3, :3] @ a.T_cam_lidar[:3, :3].T))
+            step_t = 100.0 * np.linalg.norm(b.T_cam_lidar[:3, 3] - a.T_cam_lidar[:3, 3])
+        verdict = rec.get("verdict") or ({True: "accepted", False: "refused"}.get(rec.get("accepted"), ""))
         row = [
             str(b.iteration),
             _ESC(str(rec.get("stage", ""))),
@@ -571,6 +579,9 @@ def _iteration_table(data: ReportData) -> str:
             _num(rec.get("cost_final"), "{:.4g}"),
             f"{step_r:.3f}",
             f"{step_t:.2f}",
+            _num(rec.get("edge_alignment"), "{:.4f}"),
+            _num(rec.get("edge_gain_t"), "{:.1f}"),
+            _ESC(str(verdict)),
             _num(rec.get("seconds"), "{:.1f}"),
         ]
         if gt is not None:
@@ -579,7 +590,10 @@ def _iteration_table(data: ReportData) -> str:
                 f"{rotation_error_deg(gt.T_cam_lidar, b.T_cam_lidar):.3f}",
             ]
         rows.append(row)
-    note = "“step”: how much the extrinsic moved in that iteration."
+    note = ("“step”: how much that iteration's solve would move the extrinsic. A step is accepted only if "
+            "the edge score (LiDAR depth edges on image edges, higher is better) does not fall below the best "
+            "so far, its per-frame gains stand out of their noise (paired t over the frames ≥ 2) and it is "
+            "within the stage's training range; the error columns are those of the calibration kept.")
     return _section("iterations", "Iterations", _table(header, rows, "iters"), note)
 
 
