@@ -416,3 +416,12 @@ def test_sparse_history_and_partial_sigma_render(tmp_path):
     states = iteration_states(d)
     np.testing.assert_allclose(states[1].T_cam_lidar, d.initial.T_cam_lidar)  # {} keeps the previous state
     np.testing.assert_allclose(states[2].T_cam_lidar, t1)
+
+
+def test_run_time_is_calibrates_own_total_not_the_sum_with_it():
+    """calibrate's log holds a 'total' beside its stages: the page must show 86.6 s, not their sum."""
+    data = _minimal_data()
+    data.metadata["stage_seconds"] = {"initialization": 70.0, "refinement": 16.6, "total": 86.6}
+    text = render_report(data)
+    assert "1 min 27 s" in text and "2 min 53 s" not in text
+    assert "173.2" not in text

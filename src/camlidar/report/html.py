@@ -594,13 +594,15 @@ def _iteration_table(data: ReportData) -> str:
             "the edge score (LiDAR depth edges on image edges, higher is better) does not fall below the best "
             "so far, its per-frame gains stand out of their noise (paired t over the frames ≥ 2) and it is "
             "within the stage's training range; the error columns are those of the calibration kept.")
-    return _section("iterations", "Iterations", _table(header, rows, "iters"), note)
+    return _section("iterations", "Iterations", '<div class="scroll">' + _table(header, rows, "iters") + "</div>", note)
 
 
 def _total_seconds(data: ReportData) -> float | None:
     st = data.metadata.get("stage_seconds")
     if isinstance(st, dict) and st:
         try:
+            if "total" in st:  # calibrate's log carries its own total beside the stages
+                return float(st["total"])
             return float(sum(float(v) for v in st.values()))
         except (TypeError, ValueError):
             return None
@@ -741,6 +743,10 @@ figcaption { font-size:12px; margin-bottom:3px; }
 .plot-row .plot img { width:100%; }
 table { border-collapse:collapse; font-variant-numeric:tabular-nums; }
 table.iters { width:100%; }
+table.iters th, table.iters td { padding:4px 6px; }
+table.iters td:nth-child(12) { white-space:normal; text-align:left; min-width:11em; }
+table.iters th:nth-child(12) { text-align:left; }
+div.scroll { overflow-x:auto; }
 table.params td, table.params th { padding:4px 16px; }
 th, td { padding:4px 10px; border-bottom:1px solid var(--line); text-align:right; white-space:nowrap; }
 th { background:#f0f3f6; font-weight:600; font-size:12px; }
