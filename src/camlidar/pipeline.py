@@ -231,15 +231,24 @@ def refine(
         gain_t = paired_gain_t(scores, new_scores) if cfg.guard else float("nan")
         # Against the best score so far, not the last one: small allowed losses must not add
         # up over the iterations (seen with the edge matcher: -1.5 % over 11 accepted steps).
-        accept = not cfg.guard or new_score >= best_score * (1.0 - cfg.guard_tolerance)
+        score_kept = new_score >= best_score * (1.0 - cfg.guard_tolerance)
         significant = cfg.guard_min_t is None or not np.isfinite(gain_t) or gain_t >= cfg.guard_min_t
-        accept = accept and (significant or not cfg.guard)
         # A stage trained on errors up to (r_max, t_max) cannot have found a larger correction:
         # a step beyond 1.5x its range comes from bad matches, whatever the edges say (seen in
         # the demo: a 1.8 deg step by the 0.5 deg stage, edge score up 0.7 %, rotation error x4).
         r_max, t_max = stage_ranges[stage]
         in_range = d_rot <= 1.5 * r_max and d_trans <= 1.5 * t_max
-        accept = accept and (in_range or not cfg.guard)
+        if not cfg.guard:
+            verdict = "accepted"
+        elif not in_range:
+            verdict = "refused: step beyond the stage's range"
+        elif not score_kept:
+            verdict = "refused: edge alignment fell"
+        elif not significant:
+            verdict = f"refused: edge gain within its noise (t = {gain_t:.1f})"
+        else:
+            verdict = "accepted"
+        accept = verdict == "accepted"
         if accept:
             calib = Calibration(new.camera, new.T_cam_lidar)
             score, scores = new_score, new_scores
@@ -251,14 +260,6 @@ def refine(
             rejected_in_row += 1
             if stage < n_stages - 1:
                 stage += 1  # this stage's matches do not help here: try the finer one
-        if accept:
-            verdict = "accepted"
-        elif not in_range:
-            verdict = "refused: step beyond the stage's range"
-        elif new_score < best_score * (1.0 - cfg.guard_tolerance):
-            verdict = "refused: edge alignment fell"
-        else:
-            verdict = f"refused: edge gain within its noise (t = {gain_t:.1f})"
         summary = result.summary if isinstance(result.summary, dict) else asdict(result.summary)
         free_name = free if isinstance(free, str) else "+".join(free)
         iterations.append({

@@ -80,7 +80,8 @@ def refine_poses(
     and scan-to-scan steps drifted 1.1 deg in pitch and 17 cm over 40 frames of a simulated
     street, which put the surface adjustment's camera 27 cm low. Onto 15 scans on a 0.2 m
     grid: 0.06 deg and 7 mm; a 0.1 m grid is too fine for the normals between sparse rings
-    (0.15 deg, 3 cm; benchmarks/results_init.md, session 8). Frames after ``last`` keep their
+    (0.10 deg and 2.5 cm there, and worse than one scan on a sparser drive;
+    benchmarks/results_calibrate.md, session 8). Frames after ``last`` keep their
     KISS-ICP motion relative to ``last``.
     Returns the poses and statistics.
     """
@@ -105,7 +106,8 @@ def refine_poses(
         tree = cKDTree(merged)
         init = invert(poses[k - 1]) @ poses[k]
         src = voxel_downsample(cur, voxel)[::2]
-        guess = src @ (out[k - 1] @ init)[:3, :3].T + (out[k - 1] @ init)[:3, 3]
+        start = out[k - 1] @ init
+        guess = src @ start[:3, :3].T + start[:3, 3]
         # Normals only where the scan can meet the map: the merged map is 10x the scan.
         d, j = tree.query(guess, k=8, distance_upper_bound=1.0)
         near = np.unique(j[np.isfinite(d)])

@@ -165,9 +165,10 @@ class _Priors:
             if name in free:
                 j[row, free.index(name)] = 1.0 / PP_PRIOR_PX
         if self.couple_pp:
-            for name, d_omega in ((2, [0.0, 1.0 / cam.fx, 0.0]), (3, [-1.0 / cam.fy, 0.0, 0.0])):
+            # pp_frame_rotation is linear in its offset, which is pp0 - (cx, cy).
+            for name, unit in ((2, (1.0, 0.0)), (3, (0.0, 1.0))):
                 if name in free:
-                    j[2:5, free.index(name)] = self.rot_whiten @ np.array(d_omega)
+                    j[2:5, free.index(name)] = -self.rot_whiten @ pp_frame_rotation(np.array(unit), cam.fx, cam.fy)
         j[2:5, g:g + 3] = self.rot_whiten  # small-angle: log(exp(d) R R0^T) ~ log(R R0^T) + d
         if 0 in free and 1 in free:
             j[5, free.index(0)] = -cam.fy / (cam.fx**2 * ASPECT_PRIOR)
