@@ -172,3 +172,28 @@ def test_moving_traffic_is_consistent():
     c_static = depth_consistency(static.scan, static.depth, cam, scene.T_cam_lidar)
     assert c.n_points > 1000 and c.agree_share >= 0.85
     assert c.agree_share >= c_static.agree_share - 0.01
+
+
+@pytest.mark.parametrize("decal", [False, True])
+def test_a_texture_stays_put_on_its_surface_at_every_mip_level(decal):
+    # Each level's texels must be sampled at their centres: off by half a texel, the texture
+    # slid over the surface as the level changed with distance and features drifted.
+    from types import SimpleNamespace
+
+    from camlidar.sim.raycast import Hits
+    from camlidar.sim.render import sample_albedo
+    from camlidar.sim.textures import Material
+
+    size, scale = 256, 2.0
+    col = np.sin(2 * np.pi * (np.arange(size) + 0.5) / size)
+    tex = np.repeat(np.tile(col[None, :, None], (size, 1, 1)), 3, axis=2).astype(np.float32)
+    mat = Material("sine", tex, scale=scale, decal=decal)
+    span = 1.0 if decal else scale  # decal UVs run over [0, 1]
+    world = SimpleNamespace(uvs=np.array([[[0, 0], [span, 0], [0, span]]], float), material_ids=np.array([0]),
+                            materials=[mat])
+    u = np.linspace(0.1, 0.4, 7)
+    hits = Hits(np.zeros(len(u), np.int64), np.ones(len(u)), u, np.full(len(u), 0.05))
+    for level in (0, 2, 4):
+        footprint = np.full(len(u), (1.0 if decal else scale) / size * 2.0**level)
+        got = sample_albedo(world, hits, np.arange(len(u)), footprint)[:, 0]
+        np.testing.assert_allclose(got, np.sin(2 * np.pi * u), atol=0.03, err_msg=f"mip level {level}")

@@ -108,13 +108,17 @@ def sample_albedo(world: World, hits: Hits, idx: np.ndarray, footprint: np.ndarr
             s2 = sel[level == lv]
             tex = material.mips[lv]
             h, w = tex.shape[:2]
+            # Texel j of a level covers [j, j + 1) / w of the texture and cv2.remap puts its centre
+            # at x = j, hence the -0.5: without it each level sat half of its own texel off (a
+            # decal was stretched by (w - 1) / w), so the texture slid over its surface as the
+            # mip level changed with distance, and image features were not fixed surface points.
             if material.decal:
-                x = np.clip(tu[s2], 0, 1) * (w - 1)
-                y = np.clip(tv[s2], 0, 1) * (h - 1)
+                x = np.clip(tu[s2], 0, 1) * w - 0.5
+                y = np.clip(tv[s2], 0, 1) * h - 0.5
                 border = cv2.BORDER_REPLICATE
             else:
-                x = np.mod(tu[s2] / scale * w, w)
-                y = np.mod(-tv[s2] / scale * h, h)
+                x = np.mod(tu[s2] / scale * w - 0.5, w)
+                y = np.mod(-tv[s2] / scale * h - 0.5, h)
                 border = cv2.BORDER_WRAP
             out[s2] = remap_points(tex, x, y, border)
     return out
