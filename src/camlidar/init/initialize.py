@@ -42,9 +42,14 @@ from camlidar.init.surface_ba import (
     unusual_lens_warnings,
     widen_rotation_prior,
 )
+from camlidar.init.tracks import triangulate_tracks
 from camlidar.optimize.observability import coupling_warning, rotation_pp_coupling
 from camlidar.outputs import jsonable as _jsonable
 
+# The surface adjustment on tracks over every frame between the SfM frames (init.tracks), with the
+# tracks that slide over the scene left out (surface_ba._sliding): on six simulated drives the
+# principal point within 5 px on 6 of 6 instead of 4 (benchmarks/results_init.md, session 10).
+DENSE_TRACKS = True
 
 @dataclass
 class InitResult:
@@ -145,9 +150,18 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     # Without turns the surfaces fix neither the principal point nor the translation well.
     straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
     rep["prior_coupled_to_principal_point"] = not straight
+    tracks, scale, maps_ba = sfm, s1, maps
+    if DENSE_TRACKS and not straight:
+        # Every frame between the SfM frames, the cameras at the odometry's poses (see init.tracks).
+        frames_all = list(range(min(reg), max(reg) + 1))
+        cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
+        tracks = triangulate_tracks(drive, frames_all, cam, cam_poses)
+        maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
+        scale = 1.0
+        rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
     try:
-        ba = lidar_bundle_adjust(sfm, maps, lidar_poses, cam, t1, s1, rotation_prior=prior,
-                                 couple_principal_point=not straight)
+        ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam, t1, scale, rotation_prior=prior,
+                                 couple_principal_point=not straight, max_points=20000 if tracks is not sfm else 3000)
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()

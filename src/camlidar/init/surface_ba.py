@@ -47,6 +47,7 @@ MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
 PP_GUESS_STD_FRAC = 0.05
 # Real lenses keep p1, p2 within a few 1e-3 (KITTI's cameras: 1e-3 and below).
 MAX_USUAL_TANGENTIAL = 0.01
+SLIDE_CHI2: float | None = 16.0  # a track whose residuals trend with time by more is left out (_sliding)
 
 
 @dataclass
@@ -82,9 +83,12 @@ class _Problem:
     obs_p: np.ndarray  # (O,) point index
     obs_xy: np.ndarray  # (O,2)
     n_points: int
+    obs_on: np.ndarray | None = None  # (O,) False: observation left out (its track slides)
 
     def __post_init__(self):
         self.l_from_w = np.array([invert(w) for w in self.w_from_l])
+        if self.obs_on is None:
+            self.obs_on = np.ones(len(self.obs_f), dtype=bool)
 
 
 def _first_rows(prob: _Problem) -> np.ndarray:
@@ -185,6 +189,7 @@ def _residuals(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, jac: b
         uv, valid, j_pt, j_in = st.camera.project_with_jacobians(xc)
     else:
         uv, valid = st.camera.project(xc)
+    valid = valid & prob.obs_on
     r_o = np.where(valid[:, None], (uv - prob.obs_xy) / SIGMA_PX, 0.0)
     r_s = np.where(surf.ok, np.einsum("ij,ij->i", st.points - surf.q, surf.n) / SIGMA_SURFACE_M, 0.0)
     r_pp, j_pri = pri.residuals(st)
@@ -297,18 +302,55 @@ def _associate(pts_w: np.ndarray, ref_row: np.ndarray, prob: _Problem, maps: dic
     return _Surfaces(q, nrm, ok)
 
 
+def _sliding(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, min_views: int = 4) -> np.ndarray:
+    """Track points whose re-projection residuals trend with time (bool (M,)).
+
+    A fixed scene point leaves residuals that scatter about zero in every frame; a feature that
+    slides over the scene as the camera moves (an occlusion junction, a reflection) leaves a
+    residual that grows along the track. Per point, the slope of each residual component against
+    the frame index and its standard error from the measured noise; a chi-square (2 dof) over
+    SLIDE_CHI2 marks it.
+    """
+    r_o, _, _, valid = _residuals(prob, st, surf, pri, jac=False)
+    m = prob.n_points
+    if not valid.any():
+        return np.zeros(m, dtype=bool)
+    noise = 1.4826 * float(np.median(np.abs(r_o[valid])))
+    k = prob.frames[prob.obs_f].astype(np.float64)
+    w = valid.astype(np.float64)
+    n = np.bincount(prob.obs_p, weights=w, minlength=m)
+    k_mean = np.bincount(prob.obs_p, weights=w * k, minlength=m) / np.maximum(n, 1)
+    dk = (k - k_mean[prob.obs_p]) * w
+    sxx = np.bincount(prob.obs_p, weights=dk * dk, minlength=m)
+    chi2 = np.zeros(m)
+    for c in (0, 1):
+        sxy = np.bincount(prob.obs_p, weights=dk * r_o[:, c], minlength=m)
+        slope = sxy / np.maximum(sxx, 1e-12)
+        chi2 += slope**2 * sxx / max(noise, 1e-6) ** 2
+    return (n >= min_views) & (sxx > 0) & (chi2 > SLIDE_CHI2)
+
+
 def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: _Priors):
     surf = None
     cov = np.full((len(FREE_INTRINSICS) + 6,) * 2, np.nan)
     for gate in gates:
         surf = _associate(st.points, ref_row, prob, maps, gate)
+        surf.ok &= np.bincount(prob.obs_p, weights=prob.obs_on, minlength=prob.n_points) > 0
         st, cov = _lm(prob, st, surf, pri)
+        if SLIDE_CHI2 is not None:
+            bad = _sliding(prob, st, surf, pri)
+            if bad.any():
+                prob.obs_on &= ~bad[prob.obs_p]
+                surf.ok &= ~bad
+                st, cov = _lm(prob, st, surf, pri)
     r_o, r_s, r_pri, valid = _residuals(prob, st, surf, pri, jac=False)
     rep = np.linalg.norm(r_o[valid], axis=1) * SIGMA_PX
     surf_res = np.abs(r_s[surf.ok]) * SIGMA_SURFACE_M
     stats = {"median_reprojection_px": float(np.median(rep)) if len(rep) else float("nan"),
              "median_surface_m": float(np.median(surf_res)) if len(surf_res) else float("nan"),
-             "on_surface": int(surf.ok.sum()), "cost": _robust_cost(r_o, r_s, r_pri)}
+             "on_surface": int(surf.ok.sum()), "cost": _robust_cost(r_o, r_s, r_pri),
+             "sliding_points": int(prob.n_points - np.count_nonzero(np.bincount(prob.obs_p, weights=prob.obs_on,
+                                                                                  minlength=prob.n_points)))}
     return st, cov, stats
 
 
