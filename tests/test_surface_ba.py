@@ -238,3 +238,31 @@ def test_a_tangential_distortion_no_real_lens_has_is_warned_of():
                   height=CAM.height)
     (text,) = unusual_lens_warnings(bent)
     assert "p1 = 0.0134" in text
+
+
+def test_tracks_that_slide_over_the_scene_are_left_out(monkeypatch):
+    # 12 % of the features drift outward by 0.6 px a frame (an occlusion junction, a reflection):
+    # held on the surface their ray meets, the drift would go into the extrinsic.
+    import camlidar.init.surface_ba as sba
+
+    sfm, maps, poses, s_true = _street()
+    slide = np.random.default_rng(7).random(len(sfm.points)) < 0.12
+    obs = {}
+    for k, (idx, xy) in sfm.observations.items():
+        xy = xy.copy()
+        m = slide[idx]
+        xy[m, 0] += np.sign(xy[m, 0] - CAM.cx) * 0.6 * k
+        obs[k] = (idx, xy)
+    drifting = SfMResult(sfm.camera, sfm.poses, sfm.points, 0.3, len(poses), observations=obs,
+                         point_errors=sfm.point_errors)
+    cam0, t0 = _start()
+    errors = {}
+    for chi2 in (None, 16.0):
+        monkeypatch.setattr(sba, "SLIDE_CHI2", chi2)
+        res = lidar_bundle_adjust(drifting, maps, poses, cam0, t0, s_true * 1.01)
+        errors[chi2] = translation_error(T_TRUE, res.T_cam_lidar)
+    assert errors[16.0] < 0.005 < 0.015 < errors[None], errors
+    # Exact tracks: hardly any is left out and the result is as good.
+    res = lidar_bundle_adjust(sfm, maps, poses, cam0, t0, s_true * 1.01)
+    assert res.diagnostics["sliding_points"] < 0.01 * res.n_points
+    assert translation_error(T_TRUE, res.T_cam_lidar) < 0.005
