@@ -50,6 +50,8 @@ from camlidar.outputs import jsonable as _jsonable
 # tracks that slide over the scene left out (surface_ba._sliding): on six simulated drives the
 # principal point within 5 px on 6 of 6 instead of 4 (benchmarks/results_init.md, session 10).
 DENSE_TRACKS = True
+DENSE_MAX_POINTS = 20000  # all of a drive's dense tracks (~9 000): the point is more observations
+
 
 @dataclass
 class InitResult:
@@ -150,18 +152,18 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     # Without turns the surfaces fix neither the principal point nor the translation well.
     straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
     rep["prior_coupled_to_principal_point"] = not straight
-    tracks, scale, maps_ba = sfm, s1, maps
+    tracks, scale, maps_ba, ba_options = sfm, s1, maps, {}
     if DENSE_TRACKS and not straight:
         # Every frame between the SfM frames, the cameras at the odometry's poses (see init.tracks).
         frames_all = list(range(min(reg), max(reg) + 1))
         cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
         tracks = triangulate_tracks(drive, frames_all, cam, cam_poses)
         maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
-        scale = 1.0
+        scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
     try:
         ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam, t1, scale, rotation_prior=prior,
-                                 couple_principal_point=not straight, max_points=20000 if tracks is not sfm else 3000)
+                                 couple_principal_point=not straight, **ba_options)
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()

@@ -95,6 +95,32 @@ def _camera_from_colmap(cam, width: int, height: int) -> Camera:
     return Camera(fx, fy, cx - 0.5, cy - 0.5, (k1, k2, p1, p2, 0.0), width=width, height=height)
 
 
+def colmap_opencv_params(cam: Camera) -> str:
+    """``cam`` as COLMAP's OPENCV parameter string (its pixel centres are at +0.5)."""
+    return ",".join(f"{v:.9g}" for v in [cam.fx, cam.fy, cam.cx + 0.5, cam.cy + 0.5, *cam.distortion[:4]])
+
+
+def model_tracks(rec, names: dict[str, int], scale: float = 1.0):
+    """A COLMAP model's points (M,3), their errors (M,) and frame -> (point rows, pixels).
+
+    Pixels and errors are multiplied by ``scale`` (SfM on downscaled images) and moved to
+    OpenCV's pixel centres: u = u_colmap * scale - 0.5 (see _camera_from_colmap).
+    """
+    point_ids = list(rec.points3D.keys())
+    row = {pid: i for i, pid in enumerate(point_ids)}
+    points = np.array([rec.points3D[p].xyz for p in point_ids]) if point_ids else np.zeros((0, 3))
+    errors = np.array([rec.points3D[p].error for p in point_ids]) * scale
+    observations = {}
+    for img in rec.images.values():
+        if not img.has_pose:
+            continue
+        obs = [(row[p2.point3D_id], p2.xy) for p2 in img.points2D if p2.has_point3D()]
+        idx = np.array([o[0] for o in obs], dtype=np.int64)
+        xy = np.array([o[1] for o in obs], dtype=np.float64).reshape(-1, 2) * scale - 0.5
+        observations[names[img.name]] = (idx, xy)
+    return points, errors, observations
+
+
 def _pose_matrix(image) -> np.ndarray:
     cfw = image.cam_from_world() if callable(image.cam_from_world) else image.cam_from_world
     m = np.eye(4)
@@ -336,7 +362,7 @@ def run_sfm(
         reader.camera_model = "OPENCV"
         if camera is not None:
             c = camera.scaled(small_w / width) if factor < 1 else camera
-            reader.camera_params = ",".join(f"{v:.9g}" for v in [c.fx, c.fy, c.cx + 0.5, c.cy + 0.5, *c.distortion[:4]])
+            reader.camera_params = colmap_opencv_params(c)
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.num_threads = num_threads  # see matching below: one thread for repeatable runs
         extraction.use_gpu = False
@@ -476,19 +502,7 @@ def run_sfm(
         s = cam_small.scaled(width / small_w)
         cam_full = Camera(s.fx, s.fy, s.cx, s.cy, s.distortion, width=width, height=height)
     poses = _rec_poses(rec, names)
-    point_ids = list(rec.points3D.keys())
-    row = {pid: i for i, pid in enumerate(point_ids)}
-    points = np.array([rec.points3D[p].xyz for p in point_ids]) if point_ids else np.zeros((0, 3))
-    point_errors = np.array([rec.points3D[p].error for p in point_ids]) * (width / small_w)
-    observations = {}
-    for img in rec.images.values():
-        if not img.has_pose:
-            continue
-        obs = [(row[p2.point3D_id], p2.xy) for p2 in img.points2D if p2.has_point3D()]
-        idx = np.array([o[0] for o in obs], dtype=np.int64)
-        # COLMAP's pixel centres are at +0.5 (see _camera_from_colmap): u = u_colmap * scale - 0.5.
-        xy = np.array([o[1] for o in obs], dtype=np.float64).reshape(-1, 2) * (width / small_w) - 0.5
-        observations[names[img.name]] = (idx, xy)
+    points, point_errors, observations = model_tracks(rec, names, width / small_w)
     reproj = float(rec.compute_mean_reprojection_error()) * (width / small_w)
     problems = plausibility_problems(cam_full)
     dis = rotation_disagreement_deg(poses, lidar_poses)

@@ -91,6 +91,11 @@ class _Problem:
             self.obs_on = np.ones(len(self.obs_f), dtype=bool)
 
 
+def _observed(prob: _Problem) -> np.ndarray:
+    """Points with at least one observation still in (bool (M,))."""
+    return np.bincount(prob.obs_p, weights=prob.obs_on, minlength=prob.n_points) > 0
+
+
 def _first_rows(prob: _Problem) -> np.ndarray:
     """For each track point, the row of the first frame that observes it (its reference frame)."""
     ref = np.full(prob.n_points, -1)
@@ -335,7 +340,7 @@ def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: _Pri
     cov = np.full((len(FREE_INTRINSICS) + 6,) * 2, np.nan)
     for gate in gates:
         surf = _associate(st.points, ref_row, prob, maps, gate)
-        surf.ok &= np.bincount(prob.obs_p, weights=prob.obs_on, minlength=prob.n_points) > 0
+        surf.ok &= _observed(prob)
         st, cov = _lm(prob, st, surf, pri)
         if SLIDE_CHI2 is not None:
             bad = _sliding(prob, st, surf, pri)
@@ -349,8 +354,7 @@ def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: _Pri
     stats = {"median_reprojection_px": float(np.median(rep)) if len(rep) else float("nan"),
              "median_surface_m": float(np.median(surf_res)) if len(surf_res) else float("nan"),
              "on_surface": int(surf.ok.sum()), "cost": _robust_cost(r_o, r_s, r_pri),
-             "sliding_points": int(prob.n_points - np.count_nonzero(np.bincount(prob.obs_p, weights=prob.obs_on,
-                                                                                  minlength=prob.n_points)))}
+             "sliding_points": int(prob.n_points - _observed(prob).sum())}
     return st, cov, stats
 
 

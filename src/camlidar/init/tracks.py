@@ -17,7 +17,7 @@ import numpy as np
 from camlidar.data.drive import Drive
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert
-from camlidar.init.sfm import SfMResult
+from camlidar.init.sfm import SfMResult, colmap_opencv_params, model_tracks
 
 
 def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_poses: dict[int, np.ndarray],
@@ -45,9 +45,7 @@ def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_pose
         db = tmp_p / "database.db"
         reader = pycolmap.ImageReaderOptions()
         reader.camera_model = "OPENCV"
-        # COLMAP's pixel centres are at +0.5 (see sfm._camera_from_colmap).
-        reader.camera_params = ",".join(f"{v:.9g}" for v in [camera.fx, camera.fy, camera.cx + 0.5, camera.cy + 0.5,
-                                                              *camera.distortion[:4]])
+        reader.camera_params = colmap_opencv_params(camera)
         extraction = pycolmap.FeatureExtractionOptions()
         extraction.num_threads = num_threads
         extraction.use_gpu = False
@@ -80,15 +78,7 @@ def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_pose
         out = tmp_p / "model"
         out.mkdir()
         rec = pycolmap.triangulate_points(rec, db, img_dir, out, options=options)
-    point_ids = list(rec.points3D.keys())
-    row = {p: i for i, p in enumerate(point_ids)}
-    points = np.array([rec.points3D[p].xyz for p in point_ids]).reshape(-1, 3)
-    errors = np.array([rec.points3D[p].error for p in point_ids])
-    observations = {}
-    for img in rec.images.values():
-        obs = [(row[p.point3D_id], p.xy) for p in img.points2D if p.has_point3D()]
-        observations[names[img.name]] = (np.array([o[0] for o in obs], dtype=np.int64),
-                                         np.array([o[1] for o in obs], dtype=np.float64).reshape(-1, 2) - 0.5)
-    reproj = float(rec.compute_mean_reprojection_error()) if point_ids else float("nan")
+    points, errors, observations = model_tracks(rec, names)
+    reproj = float(rec.compute_mean_reprojection_error()) if len(points) else float("nan")
     return SfMResult(camera, {k: cam_poses[k] for k in frames}, points, reproj, len(frames),
                      observations=observations, point_errors=errors)
