@@ -9,25 +9,34 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from camlidar import params
 from camlidar.data.drive import write_scan
 from camlidar.errors import CamlidarError
 from camlidar.outputs import staged_output
-from camlidar.pipeline import choose_stage, parse_frames, select_frames
+from camlidar.frames import choose_frames, parse_frame_spec, spread_frames
+from camlidar.refinement import choose_stage
 
 
-def test_select_frames_spreads_over_drive():
-    assert select_frames(5, 10) == [0, 1, 2, 3, 4]
-    idx = select_frames(100, 5)
+def test_spread_frames_spreads_over_drive():
+    assert spread_frames(5, 10) == [0, 1, 2, 3, 4]
+    idx = spread_frames(100, 5)
     assert idx[0] == 0 and idx[-1] == 99 and len(set(idx)) == 5
     assert np.all(np.diff(idx) > 20)
 
 
-def test_parse_frames():
-    assert parse_frames(None) is None
-    assert parse_frames("0:6:2") == [0, 2, 4]
-    assert parse_frames("3,5,9") == [3, 5, 9]
+def test_one_frame_spec_syntax():
+    assert parse_frame_spec(None) is None
+    assert parse_frame_spec("0:6:2") == [0, 2, 4]
+    assert parse_frame_spec("0:3") == [0, 1, 2]  # as range(): the end is excluded
+    assert parse_frame_spec("3,5,9") == [3, 5, 9]
     with pytest.raises(CamlidarError, match="--frames"):
-        parse_frames("a:b")
+        parse_frame_spec("a:b")
+    with pytest.raises(CamlidarError, match="--frames"):
+        parse_frame_spec("0-39")  # the old training syntax is gone, and says so
+    assert choose_frames("3", 100, 12) == [0, 50, 99]  # a bare number is a count
+    assert choose_frames(None, 100, 2) == [0, 99]
+    with pytest.raises(CamlidarError, match="outside the drive"):
+        choose_frames("98:101", 100, 12)
 
 
 def test_choose_stage_moves_to_finer_stage_as_steps_shrink():
@@ -147,7 +156,8 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     from camlidar.data.calibration import Calibration
     from camlidar.data.formats import read_opencv_yaml
     from camlidar.geometry.transforms import perturb_pose
-    from camlidar.pipeline import CalibrateConfig, RefineConfig, calibrate
+    from camlidar.config import CalibrateConfig, RefineConfig
+    from camlidar.pipeline import calibrate
     from camlidar.sim.drive import simulate_drive
 
     drive = simulate_drive(tmp_path / "drive", frames=3, seed=21, progress=False)
@@ -156,7 +166,7 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     init = Calibration(gt.camera.with_params(gt.camera.params * (1 + rng.uniform(-0.02, 0.02, 9))),
                        perturb_pose(gt.T_cam_lidar, np.radians(1.0), 0.05, rng))
     cfg = CalibrateConfig(n_frames=2, refine=RefineConfig(n_total=3, n_intr=1))
-    res = calibrate(drive, tmp_path / "out", init=init, config=cfg, progress=False, ground_truth=gt)
+    res = calibrate(drive, tmp_path / "out", cfg, init=init, progress=False, ground_truth=gt)
     out = tmp_path / "out"
     for name in ("calibration.yaml", "calibration_opencv.yaml", "camera_info.yaml", "log.json", "report.html",
                  "kitti/calib_cam_to_cam.txt", "kitti/calib_velo_to_cam.txt"):
@@ -175,11 +185,13 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     html = (out / "report.html").read_text()
     assert all(escape(rec["verdict"]) in html for rec in res.log["iterations"])
     assert "errors_vs_ground_truth" in res.log
+    # the settings tree in log.json repeats the run
+    assert CalibrateConfig.load(out / "log.json") == cfg
 
 
 def test_network_scale_and_pixel_mapping_round_trip():
     from camlidar.geometry.camera import Camera
-    from camlidar.pipeline import MAX_NETWORK_PIXELS, network_scale
+    from camlidar.predictors import MAX_NETWORK_PIXELS, network_scale
 
     assert network_scale(1242, 375) == 1.0
     s = network_scale(1920, 1200)
@@ -197,7 +209,9 @@ def test_a_lens_step_beyond_the_stage_range_is_not_taken():
     from camlidar.data.calibration import Calibration
     from camlidar.geometry.camera import Camera
     from camlidar.geometry.transforms import invert, make_pose
-    from camlidar.pipeline import RefineConfig, refine
+    from camlidar.config import RefineConfig
+    from camlidar.predictors import Predictor
+    from camlidar.refinement import Refinement
 
     cam = Camera(900.0, 900.0, 620.0, 190.0, (-0.2, 0.05, 0.0, 0.0, 0.0), width=1242, height=375)
     far = cam.with_params(np.r_[900.0, 1170.0, cam.params[2:]])
@@ -208,13 +222,16 @@ def test_a_lens_step_beyond_the_stage_range_is_not_taken():
     pts_l = pts_c[ok] @ invert(t)[:3, :3].T + invert(t)[:3, 3]
     uv = uv[ok]
 
-    def predictor(images, scans, calib, stage):
+    def exact(images, scans, calib, stage):
         return [(pts_l, uv, np.ones(len(uv)))]
 
     images, scans = [np.zeros((375, 1242, 3), np.uint8)], [pts_l]
     cfg = RefineConfig(n_total=1, n_intr=1)
-    held = refine(images, scans, Calibration(cam, t), predictor, [(10.0, 0.5)], cfg, stage_intrinsics=[0.10])
+    narrow = Predictor(exact, [(10.0, 0.5)], intrinsics=[0.10])
+    held = Refinement(images, scans, Calibration(cam, t), narrow, cfg).run()
     assert held.calibration.camera.fy == pytest.approx(900.0)
     assert any("beyond 1.5x" in w for w in held.warnings)
-    taken = refine(images, scans, Calibration(cam, t), predictor, [(10.0, 0.5)], cfg, stage_intrinsics=[0.25])
+    assert held.iterations[0].free == tuple(params.EXTRINSICS)  # the lens was held for that iteration
+    wide = Predictor(exact, [(10.0, 0.5)], intrinsics=[0.25])
+    taken = Refinement(images, scans, Calibration(cam, t), wide, cfg).run()
     assert taken.calibration.camera.fy == pytest.approx(1170.0, rel=0.01)

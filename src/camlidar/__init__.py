@@ -1,10 +1,11 @@
 """camlidar: target-less joint intrinsic and extrinsic camera-LiDAR calibration."""
 
-from camlidar.data.calibration import Calibration
-from camlidar.errors import CamlidarError, InputError
-from camlidar.geometry.camera import Camera
-
+# Before the imports: modules imported below may read it.
 __version__ = "0.1.0"
+
+from camlidar.data.calibration import Calibration  # noqa: E402
+from camlidar.errors import CamlidarError, InputError  # noqa: E402
+from camlidar.geometry.camera import Camera  # noqa: E402
 
 __all__ = ["Calibration", "Camera", "CamlidarError", "InputError", "__version__"]
 

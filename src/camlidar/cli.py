@@ -1,18 +1,23 @@
 """The ``camlidar`` command line: a thin typer layer over the Python API.
 
-Each command parses its options and calls one function of the package; heavy modules
-are imported inside the commands so that ``camlidar --help`` stays fast. Errors the user
-can cause (:class:`~camlidar.errors.CamlidarError`) print one line and exit with code 2.
+Each command parses its options and calls one function of the package. The API modules are
+imported inside the commands (they bring scipy, pycolmap and, for the network, torch) so
+that ``camlidar --help`` stays fast. Errors the user can cause
+(:class:`~camlidar.errors.CamlidarError`) print one line and exit with code 2. Third-party
+logs are quiet unless ``--verbose``; Python warnings are shown once each, as one line.
 """
 
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import typer
 
-from camlidar.errors import CamlidarError
+from camlidar.config import CalibrateConfig
+from camlidar.errors import CamlidarError, InputError
+from camlidar.frames import SYNTAX, parse_frame_spec
 
 app = typer.Typer(
     name="camlidar",
@@ -23,6 +28,49 @@ app = typer.Typer(
 )
 evaluate_app = typer.Typer(help="Measure accuracy against ground truth.", no_args_is_help=True)
 app.add_typer(evaluate_app, name="evaluate")
+
+# Options shared by `calibrate` and `evaluate protocol`: declared once. None means "as in
+# --config, else the default" (camlidar.config).
+CONFIG = typer.Option(None, "--config", help="Settings file (YAML or JSON; a run's log.json repeats that run).")
+FRAMES = typer.Option(None, "--frames", help=f"Frames to refine on: {SYNTAX}.")
+N_FRAMES = typer.Option(None, "--n-frames", min=1, help="Frames spread over the drive when --frames is not given "
+                        "[default: 12].")
+SEED = typer.Option(None, "--seed", help="Seed of the refinement's sampling [default: 0].")
+DEVICE = typer.Option(None, "--device", help="cpu or cuda [default: cpu].")
+NO_PP_PRIOR = typer.Option(False, "--no-pp-prior", help="No prior on the principal point (ablation).")
+ITERATIONS = typer.Option(None, "--iterations", min=1, help="Total refinement iterations N_total [default: 11].")
+INTR_ITERATIONS = typer.Option(None, "--intrinsic-iterations", min=0, help="Iterations with free intrinsics "
+                               "[default: 5].")
+WEIGHTS = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt).")
+CAMERA = typer.Option(None, "--camera", help="KITTI raw camera folder [default: image_02].")
+MATCHER = typer.Option(None, "--matcher", help="Correspondences: 'network' (learned cascade) or 'edges' (LiDAR "
+                       "contours matched to image edges, no weights) [default: network].")
+VERBOSE = typer.Option(False, "--verbose", "-v", help="Show COLMAP's and the other libraries' own logs.")
+
+
+def build_config(config: Path | None = None, *, frames: str | None = None, n_frames: int | None = None,
+                 seed: int | None = None, device: str | None = None, no_pp_prior: bool = False,
+                 iterations: int | None = None, intrinsic_iterations: int | None = None,
+                 weights: Path | None = None, camera: str | None = None, matcher: str | None = None,
+                 verbose: bool = False) -> CalibrateConfig:
+    """The settings tree: the --config file (or the defaults) with the options given on top."""
+    cfg = CalibrateConfig.load(config) if config is not None else CalibrateConfig()
+    if frames is not None:
+        parse_frame_spec(frames)  # a bad spec fails here, before any work
+        cfg.frames = frames
+    for obj, key, value in ((cfg, "n_frames", n_frames), (cfg, "camera", camera), (cfg.refine, "seed", seed),
+                            (cfg.refine, "n_total", iterations), (cfg.refine, "n_intr", intrinsic_iterations),
+                            (cfg.matcher, "device", device), (cfg.matcher, "kind", matcher)):
+        if value is not None:
+            setattr(obj, key, value)
+    if weights is not None:
+        cfg.matcher.weights = str(weights)
+    if no_pp_prior:
+        cfg.refine.pp_prior_sigma_px = None
+    if verbose:
+        cfg.init.verbose = True
+    cfg.validate("the command line" if config is None else str(config))
+    return cfg
 
 
 @app.command()
@@ -52,28 +100,22 @@ def inspect(
 def initialize(
     dataset: Path = typer.Argument(..., help="A drive: generic folder (images/ + scans/) or a KITTI raw drive."),
     out: Path = typer.Option(..., "--out", help="Output folder for initial.yaml and initialize.json."),
-    frames: int = typer.Option(20, "--frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
+    n_frames: int = typer.Option(20, "--n-frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
     camera_guess: Path = typer.Option(None, "--camera", help="Optional calibration.yaml whose camera seeds SfM."),
+    verbose: bool = VERBOSE,
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
 ) -> None:
     """Target-less initialization: intrinsics by SfM, extrinsic by aligning camera and LiDAR motion."""
-    from camlidar.data.calibration import Calibration
-    from camlidar.data.drive import open_dataset
-    from camlidar.errors import CamlidarError as _Err
-    from camlidar.init.initialize import initialize as run_init
-    from camlidar.init.initialize import write_outputs
+    from camlidar.config import InitConfig
+    from camlidar.pipeline import initialize_job
 
-    for name in ("initial.yaml", "initialize.json"):
-        if (out / name).exists() and not force:
-            raise _Err(f"{out / name}: exists already (use --force to overwrite)")
-    drive = open_dataset(dataset)
-    cam = Calibration.load(camera_guess).camera if camera_guess is not None else None
-    result = run_init(drive, n_init=frames, progress=True, camera=cam)
-    yaml_p, json_p = write_outputs(result, out, force=True)
+    _quiet_warnings(verbose)
+    result, (yaml_p, json_p) = initialize_job(dataset, out, InitConfig(n_frames=n_frames, verbose=verbose),
+                                              camera_guess=camera_guess, force=force)
     c = result.calibration.camera
+    sfm = result.report["sfm"]
     typer.echo(f"camera: fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f} "
-               f"(SfM registered {result.report['sfm']['registered']}/{result.report['sfm']['input_frames']}, "
-               f"{result.report['sfm']['mean_reprojection_px']:.2f} px)")
+               f"(SfM registered {sfm['registered']}/{sfm['input_frames']}, {sfm['mean_reprojection_px']:.2f} px)")
     t = result.calibration.T_cam_lidar
     typer.echo(f"extrinsic: translation {[round(float(v), 3) for v in t[:3, 3]]} m")
     for w in result.warnings:
@@ -179,7 +221,6 @@ def joint_solve_cmd(
     import math
 
     from camlidar.data.calibration import Calibration
-    from camlidar.errors import InputError
     from camlidar.optimize.correspondence_file import load_correspondences
     from camlidar.optimize.joint import joint_optimize
 
@@ -214,38 +255,36 @@ def calibrate(
     dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the results."),
     init: Path | None = typer.Option(None, "--init", help="calibration.yaml: its sections replace the init."),
-    camera: str = typer.Option("image_02", "--camera", help="KITTI raw camera folder."),
-    frames: str | None = typer.Option(None, "--frames", help="Frames to refine on: 'a:b[:step]' or 'i,j,k'."),
-    n_frames: int = typer.Option(12, "--n-frames", help="Frames spread over the drive when --frames is not given."),
-    seed: int = typer.Option(0, "--seed"),
-    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
-    no_pp_prior: bool = typer.Option(False, "--no-pp-prior", help="No prior on the principal point (ablation)."),
-    iterations: int = typer.Option(11, "--iterations", help="Total refinement iterations (N_total)."),
-    intrinsic_iterations: int = typer.Option(5, "--intrinsic-iterations", help="Iterations with free intrinsics."),
-    weights: Path | None = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt)."),
-    matcher: str = typer.Option("network", "--matcher",
-                                help="Correspondences: 'network' (learned cascade) or 'edges' (LiDAR contours "
-                                     "matched to image edges, no weights)."),
+    config: Path | None = CONFIG,
+    camera: str | None = CAMERA,
+    frames: str | None = FRAMES,
+    n_frames: int | None = N_FRAMES,
+    seed: int | None = SEED,
+    device: str | None = DEVICE,
+    no_pp_prior: bool = NO_PP_PRIOR,
+    iterations: int | None = ITERATIONS,
+    intrinsic_iterations: int | None = INTR_ITERATIONS,
+    weights: Path | None = WEIGHTS,
+    matcher: str | None = MATCHER,
+    verbose: bool = VERBOSE,
     force: bool = typer.Option(False, "--force", help="Overwrite an earlier result in --out."),
 ) -> None:
     """Calibrate camera intrinsics and LiDAR-to-camera extrinsics jointly, with no target and no guess."""
     from camlidar.data.calibration import Calibration
-    from camlidar.pipeline import CalibrateConfig, RefineConfig, parse_frames
     from camlidar.pipeline import calibrate as run_calibrate
 
+    _quiet_warnings(verbose)
+    cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
+                       iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
+                       camera=camera, matcher=matcher, verbose=verbose)
     init_calib = Calibration.load(init) if init is not None else None
-    cfg = CalibrateConfig(n_frames=n_frames, device=device, matcher=matcher,
-                          refine=RefineConfig(n_total=iterations, n_intr=intrinsic_iterations))
-    res = run_calibrate(
-        dataset, out, init=init_calib, camera=camera, frames=parse_frames(frames), seed=seed, device=device,
-        pp_prior=not no_pp_prior, force=force, config=cfg, weights=weights,
-        command="camlidar " + " ".join(sys.argv[1:]),
-    )
+    res = run_calibrate(dataset, out, cfg, init=init_calib, force=force,
+                        command="camlidar " + " ".join(sys.argv[1:]))
     _print_result(res)
 
 
 def _print_result(res, errors: dict | None = None) -> None:
-    from camlidar.pipeline import summary_table
+    from camlidar.report.summary import summary_table
 
     typer.echo(summary_table(res.calibration, res.refine.std, errors))
     for w in res.warnings:
@@ -253,18 +292,31 @@ def _print_result(res, errors: dict | None = None) -> None:
     typer.echo(f"report: {res.out_dir / 'report.html'}")
 
 
+def _quiet_warnings(verbose: bool) -> None:
+    """Python warnings once each, as one line in words (all of them, as they come, with --verbose)."""
+    warnings.simplefilter("default" if verbose else "once")
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        typer.echo(f"camlidar: note: {message} ({category.__name__} from {Path(filename).name})", err=True)
+
+    if not verbose:
+        warnings.showwarning = show
+
+
 @app.command()
 def demo(
     out: Path | None = typer.Option(None, "--out", "-o", help="Folder for the demo (default: ./camlidar-demo)."),
-    frames: int = typer.Option(24, "--frames", help="Frames to simulate."),
+    frames: int = typer.Option(24, "--frames", min=3, help="Frames to simulate."),
     seed: int = typer.Option(0, "--seed"),
+    verbose: bool = VERBOSE,
     force: bool = typer.Option(False, "--force", help="Overwrite an earlier demo in --out."),
 ) -> None:
     """Simulate a drive (the embedded default), calibrate it with no initial guess, compare with the truth."""
-    from camlidar.pipeline import run_demo
+    from camlidar.demo import run_demo
 
-    res, errors = run_demo(out, frames=frames, seed=seed, force=force)
-    _print_result(res, errors)
+    _quiet_warnings(verbose)
+    res = run_demo(out, frames=frames, seed=seed, force=force, verbose=verbose)
+    _print_result(res.result, res.errors)
 
 
 @evaluate_app.command("matches")
@@ -294,7 +346,6 @@ def evaluate_matches_cmd(
     """Correspondence accuracy per cascade stage (EPE against the true projections) as JSON."""
     import json
 
-    from camlidar.errors import InputError
     from camlidar.evaluation.matches import evaluate_matches, parse_distortion
     from camlidar.pipeline import write_json
 
@@ -323,27 +374,28 @@ def evaluate_protocol_cmd(
     init: str = typer.Option("gt", "--init", help="Intrinsics noise centre: gt or sfm (SfM run once, cached)."),
     extrinsic: str = typer.Option("motion", "--extrinsic", help="motion (cached motion-based init) or "
                                   "noise:DEG,M (ground truth + uniform per-axis noise)."),
-    no_pp_prior: bool = typer.Option(False, "--no-pp-prior", help="No principal-point prior (ablation)."),
     workers: int = typer.Option(1, "--workers", min=1, help="Worker processes."),
-    frames: str | None = typer.Option(None, "--frames", help="Frames to refine on: 'a:b[:step]' or 'i,j,k'."),
-    n_frames: int = typer.Option(12, "--n-frames", help="Frames spread over the drive when --frames is not given."),
-    iterations: int = typer.Option(11, "--iterations", min=1, help="Refinement iterations per run (N_total)."),
-    intrinsic_iterations: int = typer.Option(5, "--intrinsic-iterations", help="Iterations with free intrinsics."),
-    seed: int = typer.Option(0, "--seed", help="Run r uses seed SEED + r."),
-    camera: str = typer.Option("image_02", "--camera", help="KITTI raw camera folder."),
-    weights: Path | None = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt)."),
-    device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     threads: int | None = typer.Option(None, "--threads", help="torch threads per worker."),
+    config: Path | None = CONFIG,
+    camera: str | None = CAMERA,
+    frames: str | None = FRAMES,
+    n_frames: int | None = N_FRAMES,
+    seed: int | None = typer.Option(None, "--seed", help="Run r uses seed SEED + r [default: 0]."),
+    device: str | None = DEVICE,
+    no_pp_prior: bool = NO_PP_PRIOR,
+    iterations: int | None = ITERATIONS,
+    intrinsic_iterations: int | None = INTR_ITERATIONS,
+    weights: Path | None = WEIGHTS,
     force: bool = typer.Option(False, "--force", help="Discard earlier runs in --out made with other settings."),
 ) -> None:
     """Repeated calibrations from noisy initializations (the paper's Table I protocol), resumable."""
     from camlidar.evaluation.protocol import run_protocol
-    from camlidar.pipeline import parse_frames
 
-    res = run_protocol(dataset, ground_truth, out, runs=runs, intr_noise=intr_noise, init=init, extrinsic=extrinsic,
-                       pp_prior=not no_pp_prior, workers=workers, frames=parse_frames(frames), n_frames=n_frames,
-                       iterations=iterations, intrinsic_iterations=intrinsic_iterations, seed=seed, camera=camera,
-                       weights=weights, device=device, threads=threads, force=force)
+    cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
+                       iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
+                       camera=camera)
+    res = run_protocol(dataset, ground_truth, out, cfg, runs=runs, intr_noise=intr_noise, init=init,
+                       extrinsic=extrinsic, workers=workers, threads=threads, force=force)
     s = res["summary"]
     typer.echo(f"{len(res['new'])} new runs, {len(res['done'])} resumed; "
                f"translation {s['translation_cm']['mean']:.2f} ± {s['translation_cm']['std']:.2f} cm, "
@@ -360,20 +412,14 @@ def reimage(
                                    help="The new lens: k1,k2,p1,p2,k3 (focal length chosen to fill the image)."),
     out: Path = typer.Option(..., "--out", "-o"),
     camera: str = typer.Option("image_02", "--camera"),
-    frames: str | None = typer.Option(None, "--frames", help="'a:b[:step]' or 'i,j,k'."),
+    frames: str | None = typer.Option(None, "--frames", help=f"Frames to re-image: {SYNTAX} [default: all]."),
     force: bool = typer.Option(False, "--force"),
 ) -> None:
     """Re-image a drive through a distorted lens: a real drive with an exactly known lens, for evaluation."""
-    from camlidar.data.kitti import load_ground_truth
-    from camlidar.data.reimage import reimage_drive
-    from camlidar.evaluation.matches import parse_distortion
-    from camlidar.pipeline import parse_frames
+    from camlidar.data.reimage import reimage_with_distortion
 
-    gt = load_ground_truth(ground_truth)
-    from camlidar.data.reimage import filling_lens
-
-    lens = filling_lens(gt.camera, parse_distortion(distortion))
-    path = reimage_drive(dataset, gt, lens, out, camera=camera, frames=parse_frames(frames), force=force)
+    path = reimage_with_distortion(dataset, ground_truth, distortion, out, camera=camera,
+                                   frames=parse_frame_spec(frames), force=force)
     typer.echo(f"wrote {path} (ground truth: {path / 'ground_truth.yaml'})")
 
 

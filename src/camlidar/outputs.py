@@ -7,8 +7,10 @@ and an earlier result is never overwritten unless the caller asks for it.
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import platform
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -18,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from camlidar import __version__
+from camlidar.data.calibration import atomic_write_text
 from camlidar.errors import CamlidarError
 
 
@@ -66,3 +70,13 @@ def jsonable(obj: Any) -> Any:
     if isinstance(obj, np.bool_):
         return bool(obj)
     return obj
+
+
+def write_json(path: Path, data: Any) -> None:
+    """``data`` as indented JSON, written atomically."""
+    atomic_write_text(path, json.dumps(jsonable(data), indent=2))
+
+
+def environment() -> dict[str, str]:
+    """The versions a result was made with, for its log."""
+    return {"camlidar": __version__, "python": platform.python_version(), "machine": platform.machine()}

@@ -80,6 +80,10 @@ class Frame:
         pts = read_scan(self.scan_path, self.scan_columns)
         return pts[:, :4] if pts.shape[1] >= 4 else np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], 1)
 
+    def load_points(self) -> np.ndarray:
+        """(N,3) float64 x, y, z in the LiDAR frame: what every geometric step works on."""
+        return self.load_scan()[:, :3].astype(np.float64)
+
 
 @dataclass
 class Drive:
@@ -155,23 +159,3 @@ def open_folder(root: str | os.PathLike) -> Drive:
         Frame(i, img, scan, t[0], t[1]) for i, (img, scan, t) in enumerate(zip(images, scans, times))
     ]
     return Drive(root.name, root, frames, "folder")
-
-
-def open_dataset(path: str | os.PathLike, camera: str = "image_02") -> Drive:
-    """Open a drive, choosing the reader from the folder's layout."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, "dataset not found")
-    if not path.is_dir():
-        raise InputError(path, "a dataset must be a folder")
-    if (path / "images").is_dir() and (path / "scans").is_dir():
-        return open_folder(path)
-    if (path / "velodyne_points").is_dir():
-        from camlidar.data.kitti import open_kitti_raw
-
-        return open_kitti_raw(path, camera=camera)
-    raise InputError(
-        path,
-        "unknown dataset layout: expected images/ + scans/ (generic format) or a KITTI raw drive "
-        "(…_sync folder with image_0X/ and velodyne_points/)",
-    )

@@ -20,10 +20,12 @@ import os
 from datetime import datetime, timezone
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
 from camlidar.data.calibration import Calibration, atomic_write_text
+from camlidar.data.kitti import CAM_TO_CAM, VELO_TO_CAM, camera_index
 from camlidar.errors import CamlidarError, InputError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import matrix_to_quat
@@ -46,8 +48,6 @@ def _need_extrinsic(calib: Calibration, what: str) -> np.ndarray:
 # ---------------------------------------------------------------------------- OpenCV
 def to_opencv_yaml(calib: Calibration) -> str:
     """OpenCV FileStorage YAML text (written by cv2.FileStorage itself)."""
-    import cv2
-
     fs = cv2.FileStorage("calibration.yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
     if calib.camera is not None:
         cam = calib.camera
@@ -64,8 +64,6 @@ def to_opencv_yaml(calib: Calibration) -> str:
 
 def read_opencv_yaml(path: str | os.PathLike) -> Calibration:
     """Read what :func:`to_opencv_yaml` writes (camera and/or T_cam_lidar)."""
-    import cv2
-
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "file not found")
@@ -170,8 +168,6 @@ def _fmt(values: np.ndarray) -> str:
 
 def to_kitti_text(calib: Calibration, camera: str | int = "image_02") -> tuple[str, str]:
     """(calib_cam_to_cam.txt, calib_velo_to_cam.txt) texts; see the module docstring."""
-    from camlidar.data.kitti import camera_index
-
     cam = _need_camera(calib, "KITTI calibration files")
     t = _need_extrinsic(calib, "KITTI calibration files")
     idx = camera_index(camera)
@@ -215,8 +211,6 @@ def export_calibration(
 
     For ``kitti``, ``out`` is a folder that receives calib_cam_to_cam.txt and calib_velo_to_cam.txt.
     """
-    from camlidar.data.kitti import CAM_TO_CAM, VELO_TO_CAM
-
     fmt = fmt.lower()
     out = Path(out)
     if fmt == "opencv":

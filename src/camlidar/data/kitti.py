@@ -27,6 +27,7 @@ import re
 from datetime import datetime
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from camlidar.data.calibration import Calibration
@@ -206,8 +207,6 @@ def kitti_raw_calibration(
 # ---------------------------------------------------------------------------- odometry / object
 def _sibling_image_size(path: Path, folders: tuple[str, ...], stem: str) -> tuple[int, int]:
     """Size of the image that goes with a calibration file, (0, 0) when none is found."""
-    import cv2
-
     for folder in folders:
         d = path.parent / folder if path.parent.name != "calib" else path.parent.parent / folder
         for suffix in (".png", ".jpg"):

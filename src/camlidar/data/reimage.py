@@ -14,13 +14,16 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from rich.progress import Progress
 
 from camlidar.data.calibration import Calibration
-from camlidar.data.drive import open_dataset
+from camlidar.data.dataset import open_dataset
+from camlidar.data.kitti import load_ground_truth
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.remap import remap_maps
 from camlidar.outputs import staged_output
+from camlidar.params import parse_distortion
 
 
 def filling_lens(source: Camera, distortion: tuple[float, ...]) -> Camera:
@@ -69,8 +72,6 @@ def reimage_drive(
     progress: bool = True,
 ) -> Path:
     """Write ``out`` (images/, scans/, timestamps.txt, ground_truth.yaml with ``lens``)."""
-    from rich.progress import Progress
-
     src = ground_truth.camera
     if src is None or ground_truth.T_cam_lidar is None:
         raise CamlidarError("re-imaging needs a complete ground truth (camera and lidar_to_camera)")
@@ -107,3 +108,13 @@ def reimage_drive(
                                        "note": "ground truth for evaluation only"}})
         gt.save(stage / "ground_truth.yaml")
     return out
+
+
+def reimage_with_distortion(dataset: str | os.PathLike, ground_truth: str, distortion: str, out: str | os.PathLike,
+                            camera: str = "image_02", frames: list[int] | None = None, force: bool = False) -> Path:
+    """``camlidar reimage``: the drive re-imaged through ``distortion`` ('k1,k2,p1,p2,k3') with the
+    focal length that fills the image (:func:`filling_lens`); ``ground_truth`` is a calibration.yaml
+    or a KITTI spec (:func:`camlidar.data.kitti.load_ground_truth`)."""
+    gt = load_ground_truth(ground_truth)
+    lens = filling_lens(gt.camera, parse_distortion(distortion))
+    return reimage_drive(dataset, gt, lens, out, camera=camera, frames=frames, force=force)

@@ -1,0 +1,72 @@
+"""What ``calibrate`` writes: the calibration in every format users load, its log and its report."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from camlidar.data.calibration import Calibration, atomic_write_text
+from camlidar.data.formats import to_kitti_text, to_opencv_yaml, to_ros_camera_info
+from camlidar.frames import spread_frames
+from camlidar.outputs import write_json
+from camlidar.refinement import RefineResult
+from camlidar.report import ReportData, ReportFrame, write_report
+from camlidar.report.model import fields_from_joint_result
+
+PRODUCTS = (
+    "calibration.yaml",
+    "calibration_opencv.yaml",
+    "camera_info.yaml",
+    "kitti",
+    "log.json",
+    "report.html",
+)
+
+REPORT_FRAMES = 4  # overlays in the report, spread over the refinement frames
+
+
+def write_products(folder: Path, final: Calibration, log: dict[str, Any], camera: str, *, report: bool,
+                   initial: Calibration, refined: RefineResult, images: Sequence[np.ndarray],
+                   scans: Sequence[np.ndarray], frames: Sequence[int], dataset: str, warnings: Sequence[str],
+                   ground_truth: Calibration | None = None) -> None:
+    """Every product into ``folder`` (a staging folder: the caller moves it into place)."""
+    final.save(folder / "calibration.yaml")
+    atomic_write_text(folder / "calibration_opencv.yaml", to_opencv_yaml(final))
+    atomic_write_text(folder / "camera_info.yaml", to_ros_camera_info(final))
+    cam_txt, velo_txt = to_kitti_text(final, camera=camera if camera.startswith("image_0") else "image_02")
+    atomic_write_text(folder / "kitti" / "calib_cam_to_cam.txt", cam_txt)
+    atomic_write_text(folder / "kitti" / "calib_velo_to_cam.txt", velo_txt)
+    write_json(folder / "log.json", log)
+    if report:
+        write_report(folder / "report.html", report_data(dataset, initial, final, refined, images, scans, frames,
+                                                         warnings, log, ground_truth))
+
+
+def report_data(dataset: str, initial: Calibration, final: Calibration, refined: RefineResult,
+                images: Sequence[np.ndarray], scans: Sequence[np.ndarray], frames: Sequence[int],
+                warnings: Sequence[str], log: dict[str, Any], ground_truth: Calibration | None) -> ReportData:
+    """The report's inputs: the last accepted solve's statistics, a few overlays, the run's metadata."""
+    fields = fields_from_joint_result(refined.joint)
+    fields["warnings"] = list(warnings) + [w for w in fields["warnings"] if str(w.text) not in warnings]
+    picks = spread_frames(len(images), min(REPORT_FRAMES, len(images)))
+    shown = [ReportFrame(f"frame {frames[i]}", images[i], scans[i]) for i in picks]
+    before, after = refined.edge_alignment
+    return ReportData(
+        dataset=dataset,
+        initial=initial,
+        final=final,
+        iterations=refined.iterations,
+        frames=shown,
+        metadata={
+            "frames_used": list(frames),
+            "stage_seconds": {k: round(v, 2) for k, v in log["seconds"].items()},
+            "seed": log["config"]["refine"]["seed"],
+            "command": log["command"],
+            "edge alignment (initial → final)": f"{before:.4f} → {after:.4f}",
+        },
+        ground_truth=ground_truth,
+        **fields,
+    )

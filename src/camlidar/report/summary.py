@@ -1,0 +1,34 @@
+"""The result as plain text, for the terminal: parameters with their 1σ, and errors when known."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from camlidar import params
+from camlidar.data.calibration import Calibration
+from camlidar.geometry.transforms import matrix_to_rotvec
+
+
+def summary_table(calib: Calibration, std: dict[str, float], errors: dict[str, dict[str, float]] | None = None) -> str:
+    """Plain-text table of the result (and of the errors, when ground truth is known)."""
+    cam = calib.camera
+    lines = [f"camera {cam.width}x{cam.height}"]
+    for name, value in zip(params.INTRINSICS, cam.params):
+        s = std.get(name, 0.0)
+        fmt = "{:10.3f}" if name in params.PINHOLE else "{:10.5f}"
+        sigma = f"± {fmt.format(s).strip()}" if s > 0 else "(held fixed in the final solve)"
+        lines.append(f"  {name:>3} = {fmt.format(value)}  {sigma}")
+    rv = np.degrees(matrix_to_rotvec(calib.T_cam_lidar[:3, :3]))
+    t = calib.T_cam_lidar[:3, 3]
+    lines.append(f"lidar_to_camera rotation vector [deg] = [{rv[0]:.3f}, {rv[1]:.3f}, {rv[2]:.3f}]  "
+                 f"(1σ {', '.join(f'{math.degrees(std.get(k, 0.0)):.3f}' for k in params.ROTATION)})")
+    lines.append(f"lidar_to_camera translation [m] = [{t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}]  "
+                 f"(1σ {', '.join(f'{std.get(k, 0.0):.4f}' for k in params.TRANSLATION)})")
+    if errors:
+        lines.append("")
+        lines.append(f"{'error vs ground truth':<24}{'translation [cm]':>18}{'rotation [deg]':>16}{'reproj. [px]':>14}")
+        for key, e in errors.items():
+            lines.append(f"{key:<24}{e['translation_cm']:>18.2f}{e['rotation_deg']:>16.3f}{e['reprojection_px']:>14.2f}")
+    return "\n".join(lines)
