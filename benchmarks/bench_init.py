@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import subprocess
 import sys
 import time
@@ -24,8 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from camlidar.config import InitConfig
 from camlidar.data.calibration import Calibration
-from camlidar.data.drive import open_dataset
+from camlidar.data.dataset import open_dataset
+from camlidar.data.kitti import load_ground_truth
 from camlidar.geometry.transforms import make_pose
 from camlidar.init.handeye import hand_eye
 from camlidar.init.initialize import initialize
@@ -48,15 +51,13 @@ def evaluate(name: str, path: Path, gt: Calibration, n_init: int, save_dir: Path
     drive = open_dataset(path)
     t0 = time.perf_counter()
     try:
-        res = initialize(drive, n_init=n_init, progress=False)
+        res = initialize(drive, InitConfig(n_frames=n_init), progress=False)
     except Exception as exc:  # report the failure as a row, keep going
         return {"drive": name, "error": f"{type(exc).__name__}: {exc}", "total_s": time.perf_counter() - t0,
                 "trace": traceback.format_exc(limit=3)}
     total = time.perf_counter() - t0
     if save_dir is not None:
         # The intermediate results, to re-run the hand-eye offline without SfM and odometry.
-        import pickle
-
         save_dir.mkdir(parents=True, exist_ok=True)
         (save_dir / (name.replace(" ", "_") + ".pkl")).write_bytes(pickle.dumps(res))
     cam, g = res.calibration.camera, gt.camera
@@ -148,8 +149,6 @@ def main() -> None:
         rows.append(row)
         print(json.dumps({k: v for k, v in row.items() if k not in ("warnings", "trace")}, default=float), flush=True)
     if args.kitti and Path(args.kitti).is_dir():
-        from camlidar.data.kitti import load_ground_truth
-
         gt = load_ground_truth(f"kitti:{args.kitti}:image_02")
         row = evaluate("KITTI 2011_09_26 (50 frames)", Path(args.kitti), gt, args.n_init, args.save_dir)
         rows.append(row)

@@ -34,20 +34,19 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 from rich.progress import track  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
 
 from camlidar.data.calibration import Calibration, atomic_write_text  # noqa: E402
-from camlidar.geometry.transforms import make_pose  # noqa: E402
+from camlidar.geometry.transforms import make_pose, matrix_to_quat, quat_to_matrix  # noqa: E402
 from camlidar.metrics import calibration_errors  # noqa: E402
-from camlidar.optimize.joint import (  # noqa: E402
-    _PP_PRIOR_FRACTION,
-    ALL_NAMES,
-    _Problem,
-    _State,
-    joint_optimize,
-    loss_rho,
-    loss_weight,
-)
-from camlidar.optimize.synthetic import (  # noqa: E402
+from camlidar.optimize.joint import _PP_PRIOR_FRACTION, joint_optimize  # noqa: E402
+from camlidar.optimize.losses import loss_rho, loss_weight  # noqa: E402
+from camlidar.optimize.residuals import Problem, State  # noqa: E402
+from camlidar.params import ALL  # noqa: E402
+
+# The synthetic correspondence sets are test fixtures (tests/fixtures/synthetic.py).
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from fixtures.synthetic import (  # noqa: E402
     cramer_rao_bound,
     make_correspondences,
     metric_bounds,
@@ -57,7 +56,7 @@ from camlidar.optimize.synthetic import (  # noqa: E402
 
 UNITS = {
     n: ("px" if n in ("fx", "fy", "cx", "cy") else "°" if n[0] == "r" else "cm" if n[0] == "t" else "")
-    for n in ALL_NAMES
+    for n in ALL
 }
 
 
@@ -80,11 +79,9 @@ def solve_scipy(points, pixels, init: Calibration, scale_px: float = 2.0) -> tup
     Jacobian α J + r (dα/ds) 2 rᵀJ. The extrinsic is a rotation vector about the stage's
     starting rotation (a local chart, re-anchored every stage).
     """
-    from scipy.optimize import least_squares
-
     cam = init.camera
-    prob = _Problem(points, pixels, np.ones(len(points)), cam.width, cam.height)
-    st = _State(cam.params.copy(), init.T_cam_lidar[:3, :3].copy(), init.T_cam_lidar[:3, 3].copy())
+    prob = Problem(points, pixels, np.ones(len(points)), cam.width, cam.height)
+    st = State(cam.params.copy(), init.T_cam_lidar[:3, :3].copy(), init.T_cam_lidar[:3, 3].copy())
     free_idx = np.arange(15)
     r0, valid0 = prob.residuals(st, np.arange(len(points)))
     start = min(float(np.median(np.linalg.norm(r0[valid0], axis=1))), 0.25 * math.hypot(cam.width, cam.height))
@@ -181,7 +178,6 @@ def solve_pyceres(points, pixels, init: Calibration, scale_px: float = 2.0) -> t
         import pyceres
     except ImportError:
         return None
-    from camlidar.geometry.transforms import matrix_to_quat, quat_to_matrix
 
     cam = init.camera
     w, h = cam.width, cam.height
@@ -225,8 +221,8 @@ def solve_pyceres(points, pixels, init: Calibration, scale_px: float = 2.0) -> t
     p = cam.params.copy()
     q = matrix_to_quat(init.T_cam_lidar[:3, :3])
     t = init.T_cam_lidar[:3, 3].copy()
-    prob0 = _Problem(points, pixels, np.ones(len(points)), w, h)
-    r0, v0 = prob0.residuals(_State(p, init.T_cam_lidar[:3, :3], t), np.arange(len(points)))
+    prob0 = Problem(points, pixels, np.ones(len(points)), w, h)
+    r0, v0 = prob0.residuals(State(p, init.T_cam_lidar[:3, :3], t), np.arange(len(points)))
     sc = max(min(float(np.median(np.linalg.norm(r0[v0], axis=1))), 0.25 * math.hypot(w, h)), scale_px)
     scales = []
     while sc > 1.5 * scale_px:
@@ -315,7 +311,7 @@ def mc_study(draws: int, n_points: int):
         init = perturb_calibration(base.truth, seed=7000 + k)
         res = joint_optimize(base.points_lidar, pixels, init)
         ests.append(param_error(base.truth, res.calibration))
-        preds.append([res.std[n] for n in ALL_NAMES])
+        preds.append([res.std[n] for n in ALL])
     ests = np.array(ests)
     preds = np.array(preds)
     spread = ests.std(axis=0, ddof=1)
@@ -414,7 +410,7 @@ def main() -> None:
         lines.append("")
         lines.append("| parameter | error | CRB σ | |error| / σ | predicted σ (solver) |")
         lines.append("|---|---|---|---|---|")
-        for i, n in enumerate(ALL_NAMES):
+        for i, n in enumerate(ALL):
             lines.append(
                 f"| {n} [{UNITS[n]}] | {human(n, err[i]):+.4g} | {human(n, sd[i]):.4g} | {abs(err[i]) / sd[i]:.2f} | {human(n, res.std[n]):.4g} |"
             )
@@ -441,7 +437,7 @@ def main() -> None:
         "| parameter | spread σ | predicted σ | ratio pred/spread | mean error |",
         "|---|---|---|---|---|",
     ]
-    for i, n in enumerate(ALL_NAMES):
+    for i, n in enumerate(ALL):
         lines.append(
             f"| {n} [{UNITS[n]}] | {human(n, spread[i]):.4g} | {human(n, pred[i]):.4g} | {pred[i] / spread[i]:.2f} | {human(n, bias[i]):+.3g} |"
         )

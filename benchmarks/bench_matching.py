@@ -23,19 +23,19 @@ import torch
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose
+from camlidar.matching.checkpoint import load_checkpoint, model_from_checkpoint
 from camlidar.matching.config import TrainConfig
+from camlidar.matching.datasets import load_source
 from camlidar.matching.infer import predict_correspondences
 from camlidar.matching.model import FlowNet, ModelConfig, count_parameters
 from camlidar.matching.samples import Augment, Perturbation, make_sample
-from camlidar.matching.train import collate, flow_loss, load_checkpoint, model_from_checkpoint
+from camlidar.matching.train import collate, flow_loss
 
 KITTI = Path(__file__).resolve().parents[1].parent / "shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync"
 
 
 def frame():
     if KITTI.is_dir():
-        from camlidar.matching.datasets import load_source
-
         f = load_source({"type": "kitti_raw", "path": str(KITTI), "frames": "0"})[0]
         return f.image, f.points_cam, f.camera, "KITTI frame 0"
     rng = np.random.default_rng(0)

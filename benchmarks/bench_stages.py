@@ -32,6 +32,24 @@ import tracemalloc
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from camlidar.config import CalibrateConfig, InitConfig, RefineConfig
+from camlidar.data.calibration import Calibration, atomic_write_text
+from camlidar.data.dataset import open_dataset
+from camlidar.data.kitti import load_ground_truth
+from camlidar.evaluation.matches import Ranges, perturb_calibration
+from camlidar.frames import spread_frames
+from camlidar.init.frames import select_motion_frames as select_init_frames
+from camlidar.init.handeye import hand_eye
+from camlidar.init.odometry import lidar_odometry, poses_at_image_times
+from camlidar.init.sfm import run_sfm
+from camlidar.matching.infer import WEIGHTS_DIR, load_cascade
+from camlidar.metrics import rotation_error_deg
+from camlidar.optimize.joint import joint_optimize
+from camlidar.pipeline import calibrate
+from camlidar.predictors import network_predictor
+from camlidar.sim.drive import simulate_drive
 
 REPO = Path(__file__).resolve().parents[1]
 KITTI_DAY = REPO.parent / "shared" / "data" / "kitti_raw" / "2011_09_26"
@@ -69,16 +87,6 @@ class Meter:
 
 def bench_drive(dataset: Path, label: str, gt, e2e_frames: int, e2e_iterations: int, n_init: int = 15,
                 net_frames: int = 8) -> list[dict]:
-    from camlidar.data.calibration import Calibration
-    from camlidar.data.drive import open_dataset
-    from camlidar.init.frames import select_frames as select_init_frames
-    from camlidar.init.handeye import hand_eye
-    from camlidar.init.odometry import lidar_odometry, poses_at_image_times
-    from camlidar.init.sfm import run_sfm
-    from camlidar.matching.infer import load_cascade
-    from camlidar.optimize.joint import joint_optimize
-    from camlidar.pipeline import CalibrateConfig, RefineConfig, calibrate, make_predictor, select_frames
-
     rows: list[dict] = []
     drive = open_dataset(dataset)
     n = len(drive)
@@ -86,7 +94,7 @@ def bench_drive(dataset: Path, label: str, gt, e2e_frames: int, e2e_iterations: 
 
     with Meter(rows, "frame loading", per=n, note=f"all {n} images + scans"):
         images = [drive[i].load_image() for i in range(n)]
-        scans = [drive[i].load_scan() for i in range(n)]
+        scans = [drive[i].load_points() for i in range(n)]
     with Meter(rows, "LiDAR odometry (KISS-ICP)", per=n, note=f"{n} scans"):
         lidar_poses = lidar_odometry(drive)
     sel = select_init_frames(lidar_poses, n_init)
@@ -114,15 +122,13 @@ def bench_drive(dataset: Path, label: str, gt, e2e_frames: int, e2e_iterations: 
     if sfm is not None and he is not None:
         init = Calibration(sfm.camera, he.T_cam_lidar)
     if gt is not None:
-        from camlidar.metrics import rotation_error_deg
-
         if init is None or rotation_error_deg(gt.T_cam_lidar, init.T_cam_lidar) > \
                 stages[0].perturbation.get("rotation_deg", 10):
             init, init_note = gt, "from the ground truth (the initialization failed or is out of range)"
-    idx = select_frames(n, net_frames)
-    pred = make_predictor(stages, batch=4)
+    idx = spread_frames(n, net_frames)
+    pred = network_predictor(stages, batch=4)
     ims = [images[i] for i in idx]
-    scs = [scans[i][:, :3].astype(np.float64) for i in idx]
+    scs = [scans[i] for i in idx]
     per_frame = None
     with Meter(rows, "network (stage 1)", per=len(idx), note=f"{len(idx)} frames, batches of 4, {init_note}"):
         per_frame = pred(ims, scs, init, 0)
@@ -140,25 +146,21 @@ def bench_drive(dataset: Path, label: str, gt, e2e_frames: int, e2e_iterations: 
                            free="all", pp_prior_center=init.camera.params[2:4])
     del images, scans
 
-    cfg = CalibrateConfig(n_frames=e2e_frames, n_init=n_init,
+    cfg = CalibrateConfig(n_frames=e2e_frames, report=False, init=InitConfig(n_frames=n_init),
                           refine=RefineConfig(n_total=e2e_iterations, n_intr=min(5, e2e_iterations)))
     res = None
     with tempfile.TemporaryDirectory() as tmp:
         with Meter(rows, "end to end (calibrate)", note=f"{e2e_frames} frames, {e2e_iterations} iterations, "
                    "no HTML report"):
-            res = calibrate(dataset, Path(tmp) / "out", config=cfg, progress=False, write_html=False,
-                            ground_truth=gt)
+            res = calibrate(dataset, Path(tmp) / "out", cfg, progress=False, ground_truth=gt)
     if res is None and gt is not None:
         # The target-less initialization failed on this drive: time the rest of the job from a given
         # initial calibration instead (ground truth, ±5 % intrinsics, 2° / 0.1 m off), as `calibrate --init`.
-        from camlidar.evaluation.matches import Ranges, perturb_calibration
-
         given, _ = perturb_calibration(np.random.default_rng(0), gt, Ranges(2.0, 0.1, 0.05))
         with tempfile.TemporaryDirectory() as tmp:
             with Meter(rows, "end to end, given --init", note=f"{e2e_frames} frames, {e2e_iterations} iterations, "
                        "no initialization (it failed), no HTML report"):
-                res = calibrate(dataset, Path(tmp) / "out", init=given, config=cfg, progress=False,
-                                write_html=False, ground_truth=gt)
+                res = calibrate(dataset, Path(tmp) / "out", cfg, init=given, progress=False, ground_truth=gt)
     if res is None:
         return rows
     secs = res.log["seconds"]
@@ -194,13 +196,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", choices=("sim", "kitti"), default=None)
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results_stages.md")
     args = ap.parse_args(argv)
-
-    import torch
-
-    from camlidar.data.calibration import Calibration, atomic_write_text
-    from camlidar.data.kitti import load_ground_truth
-    from camlidar.matching.infer import WEIGHTS_DIR
-
     commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
     load = os.getloadavg()
@@ -209,8 +204,6 @@ def main(argv: list[str] | None = None) -> int:
         sim = args.sim
         sim_note = ""
         if sim is None:
-            from camlidar.sim.drive import simulate_drive
-
             sim = Path(tempfile.mkdtemp(prefix="bench-sim-")) / "drive"
             t0 = time.perf_counter()
             simulate_drive(sim, frames=args.sim_frames, seed=args.sim_seed, progress=False)

@@ -4,8 +4,8 @@
         [--intr 0.0] [--intrinsic-iterations 0] [--distort k1,k2,p1,p2,k3] [--seed 7]
 
 Run by hand. Per trial: the ground truth perturbed uniformly per axis (rotation degrees,
-translation metres, intrinsics fraction), the coupled loop of :func:`camlidar.pipeline.refine`
-run on edge correspondences only, and the errors before and after, one JSON line per trial.
+translation metres, intrinsics fraction), the coupled loop of :class:`camlidar.refinement.Refinement`
+run on edge correspondences only (:func:`camlidar.predictors.edge_predictor`), and the errors before and after, one JSON line per trial.
 GT is a calibration.yaml or ``kitti:DAY_DIR:image_02``.
 """
 
@@ -17,14 +17,17 @@ import time
 
 import numpy as np
 
+from camlidar.config import RefineConfig
 from camlidar.data.calibration import Calibration
-from camlidar.data.drive import open_dataset
+from camlidar.data.dataset import open_dataset
 from camlidar.data.kitti import load_ground_truth
-from camlidar.evaluation.matches import Ranges, lens_camera, parse_distortion, perturb_calibration
+from camlidar.evaluation.matches import Ranges, lens_camera, perturb_calibration
+from camlidar.frames import spread_frames
 from camlidar.geometry.remap import remap_image
-from camlidar.matching.edges import level_free, level_ranges, make_edge_predictor
 from camlidar.metrics import calibration_errors
-from camlidar.pipeline import RefineConfig, refine, select_frames
+from camlidar.params import parse_distortion
+from camlidar.predictors import edge_predictor
+from camlidar.refinement import Refinement
 
 
 def main() -> None:
@@ -45,23 +48,23 @@ def main() -> None:
     drive = open_dataset(a.dataset)
     truth = gt
     if a.distort:
-        truth = Calibration(lens_camera(gt.camera, parse_distortion(a.distort)), gt.T_cam_lidar)
+        truth = Calibration(lens_camera(gt.camera, parse_distortion(a.distort, "--distort")), gt.T_cam_lidar)
     images, scans = [], []
-    for i in select_frames(len(drive), a.frames):
+    for i in spread_frames(len(drive), a.frames):
         img = drive[i].load_image()
         if a.distort:
             img, _ = remap_image(img, gt.camera, truth.camera)
         images.append(img)
-        scans.append(drive[i].load_scan()[:, :3].astype(np.float64))
+        scans.append(drive[i].load_points())
     for trial in range(a.trials):
         rng = np.random.default_rng([a.seed, trial])
         start, _ = perturb_calibration(rng, truth, Ranges(a.rot, a.trans, a.intr))
         t0 = time.perf_counter()
-        res = refine(images, scans, start, make_edge_predictor(images, scans), level_ranges(),
-                     RefineConfig(n_intr=a.intrinsic_iterations, guard_tolerance=a.guard_tolerance), stage_free=level_free())
+        config = RefineConfig(n_intr=a.intrinsic_iterations, guard_tolerance=a.guard_tolerance)
+        res = Refinement(images, scans, start, edge_predictor(images, scans), config).run()
         row = {"trial": trial, "before": calibration_errors(truth, start),
                "after": calibration_errors(truth, res.calibration), "iterations": len(res.iterations),
-               "accepted": sum(it["accepted"] for it in res.iterations), "seconds": time.perf_counter() - t0}
+               "accepted": sum(it.accepted for it in res.iterations), "seconds": time.perf_counter() - t0}
         print(json.dumps(row), flush=True)
 
 

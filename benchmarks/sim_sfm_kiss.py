@@ -23,6 +23,7 @@ import numpy as np
 
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.transforms import invert
+from camlidar.init.colmap_io import bundle_adjustment, colmap_log_level
 from camlidar.sim.drive import make_scene, simulate_drive
 from camlidar.sim.lidar import lidar_preset, simulate_scan
 
@@ -62,9 +63,9 @@ def run_sfm(drive_dir: Path, work: Path, threads: int = 2, models=("RADIAL", "OP
     does on weak driving geometry). The selection uses only registration and re-projection
     error, never the ground truth.
     """
-    import pycolmap
+    import pycolmap  # deferred, as kiss_icp below: ~1.5 s to import, and --skip-sfm / --skip-kiss leave one out
 
-    pycolmap.logging.minloglevel = 2
+    colmap_log_level(verbose=False)
     gt = Calibration.load(drive_dir / "ground_truth.yaml").camera
     img_dir = drive_dir / "images"
     n_img = len(list(img_dir.iterdir()))
@@ -113,7 +114,7 @@ def run_sfm(drive_dir: Path, work: Path, threads: int = 2, models=("RADIAL", "OP
                         ba.refine_focal_length, ba.refine_principal_point, ba.refine_extra_params = stage
                         ba.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
                         ba.print_summary = False
-                        pycolmap.bundle_adjustment(rec, ba)
+                        bundle_adjustment(rec, ba)  # quiet: pycolmap's own resets COLMAP's log to INFO
                 runs.append(_summary(rec, model, gt, strategy, factor, time.perf_counter() - t1))
     best = max(runs, key=lambda r: (r["registered"], -r["reproj_px"])) if runs else None
     return dict(gt=dict(fx=gt.fx, fy=gt.fy, cx=gt.cx, cy=gt.cy, k=list(gt.distortion)), runs=runs, best=best,

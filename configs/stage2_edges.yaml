@@ -16,7 +16,7 @@ seed: 222
 perturbation: {rotation_deg: 2.0, translation_m: 0.2, intrinsics_frac: 0.03}
 augment: {remap_prob: 0.5, max_radial: 0.25, mirror_prob: 0.5, color_jitter: 0.2, gray_prob: 0.15, crop: [384, 192]}
 train_sources:
-  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "0-39"}
+  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "0:40"}
   - {type: folder, path: ../runs/sim/s201}
   - {type: folder, path: ../runs/sim/s202}
   - {type: folder, path: ../runs/sim/s203}
@@ -25,9 +25,9 @@ train_sources:
   - {type: folder, path: ../runs/sim/s206}
   - {type: folder, path: ../runs/sim/s207}
 val_sources:
-  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "40-49"}
+  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "40:50"}
   - {type: kitti_raw, path: ../../shared/data/kitti_raw_0928, camera: image_00}
-  - {type: folder, path: ../runs/sim/s208, frames: "0-9"}
+  - {type: folder, path: ../runs/sim/s208, frames: "0:10"}
 steps: 5000
 batch_size: 4
 lr: 0.0003

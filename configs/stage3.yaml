@@ -8,9 +8,9 @@ seed: 3
 perturbation: {rotation_deg: 0.5, translation_m: 0.05, intrinsics_frac: 0.01}
 augment: {remap_prob: 0.5, max_radial: 0.25, mirror_prob: 0.5, color_jitter: 0.2, gray_prob: 0.15, crop: [384, 192]}
 train_sources:
-  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "0-39"}
+  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "0:40"}
 val_sources:
-  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "40-49"}
+  - {type: kitti_raw, path: ../../shared/data/kitti_raw/2011_09_26/2011_09_26_drive_0000_sync, camera: image_02, frames: "40:50"}
   - {type: kitti_raw, path: ../../shared/data/kitti_raw_0928, camera: image_00}
 steps: 1300
 batch_size: 4

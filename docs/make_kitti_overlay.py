@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from camlidar.data.calibration import atomic_write_bytes
 from camlidar.data.kitti import kitti_raw_calibration, open_kitti_raw
 from camlidar.report.overlay import draw_lidar_overlay, project_scan
 
@@ -40,8 +41,6 @@ def main(argv: list[str] | None = None) -> int:
     ok, buf = cv2.imencode(".png", overlay[:, :, ::-1], [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise RuntimeError("PNG encoding failed")
-    from camlidar.data.calibration import atomic_write_bytes
-
     atomic_write_bytes(args.out, buf.tobytes())
     print(f"{args.out}: {int(mask.sum())} of {len(scan)} points in the image, "
           f"depth {np.min(depth[mask]):.1f}-{np.max(depth[mask]):.1f} m, {args.out.stat().st_size / 1e3:.0f} kB")

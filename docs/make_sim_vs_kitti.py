@@ -18,7 +18,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from camlidar.data.calibration import Calibration
+from camlidar.data.calibration import Calibration, atomic_write_bytes
+from camlidar.data.kitti import kitti_raw_calibration, open_kitti_raw
 from camlidar.report.overlay import draw_lidar_overlay, project_scan
 from camlidar.sim.drive import camera_preset, make_scene, render_frame
 from camlidar.sim.lidar import lidar_preset
@@ -58,8 +59,6 @@ def main(argv: list[str] | None = None) -> int:
             _label(sim_overlay, f"simulated hdl64 scan, ground truth: {int(mask.sum())} points in view")]
 
     if args.kitti_drive.is_dir():
-        from camlidar.data.kitti import kitti_raw_calibration, open_kitti_raw
-
         drive = open_kitti_raw(args.kitti_drive, camera="image_02")
         calib = kitti_raw_calibration(args.kitti_drive, "image_02", rectified=True)
         frame = drive[args.kitti_frame]
@@ -80,8 +79,6 @@ def main(argv: list[str] | None = None) -> int:
     ok, buf = cv2.imencode(".png", cv2.cvtColor(canvas, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise RuntimeError("PNG encoding failed")
-    from camlidar.data.calibration import atomic_write_bytes
-
     atomic_write_bytes(args.out, buf.tobytes())
     print(f"{args.out}: {canvas.shape[1]}x{canvas.shape[0]}, {args.out.stat().st_size / 1e3:.0f} kB")
     return 0

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import torch
 
+from camlidar.matching.checkpoint import load_checkpoint
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -38,11 +40,10 @@ def main() -> None:
         best = stage_dir / "best.pt"
         if not best.is_file():
             continue
-        ck = torch.load(best, map_location="cpu", weights_only=False)
+        ck = load_checkpoint(best)
         for key in ("optimizer", "scheduler"):
             ck.pop(key, None)
-        last = torch.load(stage_dir / "last.pt", map_location="cpu", weights_only=False) \
-            if (stage_dir / "last.pt").is_file() else {}
+        last = load_checkpoint(stage_dir / "last.pt") if (stage_dir / "last.pt").is_file() else {}
         ck["provenance"]["steps_trained_in_run"] = int(last.get("step", ck["provenance"]["steps"]))
         tmp = wdir / f".{stage_dir.name}.pt.tmp"
         torch.save(ck, tmp)

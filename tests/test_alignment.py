@@ -7,9 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from camlidar.alignment import edge_alignment, lidar_edge_points, prepare_frames
+from camlidar.alignment import edge_alignment, lidar_edge_points, paired_gain_t, pooled_score, prepare_frames
 from camlidar.data.calibration import Calibration
+from camlidar.data.drive import open_folder
+from camlidar.data.kitti import load_ground_truth, open_kitti_raw
 from camlidar.geometry.transforms import make_pose, pose_from_rotvec
+from camlidar.sim.drive import simulate_drive
 
 
 def _perturbed(gt: Calibration, rot_deg=(0, 0, 0), trans_m=(0, 0, 0)) -> Calibration:
@@ -44,8 +47,6 @@ def test_edge_points_are_near_side_of_depth_jumps():
 
 
 def test_edge_alignment_peaks_at_ground_truth_kitti(kitti_day: Path):
-    from camlidar.data.kitti import load_ground_truth, open_kitti_raw
-
     gt = load_ground_truth(f"kitti:{kitti_day}:image_02")
     drive = open_kitti_raw(next(kitti_day.glob("*_sync")))
     idx = (0, 15, 30, 45)
@@ -55,9 +56,6 @@ def test_edge_alignment_peaks_at_ground_truth_kitti(kitti_day: Path):
 
 @pytest.mark.slow
 def test_edge_alignment_peaks_at_ground_truth_sim(tmp_path: Path):
-    from camlidar.data.drive import open_folder
-    from camlidar.sim.drive import simulate_drive
-
     out = simulate_drive(tmp_path / "d", frames=2, seed=11, progress=False)
     drive = open_folder(out)
     gt = Calibration.load(out / "ground_truth.yaml")
@@ -66,8 +64,6 @@ def test_edge_alignment_peaks_at_ground_truth_sim(tmp_path: Path):
 
 
 def test_paired_gain_t_tells_a_gain_in_every_frame_from_one_within_the_frames_noise():
-    from camlidar.alignment import paired_gain_t, pooled_score
-
     before = np.column_stack([np.full(12, 400.0), np.full(12, 1000.0)])  # score 0.4 in each frame
     steady = before.copy()
     steady[:, 0] *= 1.01 + 0.002 * np.random.default_rng(0).standard_normal(12)

@@ -12,8 +12,8 @@ import pytest
 from camlidar import params
 from camlidar.data.drive import write_scan
 from camlidar.errors import CamlidarError
-from camlidar.outputs import staged_output
 from camlidar.frames import choose_frames, parse_frame_spec, spread_frames
+from camlidar.outputs import staged_output
 from camlidar.refinement import choose_stage
 
 
@@ -153,10 +153,10 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     """A whole calibrate run on a small simulated drive: every output, and the guard's promise."""
     from html import escape
 
+    from camlidar.config import CalibrateConfig, RefineConfig
     from camlidar.data.calibration import Calibration
     from camlidar.data.formats import read_opencv_yaml
     from camlidar.geometry.transforms import perturb_pose
-    from camlidar.config import CalibrateConfig, RefineConfig
     from camlidar.pipeline import calibrate
     from camlidar.sim.drive import simulate_drive
 
@@ -206,10 +206,10 @@ def test_network_scale_and_pixel_mapping_round_trip():
 
 def test_a_lens_step_beyond_the_stage_range_is_not_taken():
     """Exact matches to a lens 30 % off in fy: a stage trained on +-10 % lenses may not take it."""
+    from camlidar.config import RefineConfig
     from camlidar.data.calibration import Calibration
     from camlidar.geometry.camera import Camera
     from camlidar.geometry.transforms import invert, make_pose
-    from camlidar.config import RefineConfig
     from camlidar.predictors import Predictor
     from camlidar.refinement import Refinement
 

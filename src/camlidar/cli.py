@@ -9,15 +9,20 @@ logs are quiet unless ``--verbose``; Python warnings are shown once each, as one
 
 from __future__ import annotations
 
+import json
 import sys
 import warnings
 from pathlib import Path
 
 import typer
 
-from camlidar.config import CalibrateConfig
+from camlidar.config import CalibrateConfig, InitConfig
+from camlidar.data.calibration import Calibration
 from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import SYNTAX, parse_frame_spec
+from camlidar.outputs import jsonable, write_json
+from camlidar.params import parse_distortion
+from camlidar.report.summary import inspect_lines, summary_table
 
 app = typer.Typer(
     name="camlidar",
@@ -34,17 +39,17 @@ app.add_typer(evaluate_app, name="evaluate")
 CONFIG = typer.Option(None, "--config", help="Settings file (YAML or JSON; a run's log.json repeats that run).")
 FRAMES = typer.Option(None, "--frames", help=f"Frames to refine on: {SYNTAX}.")
 N_FRAMES = typer.Option(None, "--n-frames", min=1, help="Frames spread over the drive when --frames is not given "
-                        "[default: 12].")
-SEED = typer.Option(None, "--seed", help="Seed of the refinement's sampling [default: 0].")
-DEVICE = typer.Option(None, "--device", help="cpu or cuda [default: cpu].")
+                        "(default: 12).")
+SEED = typer.Option(None, "--seed", help="Seed of the refinement's sampling (default: 0).")
+DEVICE = typer.Option(None, "--device", help="cpu or cuda (default: cpu).")
 NO_PP_PRIOR = typer.Option(False, "--no-pp-prior", help="No prior on the principal point (ablation).")
-ITERATIONS = typer.Option(None, "--iterations", min=1, help="Total refinement iterations N_total [default: 11].")
+ITERATIONS = typer.Option(None, "--iterations", min=1, help="Total refinement iterations N_total (default: 11).")
 INTR_ITERATIONS = typer.Option(None, "--intrinsic-iterations", min=0, help="Iterations with free intrinsics "
-                               "[default: 5].")
+                               "(default: 5).")
 WEIGHTS = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt).")
-CAMERA = typer.Option(None, "--camera", help="KITTI raw camera folder [default: image_02].")
+CAMERA = typer.Option(None, "--camera", help="KITTI raw camera folder (default: image_02).")
 MATCHER = typer.Option(None, "--matcher", help="Correspondences: 'network' (learned cascade) or 'edges' (LiDAR "
-                       "contours matched to image edges, no weights) [default: network].")
+                       "contours matched to image edges, no weights) (default: network).")
 VERBOSE = typer.Option(False, "--verbose", "-v", help="Show COLMAP's and the other libraries' own logs.")
 
 
@@ -78,22 +83,7 @@ def inspect(
     calibration: Path = typer.Argument(..., help="A calibration.yaml file."),
 ) -> None:
     """Check a calibration.yaml: parse it, report the lens's valid radius and plausibility."""
-    from camlidar.data.calibration import Calibration
-
-    calib = Calibration.load(calibration)
-    if calib.camera is not None:
-        cam = calib.camera
-        typer.echo(f"camera {cam.width}x{cam.height}: fx={cam.fx:.3f} fy={cam.fy:.3f} cx={cam.cx:.3f} cy={cam.cy:.3f}")
-        typer.echo(f"  distortion [k1 k2 p1 p2 k3] = {list(cam.distortion)}")
-        typer.echo(f"  r_max = {cam.r_max:.4f}")
-        problems = cam.plausibility()
-        typer.echo("  lens: plausible" if not problems else "  lens: " + "; ".join(problems))
-    if calib.T_cam_lidar is not None:
-        from camlidar.geometry.transforms import matrix_to_rotvec
-
-        rv = matrix_to_rotvec(calib.T_cam_lidar[:3, :3])
-        typer.echo(f"lidar_to_camera: rotation {float(sum(rv**2) ** 0.5) * 57.29577951308232:.3f} deg, "
-                   f"translation {[round(float(v), 4) for v in calib.T_cam_lidar[:3, 3]]} m")
+    typer.echo("\n".join(inspect_lines(Calibration.load(calibration))))
 
 
 @app.command()
@@ -106,7 +96,6 @@ def initialize(
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
 ) -> None:
     """Target-less initialization: intrinsics by SfM, extrinsic by aligning camera and LiDAR motion."""
-    from camlidar.config import InitConfig
     from camlidar.pipeline import initialize_job
 
     _quiet_warnings(verbose)
@@ -218,35 +207,12 @@ def joint_solve_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
 ) -> None:
     """Jointly refine intrinsics and extrinsics from pixel-point correspondences (robust, Cauchy)."""
-    import math
+    from camlidar.pipeline import joint_solve_job
 
-    from camlidar.data.calibration import Calibration
-    from camlidar.optimize.correspondence_file import load_correspondences
-    from camlidar.optimize.joint import joint_optimize
-
-    if out.exists() and not force:
-        raise InputError(out, "exists already (use --force to overwrite)")
-    points, pixels, weights = load_correspondences(correspondences)
-    calib = Calibration.load(init).require_complete(str(init))
-    free_arg = free if "," not in free else [f.strip() for f in free.split(",") if f.strip()]
     prior = None if no_pp_prior else ("auto" if pp_prior is None else pp_prior)
-    res = joint_optimize(
-        points, pixels, calib, weights=weights, free=free_arg, loss_scale_px=loss_scale,
-        pp_prior_sigma_px=prior, max_iterations=max_iterations,
-    )
+    res = joint_solve_job(correspondences, init, out, free=free, loss_scale_px=loss_scale, pp_prior_sigma_px=prior,
+                          max_iterations=max_iterations, force=force)
     typer.echo(res.report())
-    result = res.calibration
-    result.extras["joint_solve"] = {
-        "std": {k: v for k, v in res.std_human().items() if k in res.free},
-        "sigma_px": float(res.summary.sigma_px) if math.isfinite(res.summary.sigma_px) else None,
-        "inliers": int(res.inliers.sum()),
-        "used": int(res.used.sum()),
-        "correspondences": int(len(res.used)),
-        "iterations": res.summary.iterations,
-        "termination": res.summary.termination,
-        "warnings": list(res.observability["warnings"]),
-    }
-    result.save(out)
     typer.echo(f"wrote {out}")
 
 
@@ -270,7 +236,6 @@ def calibrate(
     force: bool = typer.Option(False, "--force", help="Overwrite an earlier result in --out."),
 ) -> None:
     """Calibrate camera intrinsics and LiDAR-to-camera extrinsics jointly, with no target and no guess."""
-    from camlidar.data.calibration import Calibration
     from camlidar.pipeline import calibrate as run_calibrate
 
     _quiet_warnings(verbose)
@@ -284,8 +249,6 @@ def calibrate(
 
 
 def _print_result(res, errors: dict | None = None) -> None:
-    from camlidar.report.summary import summary_table
-
     typer.echo(summary_table(res.calibration, res.refine.std, errors))
     for w in res.warnings:
         typer.echo(f"warning: {w}")
@@ -344,24 +307,19 @@ def evaluate_matches_cmd(
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
 ) -> None:
     """Correspondence accuracy per cascade stage (EPE against the true projections) as JSON."""
-    import json
-
-    from camlidar.evaluation.matches import evaluate_matches, parse_distortion
-    from camlidar.pipeline import write_json
+    from camlidar.evaluation.matches import evaluate_matches
 
     if lens is not None and distort is not None:
         raise CamlidarError("give either --lens or --distort, not both")
     if out is not None and out.exists() and not force:
         raise InputError(out, "exists already (use --force to overwrite)")
-    lens_arg = lens if lens is not None else (parse_distortion(distort) if distort is not None else None)
+    lens_arg = lens if lens is not None else (parse_distortion(distort, "--distort") if distort is not None else None)
     res = evaluate_matches(dataset, ground_truth, stage=stage, rot_noise=rot_noise, trans_noise=trans_noise,
                            intr_noise=intr_noise, frames=frames, trials=trials, seed=seed, weights=weights,
                            lens=lens_arg, solve=solve, camera=camera, device=device)
     if out is not None:
         write_json(out, res)
-    from camlidar.outputs import jsonable as _jsonable
-
-    typer.echo(json.dumps(_jsonable(res), indent=2))
+    typer.echo(json.dumps(jsonable(res), indent=2))
 
 
 @evaluate_app.command("protocol")
@@ -380,7 +338,7 @@ def evaluate_protocol_cmd(
     camera: str | None = CAMERA,
     frames: str | None = FRAMES,
     n_frames: int | None = N_FRAMES,
-    seed: int | None = typer.Option(None, "--seed", help="Run r uses seed SEED + r [default: 0]."),
+    seed: int | None = typer.Option(None, "--seed", help="Run r uses seed SEED + r (default: 0)."),
     device: str | None = DEVICE,
     no_pp_prior: bool = NO_PP_PRIOR,
     iterations: int | None = ITERATIONS,
@@ -389,11 +347,13 @@ def evaluate_protocol_cmd(
     force: bool = typer.Option(False, "--force", help="Discard earlier runs in --out made with other settings."),
 ) -> None:
     """Repeated calibrations from noisy initializations (the paper's Table I protocol), resumable."""
-    from camlidar.evaluation.protocol import run_protocol
+    from camlidar.evaluation.protocol import PROTOCOL_SFM_FRAMES, run_protocol
 
     cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
                        iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
                        camera=camera)
+    if config is None:
+        cfg.init.n_frames = PROTOCOL_SFM_FRAMES
     res = run_protocol(dataset, ground_truth, out, cfg, runs=runs, intr_noise=intr_noise, init=init,
                        extrinsic=extrinsic, workers=workers, threads=threads, force=force)
     s = res["summary"]
@@ -412,7 +372,7 @@ def reimage(
                                    help="The new lens: k1,k2,p1,p2,k3 (focal length chosen to fill the image)."),
     out: Path = typer.Option(..., "--out", "-o"),
     camera: str = typer.Option("image_02", "--camera"),
-    frames: str | None = typer.Option(None, "--frames", help=f"Frames to re-image: {SYNTAX} [default: all]."),
+    frames: str | None = typer.Option(None, "--frames", help=f"Frames to re-image: {SYNTAX} (default: all)."),
     force: bool = typer.Option(False, "--force"),
 ) -> None:
     """Re-image a drive through a distorted lens: a real drive with an exactly known lens, for evaluation."""

@@ -116,7 +116,8 @@ class CalibrateConfig:
 
     def validate(self, source: str = "config") -> None:
         if self.matcher.kind not in MATCHERS:
-            raise InputError(source, f"matcher.kind (--matcher) must be one of {', '.join(MATCHERS)}, got '{self.matcher.kind}'")
+            raise InputError(source, f"matcher.kind (--matcher) must be one of {', '.join(MATCHERS)}, "
+                             f"got '{self.matcher.kind}'")
         if self.matcher.device not in ("cpu", "cuda") and not self.matcher.device.startswith("cuda:"):
             raise InputError(source, f"matcher.device (--device) must be cpu or cuda, got '{self.matcher.device}'")
         if self.refine.n_total < 1 or self.refine.n_intr < 0:

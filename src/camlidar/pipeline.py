@@ -9,6 +9,7 @@ result, and an earlier one is replaced only with ``force``.
 
 from __future__ import annotations
 
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -24,10 +25,12 @@ from camlidar.config import CalibrateConfig, InitConfig
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
 from camlidar.data.drive import Drive
-from camlidar.errors import CamlidarError
+from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import choose_frames
 from camlidar.init.initialize import InitResult, initialize, write_outputs
 from camlidar.metrics import calibration_errors
+from camlidar.optimize.correspondence_file import load_correspondences
+from camlidar.optimize.joint import JointResult, joint_optimize
 from camlidar.outputs import check_output_dir, environment, staged_output
 from camlidar.predictors import Predictor, get_predictor
 from camlidar.products import PRODUCTS, write_products
@@ -234,3 +237,31 @@ def initialize_job(dataset: str | Path, out: str | Path, config: InitConfig | No
     camera = Calibration.load(camera_guess).camera if camera_guess is not None else None
     result = initialize(drive, config, progress=progress, camera=camera)
     return result, write_outputs(result, out, force=True)
+
+
+def joint_solve_job(correspondences: str | Path, init: str | Path, out: str | Path, *, free: str = "all",
+                    loss_scale_px: float = 2.0, pp_prior_sigma_px: float | str | None = "auto",
+                    max_iterations: int = 100, force: bool = False) -> JointResult:
+    """``camlidar joint-solve``: one robust joint solve on a correspondence file, saved with its statistics."""
+    out = Path(out)
+    if out.exists() and not force:
+        raise InputError(out, "exists already (use --force to overwrite)")
+    points, pixels, weights = load_correspondences(correspondences)
+    calib = Calibration.load(init).require_complete(str(init))
+    free_arg = free if "," not in free else [f.strip() for f in free.split(",") if f.strip()]
+    res = joint_optimize(points, pixels, calib, weights=weights, free=free_arg, loss_scale_px=loss_scale_px,
+                         pp_prior_sigma_px=pp_prior_sigma_px, max_iterations=max_iterations)
+    result = res.calibration
+    sigma = res.summary.sigma_px
+    result.extras["joint_solve"] = {
+        "std": {k: v for k, v in res.std_human().items() if k in res.free},
+        "sigma_px": float(sigma) if math.isfinite(sigma) else None,
+        "inliers": int(res.inliers.sum()),
+        "used": int(res.used.sum()),
+        "correspondences": int(len(res.used)),
+        "iterations": res.summary.iterations,
+        "termination": res.summary.termination,
+        "warnings": list(res.observability["warnings"]),
+    }
+    result.save(out)
+    return res

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from camlidar.data.kitti import kitti_raw_calibration
 from camlidar.geometry.camera import Camera, max_valid_radius
 from camlidar.geometry.remap import remap_image, remap_maps, undistort_image
 
@@ -270,8 +271,6 @@ def test_kitti_camera_03_folds_inside_the_image():
 
 
 def test_kitti_camera_03_from_the_real_calibration_file(kitti_day):
-    from camlidar.data.kitti import kitti_raw_calibration
-
     cam = kitti_raw_calibration(kitti_day, "image_03", rectified=False).camera
     assert cam == KITTI_03
     assert cam.r_max == pytest.approx(1.265, abs=5e-4)

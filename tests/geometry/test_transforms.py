@@ -157,9 +157,7 @@ def test_perturb_pose_ranges():
 
 
 def test_skew_of_rows_is_the_cross_product_of_each():
-    from camlidar.geometry.transforms import skew
-
     rng = np.random.default_rng(4)
     v, w = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
-    assert np.allclose(np.einsum("nij,nj->ni", skew(v), w), np.cross(v, w))
-    assert np.allclose(skew(v[0]) @ w[0], np.cross(v[0], w[0]))
+    assert np.allclose(np.einsum("nij,nj->ni", tf.skew(v), w), np.cross(v, w))
+    assert np.allclose(tf.skew(v[0]) @ w[0], np.cross(v[0], w[0]))

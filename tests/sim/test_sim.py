@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -10,10 +11,23 @@ import pytest
 from camlidar.cli import main
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import open_folder
+from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
+from camlidar.sim.cars import mover_triangles
 from camlidar.sim.check import depth_consistency
-from camlidar.sim.drive import build_camera, camera_preset, default_mounting, read_poses, simulate_drive
+from camlidar.sim.drive import (
+    build_camera,
+    camera_preset,
+    default_mounting,
+    make_scene,
+    read_poses,
+    render_frame,
+    simulate_drive,
+)
 from camlidar.sim.lidar import beam_directions, lidar_preset
+from camlidar.sim.raycast import Hits
+from camlidar.sim.render import sample_albedo
+from camlidar.sim.textures import Material
 
 
 @pytest.fixture(scope="module")
@@ -146,10 +160,6 @@ def test_cli(tmp_path):
 
 def test_moving_traffic_is_consistent():
     """Cars in traffic move between frames, are seen by both sensors, and keep the ground truth exact."""
-    from camlidar.geometry.camera import Camera
-    from camlidar.sim.drive import make_scene, render_frame
-    from camlidar.sim.world import mover_triangles
-
     scene = make_scene(4, 3, "straight", moving=3)
     assert len(scene.movers) == 3
     lead = scene.movers[0]
@@ -178,12 +188,6 @@ def test_moving_traffic_is_consistent():
 def test_a_texture_stays_put_on_its_surface_at_every_mip_level(decal):
     # Each level's texels must be sampled at their centres: off by half a texel, the texture
     # slid over the surface as the level changed with distance and features drifted.
-    from types import SimpleNamespace
-
-    from camlidar.sim.raycast import Hits
-    from camlidar.sim.render import sample_albedo
-    from camlidar.sim.textures import Material
-
     size, scale = 256, 2.0
     col = np.sin(2 * np.pi * (np.arange(size) + 0.5) / size)
     tex = np.repeat(np.tile(col[None, :, None], (size, 1, 1)), 3, axis=2).astype(np.float32)

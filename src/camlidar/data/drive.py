@@ -114,7 +114,7 @@ class Drive:
         return Drive(self.name, self.root, [self.frames[i] for i in indices], self.layout)
 
 
-def _listing(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
+def list_files(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.suffix.lower() in suffixes and not p.name.startswith("."))
 
 
@@ -142,8 +142,8 @@ def open_folder(root: str | os.PathLike) -> Drive:
     for d in (images_dir, scans_dir):
         if not d.is_dir():
             raise InputError(d, "folder not found (the generic format needs images/ and scans/)")
-    images = _listing(images_dir, IMAGE_SUFFIXES)
-    scans = _listing(scans_dir, (".bin",))
+    images = list_files(images_dir, IMAGE_SUFFIXES)
+    scans = list_files(scans_dir, (".bin",))
     if not images:
         raise InputError(images_dir, "no images found")
     if len(images) != len(scans):

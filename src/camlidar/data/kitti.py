@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from camlidar.data.calibration import Calibration
-from camlidar.data.drive import Drive, Frame, _listing
+from camlidar.data.drive import Drive, Frame, list_files
 from camlidar.errors import InputError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose, orthonormalize
@@ -302,8 +302,8 @@ def open_kitti_raw(drive_dir: str | os.PathLike, camera: str = "image_02") -> Dr
     img_dir, velo_dir = root / name / "data", root / "velodyne_points" / "data"
     if not velo_dir.is_dir():
         raise InputError(velo_dir, "folder not found (a KITTI raw drive needs velodyne_points/data)")
-    images = {p.stem: p for p in _listing(img_dir, (".png", ".jpg"))}
-    scans = {p.stem: p for p in _listing(velo_dir, (".bin",))}
+    images = {p.stem: p for p in list_files(img_dir, (".png", ".jpg"))}
+    scans = {p.stem: p for p in list_files(velo_dir, (".bin",))}
     stems = sorted(set(images) & set(scans))
     if not stems:
         raise InputError(root, f"no image/scan pairs with matching names in {name}/data and velodyne_points/data")

@@ -24,11 +24,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rich.console import Console
+from rich.progress import Progress
 
 from camlidar.data.calibration import Calibration
+from camlidar.data.dataset import open_dataset
+from camlidar.data.drive import Drive
+from camlidar.data.kitti import load_ground_truth
 from camlidar.errors import CamlidarError
+from camlidar.frames import choose_frames
 from camlidar.geometry.camera import Camera
+from camlidar.geometry.remap import remap_image
 from camlidar.geometry.transforms import transform_points
+from camlidar.matching.samples import lens_problems, perturb_intrinsics, random_extrinsic_error
+from camlidar.metrics import rotation_error_deg, translation_error
+from camlidar.optimize.joint import joint_optimize
+from camlidar.predictors import load_stages, network_predictor
 
 EPE_THRESHOLDS_PX = (1.0, 3.0, 5.0)
 
@@ -49,8 +60,6 @@ def perturb_calibration(rng: np.random.Generator, gt: Calibration, ranges: Range
     training); extrinsic: :func:`~camlidar.matching.samples.random_extrinsic_error`. With all
     ranges zero the result equals ``gt`` exactly.
     """
-    from camlidar.matching.samples import perturb_intrinsics, random_extrinsic_error
-
     cam = gt.camera if ranges.intrinsics_frac == 0 else perturb_intrinsics(rng, gt.camera, ranges.intrinsics_frac)
     t_err = random_extrinsic_error(rng, ranges.rotation_deg, ranges.translation_m)
     return Calibration(cam, t_err @ gt.T_cam_lidar), t_err
@@ -86,18 +95,6 @@ def epe_stats(epe: np.ndarray) -> dict[str, float]:
     return out
 
 
-def parse_distortion(text: str) -> tuple[float, float, float, float, float]:
-    """'k1,k2,p1,p2,k3' (fewer values: the rest are zero)."""
-    try:
-        vals = [float(v) for v in text.replace(" ", "").split(",") if v]
-    except ValueError:
-        raise CamlidarError(f"--distort '{text}': expected up to five numbers 'k1,k2,p1,p2,k3'") from None
-    if not 1 <= len(vals) <= 5:
-        raise CamlidarError(f"--distort '{text}': expected up to five numbers 'k1,k2,p1,p2,k3'")
-    vals += [0.0] * (5 - len(vals))
-    return (vals[0], vals[1], vals[2], vals[3], vals[4])
-
-
 def lens_camera(gt_camera: Camera, lens: Camera | Sequence[float] | str | Path) -> Camera:
     """The camera to re-image through: a Camera, a distortion vector (ground-truth K kept), or a calibration.yaml.
 
@@ -118,43 +115,12 @@ def lens_camera(gt_camera: Camera, lens: Camera | Sequence[float] | str | Path) 
         if len(d) != 5:
             raise CamlidarError("a lens distortion needs five coefficients k1, k2, p1, p2, k3")
         cam = gt_camera.with_distortion(d)
-    from camlidar.matching.samples import lens_problems
-
     # Stricter than Camera.plausibility: a lens that nearly folds at the corners would make
     # the remapped image useless, and nothing like it is met in practice.
     problems = lens_problems(cam, max_radial=0.5)
     if problems:
         raise CamlidarError("the re-imaging lens is implausible: " + "; ".join(problems))
     return cam
-
-
-def parse_frame_choice(spec: str | int | Sequence[int] | None, n_available: int, default: int = 10) -> list[int]:
-    """A count K (frames spread over the drive) or explicit frames 'a:b[:step]' / 'i,j,k'.
-
-    A bare integer is a count; one explicit frame is written 'i:i+1' or 'i,'.
-    """
-    from camlidar.pipeline import parse_frames, select_frames
-
-    if spec is None:
-        idx = select_frames(n_available, default)
-    elif isinstance(spec, int):
-        if spec < 1:
-            raise CamlidarError(f"--frames {spec}: a frame count must be at least 1")
-        idx = select_frames(n_available, spec)
-    elif isinstance(spec, str):
-        s = spec.strip()
-        if s.isdigit():
-            idx = select_frames(n_available, int(s))
-        else:
-            idx = parse_frames(s) or []
-    else:
-        idx = [int(i) for i in spec]
-    if not idx:
-        raise CamlidarError("--frames selects no frame")
-    for i in idx:
-        if not 0 <= i < n_available:
-            raise CamlidarError(f"--frames: frame {i} is outside the drive (0..{n_available - 1})")
-    return idx
 
 
 def _stage_ranges(stage, rot: float | None, trans: float | None, intr: float | None) -> Ranges:
@@ -167,8 +133,6 @@ def _stage_ranges(stage, rot: float | None, trans: float | None, intr: float | N
 
 
 def _extrinsic_errors(gt: Calibration, est: Calibration) -> dict[str, float]:
-    from camlidar.metrics import rotation_error_deg, translation_error
-
     return {"translation_cm": 100.0 * translation_error(gt.T_cam_lidar, est.T_cam_lidar),
             "rotation_deg": rotation_error_deg(gt.T_cam_lidar, est.T_cam_lidar)}
 
@@ -176,8 +140,6 @@ def _extrinsic_errors(gt: Calibration, est: Calibration) -> dict[str, float]:
 def _solve_trial(per_frame: list[tuple], est: Calibration, gt: Calibration, rng: np.random.Generator,
                  max_points: int = 3000) -> dict[str, Any]:
     """One joint extrinsic solve over all frames' correspondences (intrinsics held at the estimate)."""
-    from camlidar.optimize.joint import joint_optimize
-
     pts, pix, conf = [], [], []
     for p, u, c in per_frame:
         if len(p) > max_points:  # the calibrate loop subsamples the same way
@@ -202,6 +164,108 @@ def _mean(values: list[float]) -> float:
     return float(np.mean(v)) if v else math.nan
 
 
+@dataclass
+class _Frames:
+    """The evaluated frames: images (re-imaged through ``lens`` if one is given), scans, the
+    remap's valid areas (None without a lens) and the calibration that is true for them."""
+
+    indices: list[int]
+    images: list[np.ndarray]
+    scans: list[np.ndarray]
+    valid: list[np.ndarray | None]
+    truth: Calibration
+
+
+def _load_frames(drive: Drive, idx: list[int], gt: Calibration,
+                 lens: Camera | Sequence[float] | str | Path | None) -> _Frames:
+    truth = gt if lens is None else Calibration(lens_camera(gt.camera, lens), gt.T_cam_lidar)
+    images, scans, valid = [], [], []
+    for i in idx:
+        img = drive[i].load_image()
+        mask = None
+        if lens is not None:
+            img, mask = remap_image(img, gt.camera, truth.camera)
+        images.append(img)
+        valid.append(mask)
+        scans.append(drive[i].load_points())
+    return _Frames(idx, images, scans, valid, truth)
+
+
+def _choose_stages(cascade: list, stage: int | str) -> list:
+    if stage == "all":
+        return list(cascade)
+    try:
+        n = int(stage)
+    except (TypeError, ValueError):
+        raise CamlidarError(f"--stage must be a stage number or 'all', got '{stage}'") from None
+    chosen = [s for s in cascade if s.stage == n]
+    if not chosen:
+        raise CamlidarError(f"--stage {n}: the cascade has stages {[s.stage for s in cascade]}")
+    return chosen
+
+
+def _evaluate_stage(st, ranges: Ranges, fr: _Frames, *, trials: int, seed: int, solve: bool, device: str,
+                    batch: int, advance) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """One stage's EPE statistics over ``trials`` perturbations, and (``solve``) a joint solve per trial."""
+    predictor = network_predictor([st], device=device, batch=batch)
+    epes, in_epes, n_points, seconds = [], [], [], 0.0
+    solve_trials: list[dict[str, Any]] = []
+    for trial in range(trials):
+        rng = np.random.default_rng([seed, st.stage, trial])
+        est, _ = perturb_calibration(rng, fr.truth, ranges)
+        per_frame = []
+        for b in range(0, len(fr.indices), batch):
+            t0 = time.perf_counter()
+            # As calibrate does: large frames are matched downscaled (memory), pixels scaled back.
+            out = predictor(fr.images[b:b + batch], fr.scans[b:b + batch], est, 0)
+            seconds += time.perf_counter() - t0
+            per_frame += out
+            advance(len(out))
+        for (pts, pix, _conf), mask, scan in zip(per_frame, fr.valid, fr.scans):
+            uv_true, ok = true_pixels(pts, fr.truth, mask)
+            epes.append(np.linalg.norm(pix[ok] - uv_true[ok], axis=1))
+            n_points.append(int(np.count_nonzero(ok)))
+            flow, ok_in = input_flow(scan, fr.truth, est)
+            if mask is not None:
+                _, ok_m = true_pixels(scan, fr.truth, mask)
+                ok_in &= ok_m
+            in_epes.append(np.linalg.norm(flow[ok_in], axis=1))
+        if solve:
+            sol = _solve_trial(per_frame, est, fr.truth, np.random.default_rng([seed, 99, trial]))
+            sol["trial"] = trial
+            solve_trials.append(sol)
+    n_eval = trials * len(fr.indices)
+    entry = {
+        "stage": int(st.stage),
+        **epe_stats(np.concatenate(epes) if epes else np.zeros(0)),
+        "points_per_frame": float(np.mean(n_points)) if n_points else 0.0,
+        "seconds_per_frame": seconds / max(n_eval, 1),
+        "input_median_epe_px": epe_stats(np.concatenate(in_epes))["median_epe_px"],
+        "perturbation": {"rotation_deg": ranges.rotation_deg, "translation_m": ranges.translation_m,
+                         "intrinsics_frac": ranges.intrinsics_frac},
+        "weights": st.path.name,
+    }
+    return entry, solve_trials
+
+
+def _solve_summary(stage: int, ranges: Ranges, solve_trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """The joint extrinsic solves of the first evaluated stage: errors before and after, their ratio."""
+    ratio_t = [t["before"]["translation_cm"] / t["after"]["translation_cm"] for t in solve_trials
+               if t["after"] and t["after"]["translation_cm"] > 0]
+    ratio_r = [t["before"]["rotation_deg"] / t["after"]["rotation_deg"] for t in solve_trials
+               if t["after"] and t["after"]["rotation_deg"] > 0]
+    return {
+        "stage": stage,
+        "free": "extrinsics",
+        "intrinsics": "held at the perturbed values" if ranges.intrinsics_frac > 0 else "ground truth",
+        "before": {k: _mean([t["before"][k] for t in solve_trials]) for k in ("translation_cm", "rotation_deg")},
+        "after": {k: _mean([t["after"][k] if t["after"] else math.nan for t in solve_trials])
+                  for k in ("translation_cm", "rotation_deg")},
+        "mean_reduction": {"translation": _mean(ratio_t), "rotation": _mean(ratio_r)},
+        "trials": solve_trials,
+    }
+
+
 def evaluate_matches(
     dataset: str | Path,
     ground_truth: str | Path | Calibration,
@@ -224,19 +288,11 @@ def evaluate_matches(
     """Per-stage correspondence accuracy (see the module doc). Returns a JSON-ready dict.
 
     ``stage``: 1-based stage number or "all"; noise arguments None = the stage's training
-    range; ``frames``: a count or explicit frames; ``trials``: perturbations per stage (each
-    over all frames); ``lens``: re-image through this lens (see :func:`lens_camera`);
-    ``solve``: joint extrinsic solve per trial on the first evaluated stage's correspondences.
+    range; ``frames``: a count K or explicit frames (:func:`camlidar.frames.choose_frames`;
+    default 10 spread over the drive); ``trials``: perturbations per stage (each over all
+    frames); ``lens``: re-image through this lens (see :func:`lens_camera`); ``solve``: joint
+    extrinsic solve per trial on the first evaluated stage's correspondences.
     """
-    from rich.console import Console
-    from rich.progress import Progress
-
-    from camlidar.data.drive import open_dataset
-    from camlidar.data.kitti import load_ground_truth
-    from camlidar.geometry.remap import remap_image
-    from camlidar.matching.infer import load_cascade
-    from camlidar.pipeline import _weight_paths, make_predictor
-
     if trials < 1:
         raise CamlidarError(f"--trials must be at least 1, got {trials}")
     for name, v in (("--rot-noise", rot_noise), ("--trans-noise", trans_noise), ("--intr-noise", intr_noise)):
@@ -249,78 +305,21 @@ def evaluate_matches(
     if (gt.camera.width, gt.camera.height) != (width, height):
         raise CamlidarError(f"ground truth camera is {gt.camera.width}x{gt.camera.height} but the images of "
                             f"{drive.root} are {width}x{height}")
-    idx = parse_frame_choice(frames, len(drive))
-    cascade = load_cascade(_weight_paths(weights), device=device)
-    if stage == "all":
-        chosen = list(cascade)
-    else:
-        try:
-            n = int(stage)
-        except (TypeError, ValueError):
-            raise CamlidarError(f"--stage must be a stage number or 'all', got '{stage}'") from None
-        chosen = [s for s in cascade if s.stage == n]
-        if not chosen:
-            raise CamlidarError(f"--stage {n}: the cascade has stages {[s.stage for s in cascade]}")
+    idx = choose_frames(frames, len(drive), 10)
+    chosen = _choose_stages(load_stages(weights, device), stage)
+    fr = _load_frames(drive, idx, gt, lens)
 
-    images, scans = [], []
-    valid_masks: list[np.ndarray | None] = []
-    truth = gt
-    if lens is not None:
-        truth = Calibration(lens_camera(gt.camera, lens), gt.T_cam_lidar)
-    for i in idx:
-        img = drive[i].load_image()
-        mask = None
-        if lens is not None:
-            img, mask = remap_image(img, gt.camera, truth.camera)
-        images.append(img)
-        valid_masks.append(mask)
-        scans.append(drive[i].load_scan()[:, :3].astype(np.float64))
-
-    console = Console(stderr=True, quiet=not progress)
     results = []
     solve_trials: list[dict[str, Any]] = []
-    with Progress(console=console, transient=True) as bar:
+    with Progress(console=Console(stderr=True, quiet=not progress), transient=True) as bar:
         task = bar.add_task("evaluating matches", total=len(chosen) * trials * len(idx))
         for si, st in enumerate(chosen):
             ranges = _stage_ranges(st, rot_noise, trans_noise, intr_noise)
-            predictor = make_predictor([st], device=device, batch=batch)
-            epes, in_epes, n_points, seconds = [], [], [], 0.0
-            for trial in range(trials):
-                rng = np.random.default_rng([seed, st.stage, trial])
-                est, _ = perturb_calibration(rng, truth, ranges)
-                per_frame = []
-                for b in range(0, len(idx), batch):
-                    t0 = time.perf_counter()
-                    # As calibrate does: large frames are matched downscaled (memory), pixels scaled back.
-                    out = predictor(images[b:b + batch], scans[b:b + batch], est, 0)
-                    seconds += time.perf_counter() - t0
-                    per_frame += out
-                    bar.advance(task, len(out))
-                for (pts, pix, _conf), mask, scan in zip(per_frame, valid_masks, scans):
-                    uv_true, ok = true_pixels(pts, truth, mask)
-                    epes.append(np.linalg.norm(pix[ok] - uv_true[ok], axis=1))
-                    n_points.append(int(np.count_nonzero(ok)))
-                    flow, ok_in = input_flow(scan, truth, est)
-                    if mask is not None:
-                        _, ok_m = true_pixels(scan, truth, mask)
-                        ok_in &= ok_m
-                    in_epes.append(np.linalg.norm(flow[ok_in], axis=1))
-                if solve and si == 0:
-                    sol = _solve_trial(per_frame, est, truth, np.random.default_rng([seed, 99, trial]))
-                    sol["trial"] = trial
-                    solve_trials.append(sol)
-            n_eval = trials * len(idx)
-            entry = {
-                "stage": int(st.stage),
-                **epe_stats(np.concatenate(epes) if epes else np.zeros(0)),
-                "points_per_frame": float(np.mean(n_points)) if n_points else 0.0,
-                "seconds_per_frame": seconds / max(n_eval, 1),
-                "input_median_epe_px": epe_stats(np.concatenate(in_epes))["median_epe_px"],
-                "perturbation": {"rotation_deg": ranges.rotation_deg, "translation_m": ranges.translation_m,
-                                 "intrinsics_frac": ranges.intrinsics_frac},
-                "weights": st.path.name,
-            }
+            entry, sols = _evaluate_stage(st, ranges, fr, trials=trials, seed=seed, solve=solve and si == 0,
+                                          device=device, batch=batch, advance=lambda n: bar.advance(task, n))
             results.append(entry)
+            solve_trials += sols
+    truth = fr.truth
     report: dict[str, Any] = {
         "stages": results,
         "dataset": str(dataset),
@@ -331,19 +330,7 @@ def evaluate_matches(
                                            "K": [truth.camera.fx, truth.camera.fy, truth.camera.cx, truth.camera.cy]},
     }
     if solve:
-        ratio_t = [t["before"]["translation_cm"] / t["after"]["translation_cm"] for t in solve_trials
-                   if t["after"] and t["after"]["translation_cm"] > 0]
-        ratio_r = [t["before"]["rotation_deg"] / t["after"]["rotation_deg"] for t in solve_trials
-                   if t["after"] and t["after"]["rotation_deg"] > 0]
-        report["solve"] = {
-            "stage": int(chosen[0].stage),
-            "free": "extrinsics",
-            "intrinsics": "held at the perturbed values" if (chosen and _stage_ranges(
-                chosen[0], rot_noise, trans_noise, intr_noise).intrinsics_frac > 0) else "ground truth",
-            "before": {k: _mean([t["before"][k] for t in solve_trials]) for k in ("translation_cm", "rotation_deg")},
-            "after": {k: _mean([t["after"][k] if t["after"] else math.nan for t in solve_trials])
-                      for k in ("translation_cm", "rotation_deg")},
-            "mean_reduction": {"translation": _mean(ratio_t), "rotation": _mean(ratio_r)},
-            "trials": solve_trials,
-        }
+        first = chosen[0]
+        report["solve"] = _solve_summary(int(first.stage), _stage_ranges(first, rot_noise, trans_noise, intr_noise),
+                                         solve_trials)
     return report

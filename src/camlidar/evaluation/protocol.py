@@ -1,51 +1,59 @@
 """The paper's evaluation protocol (Table I, issue #9): many calibrations from noisy initializations.
 
-Each run has its own seed. Its initial intrinsics are the ground truth's (``init="gt"``) or
-the SfM result's (``init="sfm"``), each of the nine perturbed by +-``intr_noise`` (uniform,
+Each run has its own seed (the config's ``refine.seed`` + the run number). Its initial
+intrinsics are the ground truth's (``init="gt"``) or the SfM result's (``init="sfm"``),
+each of the nine perturbed by +-``intr_noise`` (uniform,
 :func:`~camlidar.matching.samples.perturb_intrinsics`: distortion coefficients relative to
 a floor so that a zero coefficient moves too, and only plausible lenses). Its initial
 extrinsic is the motion-based initialization (``extrinsic="motion"``, the paper's protocol;
 the same for every run) or the ground truth with uniform per-axis noise
-(``extrinsic=("noise", deg, m)``). SfM and the motion initialization run once and are
-cached in ``DIR/initialization/``.
+(``extrinsic=("noise", deg, m)``). SfM and the motion initialization run once, with the
+config's ``init`` settings, and are cached in ``DIR/initialization/``.
 
-Every run then goes through the coupled refinement of :mod:`camlidar.pipeline` on the
-same frames. A finished run is the folder ``DIR/runs/NNN/`` (calibration.yaml + run.json),
-moved into place in one rename, so an interrupted protocol resumes where it stopped;
-``runs.csv``, ``table.md`` and ``errors.png`` are rebuilt from all finished runs.
-Worker processes (``workers``) each load the cascade and the frames once.
+Every run then goes through the coupled refinement (:class:`camlidar.refinement.Refinement`)
+on the same frames, with the settings of one :class:`~camlidar.config.CalibrateConfig` (the
+refinement, the matcher, the camera, the frames): those of ``camlidar calibrate``. A finished
+run is the folder ``DIR/runs/NNN/`` (calibration.yaml + run.json), moved into place in one
+rename, so an interrupted protocol resumes where it stopped; ``runs.csv``, ``table.md`` and
+``errors.png`` are rebuilt from all finished runs (:mod:`camlidar.evaluation.results`).
+Worker processes (``workers``) each load the matcher and the frames once.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import json
-import math
+import multiprocessing as mp
 import os
 import shutil
 import tempfile
 import time
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from rich.console import Console
+from rich.progress import Progress
 
-from camlidar.data.calibration import Calibration, atomic_write_bytes, atomic_write_text
+from camlidar.config import CalibrateConfig, MatcherConfig, RefineConfig
+from camlidar.data.calibration import Calibration, atomic_write_text
+from camlidar.data.dataset import open_dataset
+from camlidar.data.kitti import load_ground_truth
 from camlidar.errors import CamlidarError
-from camlidar.outputs import jsonable as _jsonable
+from camlidar.evaluation.results import error_summary, finished_runs, load_records, run_name, write_summaries
+from camlidar.frames import choose_frames
+from camlidar.init.initialize import initialize, write_outputs
+from camlidar.matching.samples import perturb_intrinsics, random_extrinsic_error
+from camlidar.metrics import calibration_errors
+from camlidar.outputs import jsonable
+from camlidar.predictors import get_predictor
+from camlidar.refinement import Refinement, calibration_params, init_uncertainty
 
-PARAM_COLUMNS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "rx", "ry", "rz", "tx", "ty", "tz")
-ERROR_COLUMNS = ("translation_cm", "rotation_deg", "reprojection_px")
-
-# Table I of the paper: (translation cm, rotation deg, re-projection px), mean and std over 100 runs.
-PAPER_TABLE = {
-    "full, GT init": ((2.27, 0.09), (0.106, 0.019), (1.14, 0.24)),
-    "full, COLMAP init": ((2.34, 0.12), (0.108, 0.028), (1.25, 0.38)),
-    "no ppp, GT init": ((2.48, 0.24), (0.241, 0.117), (4.11, 1.84)),
-}
+# The protocol's cached SfM initialization has run on 15 frames since session 4
+# (benchmarks/protocol_session4): kept as the command's default so its figures stay comparable
+# with the committed ones (calibrate's own default, InitConfig.n_frames, is 20).
+PROTOCOL_SFM_FRAMES = 15
 
 
 @dataclass
@@ -54,20 +62,51 @@ class ProtocolSettings:
 
     dataset: str
     ground_truth: str
+    config: CalibrateConfig  # refinement, matcher, camera and SfM settings
+    frames: list[int]  # the refinement frames, chosen from config.frames / n_frames
     intr_noise: float = 0.10
     init: str = "gt"  # gt | sfm
     extrinsic: str = "motion"  # motion | noise:DEG,M
-    pp_prior: bool = True
-    frames: list[int] | None = None
-    iterations: int = 11
-    intrinsic_iterations: int = 5
-    seed: int = 0
-    camera: str = "image_02"
-    n_init: int = 15
-    weights: str | None = None
+
+    @property
+    def pp_prior(self) -> bool:
+        return self.config.refine.pp_prior_sigma_px is not None
+
+    @property
+    def iterations(self) -> int:
+        return self.config.refine.n_total
+
+    @property
+    def intrinsic_iterations(self) -> int:
+        return self.config.refine.n_intr
+
+    @property
+    def label(self) -> str:
+        """The paper's row name for this setting."""
+        return setting_label(self.init, self.pp_prior)
+
+    @property
+    def extrinsic_text(self) -> str:
+        kind, deg, m = parse_extrinsic(self.extrinsic)
+        return "motion-based initialization" if kind == "motion" else f"ground truth ± {deg:g}° / ± {m:g} m per axis"
+
+    @property
+    def uses_initialization(self) -> bool:
+        """Whether the runs start from the cached SfM + motion initialization."""
+        return self.init == "sfm" or parse_extrinsic(self.extrinsic)[0] == "motion"
 
     def key(self) -> dict[str, Any]:
-        return asdict(self)
+        """protocol.json: the settings that change the runs' numbers (not the device, not COLMAP's log)."""
+        cfg = self.config.to_dict()
+        for name in ("frames", "n_frames", "report"):  # the frames are recorded as chosen
+            cfg.pop(name)
+        cfg["matcher"].pop("device")
+        if self.uses_initialization:
+            cfg["init"].pop("verbose")
+        else:
+            cfg.pop("init")
+        return {"dataset": self.dataset, "ground_truth": self.ground_truth, "intr_noise": self.intr_noise,
+                "init": self.init, "extrinsic": self.extrinsic, "frames": self.frames, "config": cfg}
 
 
 def parse_extrinsic(spec: str) -> tuple[str, float, float]:
@@ -86,10 +125,6 @@ def parse_extrinsic(spec: str) -> tuple[str, float, float]:
     raise CamlidarError(f"--extrinsic '{spec}': expected 'motion' or 'noise:DEG,M'")
 
 
-def run_name(run: int) -> str:
-    return f"{run:03d}"
-
-
 def setting_label(init: str, pp_prior: bool) -> str:
     """The paper's row name for a setting."""
     return f"{'full' if pp_prior else 'no ppp'}, {'GT' if init == 'gt' else 'COLMAP'} init"
@@ -98,14 +133,11 @@ def setting_label(init: str, pp_prior: bool) -> str:
 # ---------------------------------------------------------------------------- initialization cache
 def cached_initialization(settings: ProtocolSettings, out: Path, progress: bool = True) -> Calibration:
     """SfM camera + motion-based extrinsic, computed once and kept in out/initialization/."""
-    from camlidar.data.drive import open_dataset
-    from camlidar.init.initialize import initialize, write_outputs
-
     path = out / "initialization" / "initial.yaml"
     if path.is_file():
         return Calibration.load(path).require_complete(str(path))
-    drive = open_dataset(settings.dataset, camera=settings.camera)
-    res = initialize(drive, n_init=settings.n_init, progress=progress)
+    drive = open_dataset(settings.dataset, camera=settings.config.camera)
+    res = initialize(drive, settings.config.init, progress=progress)
     write_outputs(res, out / "initialization", force=True)
     return Calibration.load(path).require_complete(str(path))
 
@@ -114,8 +146,6 @@ def extrinsic_uncertainty(settings: ProtocolSettings, out: Path) -> tuple[float,
     """How far the runs' initial extrinsic may be off, as ``camlidar calibrate`` judges it: it
     picks the first cascade stage the same way (the motion initialization's own report, or the
     noise range of ``noise:DEG,M``)."""
-    from camlidar.pipeline import init_uncertainty
-
     kind, deg, m = parse_extrinsic(settings.extrinsic)
     if kind == "noise":
         return (deg, m)
@@ -126,8 +156,6 @@ def extrinsic_uncertainty(settings: ProtocolSettings, out: Path) -> tuple[float,
 def initial_guess(run: int, seed: int, settings: ProtocolSettings, gt: Calibration,
                   cached: Calibration | None) -> Calibration:
     """The run's noisy initial calibration (deterministic in ``seed``)."""
-    from camlidar.matching.samples import perturb_intrinsics, random_extrinsic_error
-
     rng = np.random.default_rng([seed, 17])
     center = gt.camera if settings.init == "gt" else cached.camera  # type: ignore[union-attr]
     cam = center if settings.intr_noise == 0 else perturb_intrinsics(rng, center, settings.intr_noise)
@@ -140,68 +168,62 @@ def initial_guess(run: int, seed: int, settings: ProtocolSettings, gt: Calibrati
 
 
 # ---------------------------------------------------------------------------- workers
+@dataclass
+class _Job:
+    """One run, as sent to a worker process."""
+
+    run: int
+    seed: int
+    init: Calibration
+    gt: Calibration
+    init_uncertainty: tuple[float, float] | None
+    refine: RefineConfig
+    runs_dir: str
+
+
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(dataset: str, camera: str, frames: list[int], weights: str | None, device: str,
-                 threads: int | None) -> None:
-    """Load the cascade and the frames once per worker process."""
-    import torch
-
-    from camlidar.data.drive import open_dataset
-    from camlidar.matching.infer import load_cascade
-    from camlidar.pipeline import _weight_paths, make_predictor, stage_intrinsic_fractions, stage_ranges
-
+def _worker_init(dataset: str, camera: str, frames: list[int], matcher: MatcherConfig, threads: int | None) -> None:
+    """Load the frames and the matcher once per worker process."""
     if threads:
+        import torch  # deferred: ~1-8 s to import, and only a thread count is set here
+
         torch.set_num_threads(threads)
     drive = open_dataset(dataset, camera=camera)
-    stages = load_cascade(_weight_paths(weights), device=device)
-    _WORKER.update(
-        predictor=make_predictor(stages, device=device),
-        ranges=stage_ranges(stages),
-        intrinsics=stage_intrinsic_fractions(stages),
-        images=[drive[i].load_image() for i in frames],
-        scans=[drive[i].load_scan()[:, :3].astype(np.float64) for i in frames],
-        stages=[s.path.name for s in stages],
-    )
+    images = [drive[i].load_image() for i in frames]
+    scans = [drive[i].load_points() for i in frames]
+    _WORKER.update(predictor=get_predictor(matcher, images, scans), images=images, scans=scans)
 
 
-def _do_run(job: dict[str, Any]) -> dict[str, Any]:
+def _do_run(job: _Job) -> dict[str, Any]:
     """One calibration run; its folder appears complete or not at all."""
-    from camlidar.metrics import calibration_errors
-    from camlidar.pipeline import RefineConfig, calibration_params, refine
-
     t0 = time.perf_counter()
-    init: Calibration = job["init"]
-    gt: Calibration = job["gt"]
-    cfg = RefineConfig(n_total=job["iterations"], n_intr=min(job["intrinsic_iterations"], job["iterations"]),
-                       seed=job["seed"])
-    if not job["pp_prior"]:
-        cfg.pp_prior_sigma_px = None
-    ref = refine(_WORKER["images"], _WORKER["scans"], init, _WORKER["predictor"], _WORKER["ranges"], cfg,
-                 init_uncertainty=job.get("init_uncertainty"), stage_intrinsics=_WORKER["intrinsics"])
+    predictor = _WORKER["predictor"]
+    ref = Refinement(_WORKER["images"], _WORKER["scans"], job.init, predictor, job.refine,
+                     init_uncertainty=job.init_uncertainty).run()
     final = Calibration(ref.calibration.camera, ref.calibration.T_cam_lidar)
     seconds = time.perf_counter() - t0
     record = {
-        "run": job["run"],
-        "seed": job["seed"],
-        "initial": calibration_params(init),
+        "run": job.run,
+        "seed": job.seed,
+        "initial": calibration_params(job.init),
         "final": calibration_params(final),
-        "initial_errors": calibration_errors(gt, init),
-        "errors": calibration_errors(gt, final),
+        "initial_errors": calibration_errors(job.gt, job.init),
+        "errors": calibration_errors(job.gt, final),
         "seconds": seconds,
         "iterations": len(ref.iterations),
         "warnings": ref.warnings,
-        "stages": _WORKER["stages"],
+        "stages": predictor.stage_names,
     }
-    final.extras = {"camlidar_protocol": {"run": job["run"], "seed": job["seed"], "iterations": len(ref.iterations)}}
-    runs_dir = Path(job["runs_dir"])
-    tmp = Path(tempfile.mkdtemp(prefix=f".{run_name(job['run'])}.partial-", dir=runs_dir))
+    final.extras = {"camlidar_protocol": {"run": job.run, "seed": job.seed, "iterations": len(ref.iterations)}}
+    runs_dir = Path(job.runs_dir)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{run_name(job.run)}.partial-", dir=runs_dir))
     try:
         final.save(tmp / "calibration.yaml")
-        init.save(tmp / "initial.yaml")
-        atomic_write_text(tmp / "run.json", json.dumps(_jsonable(record), indent=2))
-        dest = runs_dir / run_name(job["run"])
+        job.init.save(tmp / "initial.yaml")
+        atomic_write_text(tmp / "run.json", json.dumps(jsonable(record), indent=2))
+        dest = runs_dir / run_name(job.run)
         if dest.exists():  # an incomplete leftover (no calibration.yaml): replace it
             shutil.rmtree(dest)
         os.replace(tmp, dest)
@@ -211,199 +233,32 @@ def _do_run(job: dict[str, Any]) -> dict[str, Any]:
     return record
 
 
-
-
-# ---------------------------------------------------------------------------- results
-def finished_runs(runs_dir: Path) -> list[int]:
-    """Run numbers whose folder holds a calibration.yaml."""
-    out = []
-    if runs_dir.is_dir():
-        for d in runs_dir.iterdir():
-            if d.is_dir() and d.name.isdigit() and (d / "calibration.yaml").is_file():
-                out.append(int(d.name))
-    return sorted(out)
-
-
-def load_records(runs_dir: Path, gt: Calibration) -> list[dict[str, Any]]:
-    """Every finished run's record, in run order (from run.json; errors recomputed if it is missing)."""
-    from camlidar.metrics import calibration_errors
-    from camlidar.pipeline import calibration_params
-
-    records = []
-    for r in finished_runs(runs_dir):
-        d = runs_dir / run_name(r)
-        if (d / "run.json").is_file():
-            rec = json.loads((d / "run.json").read_text(encoding="utf-8"))
+def _run_jobs(jobs: list[_Job], init_args: tuple, workers: int, progress: bool, n_done: int) -> list[int]:
+    """Every job, in this process or in ``workers`` spawned ones; the numbers of the runs done."""
+    new: list[int] = []
+    if not jobs:
+        return new
+    with Progress(console=Console(stderr=True, quiet=not progress), transient=True) as bar:
+        task = bar.add_task(f"protocol: {len(jobs)} runs ({n_done} done before)", total=len(jobs))
+        if workers == 1:
+            _worker_init(*init_args)
+            for job in jobs:
+                new.append(_do_run(job)["run"])
+                bar.advance(task)
         else:
-            final = Calibration.load(d / "calibration.yaml")
-            rec = {"run": r, "seed": None, "initial": {}, "final": calibration_params(final),
-                   "errors": calibration_errors(gt, final), "seconds": None}
-        records.append(rec)
-    return records
-
-
-def csv_columns() -> list[str]:
-    return (["run", "seed"] + [f"init_{p}" for p in PARAM_COLUMNS] + [f"final_{p}" for p in PARAM_COLUMNS]
-            + [f"init_{e}" for e in ERROR_COLUMNS] + list(ERROR_COLUMNS) + ["seconds"])
-
-
-def runs_csv(records: Sequence[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(csv_columns())
-
-    def fmt(v: Any) -> str:
-        if v is None:
-            return ""
-        if isinstance(v, float):
-            return "inf" if math.isinf(v) else f"{v:.9g}"
-        return str(v)
-
-    for rec in records:
-        ie = rec.get("initial_errors") or {}
-        row = [rec["run"], rec.get("seed")]
-        row += [rec.get("initial", {}).get(p) for p in PARAM_COLUMNS]
-        row += [rec.get("final", {}).get(p) for p in PARAM_COLUMNS]
-        row += [_num(ie.get(e)) for e in ERROR_COLUMNS]
-        row += [_num(rec["errors"].get(e)) for e in ERROR_COLUMNS]
-        row += [rec.get("seconds")]
-        w.writerow([fmt(v) for v in row])
-    return buf.getvalue()
-
-
-def _num(v: Any) -> float | None:
-    # run.json stores inf (a folded estimated lens) as null
-    return math.inf if v is None else float(v)
-
-
-def error_summary(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Mean and std (ddof 0, as over a full set of runs) of each error; non-finite values counted apart."""
-    out = {}
-    for e in ERROR_COLUMNS:
-        v = np.array([_num(r["errors"].get(e)) for r in records], dtype=np.float64)
-        fin = v[np.isfinite(v)]
-        out[e] = {"mean": float(fin.mean()) if fin.size else math.nan,
-                  "std": float(fin.std()) if fin.size else math.nan,
-                  "median": float(np.median(fin)) if fin.size else math.nan,
-                  "non_finite": int(v.size - fin.size)}
-    return out
-
-
-def table_markdown(records: Sequence[dict[str, Any]], settings: ProtocolSettings) -> str:
-    """Table I of the paper: this protocol's row beside the paper's rows."""
-    s = error_summary(records)
-    label = setting_label(settings.init, settings.pp_prior)
-    kind, deg, m = parse_extrinsic(settings.extrinsic)
-    ext = "motion-based initialization" if kind == "motion" else f"ground truth ± {deg:g}° / ± {m:g} m per axis"
-
-    def cell(e: str, digits: int) -> str:
-        x = s[e]
-        txt = f"{x['mean']:.{digits}f} ± {x['std']:.{digits}f}"
-        return txt + (f" ({x['non_finite']} non-finite)" if x["non_finite"] else "")
-
-    lines = [
-        f"# Calibration protocol: {label}",
-        "",
-        f"{len(records)} runs on `{settings.dataset}` (ground truth `{settings.ground_truth}`); initial intrinsics: "
-        f"{'ground truth' if settings.init == 'gt' else 'SfM'} with ±{100 * settings.intr_noise:g} % uniform noise "
-        f"on each; initial extrinsic: {ext}; principal-point prior: {'on' if settings.pp_prior else 'off'}; "
-        f"{settings.iterations} iterations ({min(settings.intrinsic_iterations, settings.iterations)} with free "
-        f"intrinsics); frames {settings.frames}. Mean ± std over runs.",
-        "",
-        "| Method | Transl. [cm] | Rot. [°] | Reproj. [px] |",
-        "|---|---|---|---|",
-        f"| **this run: {label}** ({len(records)} runs) | {cell('translation_cm', 2)} | {cell('rotation_deg', 3)} | "
-        f"{cell('reprojection_px', 2)} |",
-    ]
-    init_recs = [{"errors": r["initial_errors"]} for r in records if r.get("initial_errors")]
-    if init_recs:
-        si = error_summary(init_recs)
-        lines.append(f"| initial guesses of these runs | {si['translation_cm']['mean']:.2f} ± "
-                     f"{si['translation_cm']['std']:.2f} | {si['rotation_deg']['mean']:.3f} ± "
-                     f"{si['rotation_deg']['std']:.3f} | {si['reprojection_px']['mean']:.2f} ± "
-                     f"{si['reprojection_px']['std']:.2f} |")
-    for name, (t, r, p) in PAPER_TABLE.items():
-        mark = " ← same setting" if name == label else ""
-        lines.append(f"| paper: {name}{mark} | {t[0]:.2f} ± {t[1]:.2f} | {r[0]:.3f} ± {r[1]:.3f} | "
-                     f"{p[0]:.2f} ± {p[1]:.2f} |")
-    secs = [r["seconds"] for r in records if r.get("seconds") is not None]
-    lines += ["", "Paper: KITTI raw right camera of sequence 00, 100 runs (Table I); MDPCalib 2.94 cm / 0.14°.",
-              f"Median seconds per run: {np.median(secs):.1f}." if secs else ""]
-    return "\n".join(lines).rstrip() + "\n"
-
-
-def plot_errors(records: Sequence[dict[str, Any]], path: Path, title: str) -> None:
-    """Histograms of the three errors (PNG, written atomically)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.4))
-    labels = {"translation_cm": "translation error [cm]", "rotation_deg": "rotation error [°]",
-              "reprojection_px": "re-projection error [px]"}
-    for ax, e in zip(axes, ERROR_COLUMNS):
-        v = np.array([_num(r["errors"].get(e)) for r in records], dtype=np.float64)
-        v = v[np.isfinite(v)]
-        if v.size:
-            ax.hist(v, bins=max(5, min(30, v.size)), color="#3b6ea8", edgecolor="white")
-            ax.axvline(float(np.mean(v)), color="#c0392b", lw=1.5, label=f"mean {np.mean(v):.3g}")
-            ax.legend(fontsize=8)
-        ax.set_xlabel(labels[e])
-        ax.set_ylabel("runs")
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def write_summaries(out: Path, records: Sequence[dict[str, Any]], settings: ProtocolSettings) -> None:
-    atomic_write_text(out / "runs.csv", runs_csv(records))
-    if records:
-        atomic_write_text(out / "table.md", table_markdown(records, settings))
-        plot_errors(records, out / "errors.png",
-                    f"{setting_label(settings.init, settings.pp_prior)}: {len(records)} runs")
+            # spawn: torch and Embree state are not fork-safe
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                                     initargs=init_args) as pool:
+                futures = [pool.submit(_do_run, job) for job in jobs]
+                for fut in as_completed(futures):
+                    new.append(fut.result()["run"])
+                    bar.advance(task)
+    return new
 
 
 # ---------------------------------------------------------------------------- the protocol
-def run_protocol(
-    dataset: str | Path,
-    ground_truth: str | Path,
-    out: str | Path,
-    *,
-    runs: int = 100,
-    intr_noise: float = 0.10,
-    init: str = "gt",
-    extrinsic: str = "motion",
-    pp_prior: bool = True,
-    workers: int = 1,
-    frames: Sequence[int] | None = None,
-    n_frames: int = 12,
-    iterations: int = 11,
-    intrinsic_iterations: int = 5,
-    seed: int = 0,
-    camera: str = "image_02",
-    weights: str | Path | None = None,
-    device: str = "cpu",
-    threads: int | None = None,
-    force: bool = False,
-    progress: bool = True,
-) -> dict[str, Any]:
-    """Run (or resume) ``runs`` calibrations; returns {"done": [...], "new": [...], "summary": ...}.
-
-    ``ground_truth``: a calibration.yaml or a spec such as ``kitti:DAY_DIR:image_02``; it sets
-    the noise centre for ``init="gt"`` and measures the errors, nothing else. ``force``
-    discards earlier runs made with other settings (otherwise that is an error).
-    """
-    from rich.console import Console
-    from rich.progress import Progress
-
-    from camlidar.data.drive import open_dataset
-    from camlidar.data.kitti import load_ground_truth
-    from camlidar.pipeline import select_frames
-
+def _check_arguments(runs: int, workers: int, init: str, intr_noise: float, extrinsic: str,
+                     config: CalibrateConfig) -> None:
     if runs < 1:
         raise CamlidarError(f"--runs must be at least 1, got {runs}")
     if workers < 1:
@@ -412,32 +267,28 @@ def run_protocol(
         raise CamlidarError(f"--init must be 'gt' or 'sfm', got '{init}'")
     if not (0 <= intr_noise < 1):
         raise CamlidarError(f"--intr-noise must be in [0, 1), got {intr_noise}")
-    if iterations < 1:
-        raise CamlidarError(f"--iterations must be at least 1, got {iterations}")
     parse_extrinsic(extrinsic)
-    out = Path(out)
-    gt = load_ground_truth(ground_truth).require_complete(str(ground_truth))
-    drive = open_dataset(dataset, camera=camera)
-    if (gt.camera.width, gt.camera.height) != drive.image_size():
-        raise CamlidarError(f"ground truth camera is {gt.camera.width}x{gt.camera.height} but the images of "
-                            f"{drive.root} are {drive.image_size()[0]}x{drive.image_size()[1]}")
-    idx = list(frames) if frames is not None else select_frames(len(drive), n_frames)
-    for i in idx:
-        if not 0 <= i < len(drive):
-            raise CamlidarError(f"--frames: frame {i} is outside the drive (0..{len(drive) - 1})")
-    settings = ProtocolSettings(
-        dataset=str(dataset), ground_truth=str(ground_truth), intr_noise=float(intr_noise), init=init,
-        extrinsic=extrinsic.strip().lower(), pp_prior=pp_prior, frames=idx, iterations=iterations,
-        intrinsic_iterations=intrinsic_iterations, seed=seed, camera=camera,
-        weights=None if weights is None else str(weights),
-    )
+    config.validate()
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def _open_folder(out: Path, settings: ProtocolSettings, force: bool) -> Path:
+    """out/runs/, after checking that earlier runs there were made with the same settings."""
     runs_dir = out / "runs"
     settings_path = out / "protocol.json"
+    key = jsonable(settings.key())
     if settings_path.is_file():
         old = json.loads(settings_path.read_text(encoding="utf-8"))
-        if old != _jsonable(settings.key()):
+        if old != key:
             if not force:
-                diff = sorted(k for k in settings.key() if old.get(k) != _jsonable(settings.key())[k])
+                new_flat, old_flat = _flat(key), _flat(old)
+                diff = sorted(k for k in set(new_flat) | set(old_flat) if old_flat.get(k) != new_flat.get(k))
                 raise CamlidarError(f"{out}: holds runs made with other settings ({', '.join(diff)}); "
                                     "use another --out or --force to discard them")
             shutil.rmtree(runs_dir, ignore_errors=True)
@@ -445,43 +296,60 @@ def run_protocol(
     runs_dir.mkdir(exist_ok=True)
     for leftover in runs_dir.glob(".*.partial-*"):  # from an interrupted run
         shutil.rmtree(leftover, ignore_errors=True)
-    atomic_write_text(settings_path, json.dumps(_jsonable(settings.key()), indent=2))
+    atomic_write_text(settings_path, json.dumps(key, indent=2))
+    return runs_dir
 
-    console = Console(stderr=True, quiet=not progress)
-    cached = None
-    if init == "sfm" or parse_extrinsic(extrinsic)[0] == "motion":
-        cached = cached_initialization(settings, out, progress)
+
+def run_protocol(
+    dataset: str | Path,
+    ground_truth: str | Path,
+    out: str | Path,
+    config: CalibrateConfig | None = None,
+    *,
+    runs: int = 100,
+    intr_noise: float = 0.10,
+    init: str = "gt",
+    extrinsic: str = "motion",
+    workers: int = 1,
+    threads: int | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run (or resume) ``runs`` calibrations; returns {"done": [...], "new": [...], "summary": ..., "out": ...}.
+
+    ``config`` (None: the defaults) holds every setting the runs share with ``camlidar
+    calibrate``: the refinement (``refine``: iterations, prior, loss, guard; run r uses seed
+    ``refine.seed + r``; no principal-point prior with ``refine.pp_prior_sigma_px`` None), the
+    matcher and its weights and device, the camera, the frames (``frames`` or ``n_frames``
+    spread over the drive) and the SfM initialization (``init``). ``ground_truth``: a
+    calibration.yaml or a spec such as ``kitti:DAY_DIR:image_02``; it sets the noise centre for
+    ``init="gt"`` and measures the errors, nothing else. ``force`` discards earlier runs made
+    with other settings (otherwise that is an error).
+    """
+    config = config or CalibrateConfig()
+    _check_arguments(runs, workers, init, intr_noise, extrinsic, config)
+    out = Path(out)
+    gt = load_ground_truth(ground_truth).require_complete(str(ground_truth))
+    drive = open_dataset(dataset, camera=config.camera)
+    if (gt.camera.width, gt.camera.height) != drive.image_size():
+        raise CamlidarError(f"ground truth camera is {gt.camera.width}x{gt.camera.height} but the images of "
+                            f"{drive.root} are {drive.image_size()[0]}x{drive.image_size()[1]}")
+    settings = ProtocolSettings(
+        dataset=str(dataset), ground_truth=str(ground_truth), config=config,
+        frames=choose_frames(config.frames, len(drive), config.n_frames), intr_noise=float(intr_noise), init=init,
+        extrinsic=extrinsic.strip().lower(),
+    )
+    runs_dir = _open_folder(out, settings, force)
+    cached = cached_initialization(settings, out, progress) if settings.uses_initialization else None
     done = set(finished_runs(runs_dir))
-    todo = [r for r in range(1, runs + 1) if r not in done]
     uncertainty = extrinsic_uncertainty(settings, out)
-    jobs = []
-    for r in todo:
-        s = seed + r
-        jobs.append({"run": r, "seed": s, "init": initial_guess(r, s, settings, gt, cached), "gt": gt,
-                     "init_uncertainty": uncertainty,
-                     "iterations": iterations, "intrinsic_iterations": intrinsic_iterations, "pp_prior": pp_prior,
-                     "runs_dir": str(runs_dir)})
-    init_args = (str(dataset), camera, idx, None if weights is None else str(weights), device, threads)
-    new: list[int] = []
-    if jobs:
-        with Progress(console=console, transient=True) as bar:
-            task = bar.add_task(f"protocol: {len(jobs)} runs ({len(done)} done before)", total=len(jobs))
-            if workers == 1:
-                _worker_init(*init_args)
-                for job in jobs:
-                    new.append(_do_run(job)["run"])
-                    bar.advance(task)
-            else:
-                import multiprocessing as mp
-                from concurrent.futures import ProcessPoolExecutor, as_completed
-
-                # spawn: torch and Embree state are not fork-safe
-                with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
-                                         initargs=init_args) as pool:
-                    futures = [pool.submit(_do_run, job) for job in jobs]
-                    for fut in as_completed(futures):
-                        new.append(fut.result()["run"])
-                        bar.advance(task)
+    base = config.refine
+    refine = replace(base, n_intr=min(base.n_intr, base.n_total))
+    jobs = [_Job(r, base.seed + r, initial_guess(r, base.seed + r, settings, gt, cached), gt, uncertainty,
+                 replace(refine, seed=base.seed + r), str(runs_dir))
+            for r in range(1, runs + 1) if r not in done]
+    init_args = (str(dataset), config.camera, settings.frames, config.matcher, threads)
+    new = _run_jobs(jobs, init_args, workers, progress, len(done))
     records = [r for r in load_records(runs_dir, gt) if r["run"] <= runs]
     write_summaries(out, records, settings)
     return {"done": sorted(done), "new": sorted(new), "summary": error_summary(records), "out": str(out)}

@@ -164,11 +164,6 @@ class Camera:
             valid &= self.in_image(uv)
         return uv, valid
 
-    def project_normalized(self, xy: np.ndarray) -> np.ndarray:
-        """Normalised undistorted coordinates (N,2) -> pixels (N,2)."""
-        d = self.distort(np.asarray(xy, dtype=np.float64).reshape(-1, 2))
-        return np.stack([self.fx * d[:, 0] + self.cx, self.fy * d[:, 1] + self.cy], axis=1)
-
     def project_with_jacobians(
         self, points_cam: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -91,19 +91,6 @@ def rotation_angle(r: np.ndarray) -> float:
     return float(2.0 * np.arctan2(np.linalg.norm(q[1:]), abs(q[0])))
 
 
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
-
-
 def make_pose(r: np.ndarray, t: np.ndarray) -> np.ndarray:
     t4 = np.eye(4)
     t4[:3, :3] = r

@@ -4,7 +4,8 @@ Motion is measured on the LiDAR odometry (metric, needs no camera model). Transl
 gives SfM its parallax; rotation is what makes the hand-eye problem observable, so it
 counts too (``rot_weight`` metres per degree). Steps are capped so consecutive selected
 images still overlap; when the whole drive does not fit in the cap, the window with the
-most rotation is taken.
+most rotation is taken. (The even spread over a whole drive that the other commands use is
+:func:`camlidar.frames.spread_frames`.)
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ def frame_motion(poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return trans, rot
 
 
-def select_frames(
+def select_motion_frames(
     poses: np.ndarray,
     n_init: int = 18,
     rot_weight: float = 0.15,

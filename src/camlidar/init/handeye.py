@@ -354,67 +354,13 @@ def hand_eye(
     mount = None
     if not use_ground and level_rows_up is not None and div["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
         mount = np.asarray(level_rows_up, dtype=np.float64) / np.linalg.norm(level_rows_up)
-
-    r0 = initial_rotation(a_m, b_m, gc, gl)
-    if mount is not None:
-        ta = a_m[:, :3, 3]
-        lengths = np.linalg.norm(ta, axis=1)
-        travel_c = (ta[lengths > 0] / lengths[lengths > 0, None]).sum(axis=0)
-        if np.linalg.norm(travel_c) > 1e-9:
-            r0 = level_rows(r0, travel_c, mount)
-        warnings.append("nothing in this drive turns the camera about the direction of travel (no turns, no "
-                        "road plane seen by both sensors): that roll comes from the usual mounting, image rows "
-                        "level with the road (+-5 deg)")
-    t0, s0 = solve_translation_scale(a_m, b_m, r0, gc, gl, prior_sigma)
-    if not s0 > 0:
-        # A negative scale means the initial rotation flipped the travel direction; the
-        # scale from travel lengths alone is always right in sign.
-        ta = np.linalg.norm(a_m[:, :3, 3], axis=1)
-        tb = np.linalg.norm(b_m[:, :3, 3], axis=1)
-        s0 = float(np.sum(ta * tb) / max(np.sum(ta * ta), 1e-12))
-        warnings.append("the linear hand-eye gave a non-positive visual scale; restarted from travel lengths")
+    r0, t0, s0 = _linear_estimate(a_m, b_m, gc, gl, prior_sigma, mount, warnings)
     r_x, t_x, s, jac, fun = refine(a_m, b_m, r0, t0, s0, gc, gl, prior_sigma, up_lidar=mount)
-
-    # Observability from the data part of the information matrix (the prior rows removed),
-    # scaled by the measured residual level when it exceeds the assumed noise.
-    n_prior = 3 + (mount is not None)  # the zero-translation prior and the mounting prior
-    jd, fd = jac[:-n_prior], fun[:-n_prior]
-    # A robust (median) residual level, so that the outliers the Cauchy loss rejected do not
-    # inflate the uncertainty of everything else.
-    sigma2 = max(float((1.4826 * np.median(np.abs(fd))) ** 2), 1.0)
-    info = jd.T @ jd
-    cov = np.linalg.pinv(info + 1e-12 * np.eye(7)) * sigma2
-    # The rotation's uncertainty keeps the zero-translation prior (a camera sits within about a
-    # metre of its LiDAR): without it, on a straight drive the tiny (R_A - I) t_X terms trade a
-    # rotation error for a translation of tens of metres, and the axes that the direction of
-    # travel pins read as undetermined (the real KITTI drive 0000: +-104 deg for a 3 deg one).
-    jp = jac[-3:]
-    cov_r = np.linalg.pinv(info / sigma2 + jp.T @ jp + 1e-12 * np.eye(7))
-    rot_std, rot_axes = _principal(cov_r[:3, :3])
-    tr_std, tr_axes = _principal(cov[3:6, 3:6])
+    sigma2, (rot_std, rot_axes), (tr_std, tr_axes) = _uncertainty(jac, fun, mount)
     claimed = tr_std <= MAX_TRANS_STD
 
-    # Name the weak directions in the LiDAR's terms (x forward, z up on a car) mapped into the camera.
-    names_l = {"x (LiDAR forward)": np.array([1.0, 0, 0]), "y (LiDAR left)": np.array([0, 1.0, 0]),
-               "z (LiDAR up)": np.array([0, 0, 1.0])}
-    travel = lidar_poses[-1, :3, 3] - lidar_poses[0, :3, 3]
-    if np.linalg.norm(travel) > 1e-6:
-        names_l["the driving direction"] = invert(lidar_poses[0])[:3, :3] @ travel / np.linalg.norm(travel)
-    names_c = {k: r_x @ v for k, v in names_l.items()}
-
-    if div["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
-        warnings.append(
-            f"the drive is nearly straight (the rig turned at most {div['max_rotation_deg']:.2f} deg between "
-            "paired frames): hand-eye rotation comes from the direction of travel"
-            + (" and the ground plane" if use_ground else " alone (no ground plane)")
-        )
-    for std, ax in zip(rot_std, rot_axes):
-        if std > MAX_ROT_STD:
-            warnings.append(
-                f"the rotation about {_describe_axis(ax, names_c)} is weakly determined "
-                f"(+-{np.rad2deg(std):.2f} deg): it needs turns about another axis"
-                + ("" if use_ground else " or a ground plane seen by both sensors")
-            )
+    names_c = _axis_names(lidar_poses, r_x)
+    _rotation_warnings(div, use_ground, rot_std, rot_axes, names_c, warnings)
     if not claimed.all():
         weak = [f"{_describe_axis(ax, names_c)} (+-{std * 100:.0f} cm)" for std, ax in zip(tr_std, tr_axes)
                 if std > MAX_TRANS_STD]
@@ -433,23 +379,7 @@ def hand_eye(
         )
         t_x = np.zeros(3)
         claimed = np.zeros(3, dtype=bool)
-    rot_res = fun[: 3 * len(a_m)].reshape(-1, 3) * SIGMA_ROT
-    med_rot = float(np.rad2deg(np.median(np.linalg.norm(rot_res, axis=1))))
-    if med_rot > MAX_MEDIAN_ROT_RESIDUAL_DEG:
-        warnings.append(
-            f"the camera and LiDAR motions do not agree (median rotation residual {med_rot:.2f} deg after "
-            "alignment): the SfM reconstruction or the LiDAR odometry is wrong, do not trust this extrinsic"
-        )
-    sig_t = np.hypot(SIGMA_TRANS, SIGMA_TRANS_REL * np.linalg.norm(b_m[:, :3, 3], axis=1))[:, None]
-    tr_res = fun[3 * len(a_m): 6 * len(a_m)].reshape(-1, 3) * sig_t
-    diag = {
-        "n_pairs": len(pairs),
-        "initial_rotation_change_deg": float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(r0.T @ r_x)))),
-        "rotation_residual_deg_median": float(np.rad2deg(np.median(np.linalg.norm(rot_res, axis=1)))),
-        "translation_residual_m_median": float(np.median(np.linalg.norm(tr_res, axis=1))),
-        "used_ground_plane": bool(use_ground),
-        "residual_sigma_ratio": float(np.sqrt(sigma2)),
-    }
+    diag = _diagnostics(fun, a_m, b_m, r0, r_x, len(pairs), use_ground, sigma2, warnings)
     return HandEyeResult(
         T_cam_lidar=make_pose(r_x, t_x),
         scale=s,
@@ -462,3 +392,100 @@ def hand_eye(
         warnings=warnings,
         diagnostics=diag,
     )
+
+
+def _linear_estimate(a_m: np.ndarray, b_m: np.ndarray, gc: GroundPlane | None, gl: GroundPlane | None,
+                     prior_sigma: float, mount: np.ndarray | None, warnings: list[str]
+                     ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Steps 1 and 2: R_X from matched directions (levelled by the mounting prior), then t_X and the scale."""
+    r0 = initial_rotation(a_m, b_m, gc, gl)
+    if mount is not None:
+        ta = a_m[:, :3, 3]
+        lengths = np.linalg.norm(ta, axis=1)
+        travel_c = (ta[lengths > 0] / lengths[lengths > 0, None]).sum(axis=0)
+        if np.linalg.norm(travel_c) > 1e-9:
+            r0 = level_rows(r0, travel_c, mount)
+        warnings.append("nothing in this drive turns the camera about the direction of travel (no turns, no "
+                        "road plane seen by both sensors): that roll comes from the usual mounting, image rows "
+                        "level with the road (+-5 deg)")
+    t0, s0 = solve_translation_scale(a_m, b_m, r0, gc, gl, prior_sigma)
+    if not s0 > 0:
+        # A negative scale means the initial rotation flipped the travel direction; the
+        # scale from travel lengths alone is always right in sign.
+        ta = np.linalg.norm(a_m[:, :3, 3], axis=1)
+        tb = np.linalg.norm(b_m[:, :3, 3], axis=1)
+        s0 = float(np.sum(ta * tb) / max(np.sum(ta * ta), 1e-12))
+        warnings.append("the linear hand-eye gave a non-positive visual scale; restarted from travel lengths")
+    return r0, t0, s0
+
+
+def _uncertainty(jac: np.ndarray, fun: np.ndarray, mount: np.ndarray | None
+                 ) -> tuple[float, tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """Step 4: the residual level, and the principal std and axes of the rotation and of the translation.
+
+    Observability from the data part of the information matrix (the prior rows removed),
+    scaled by the measured residual level when it exceeds the assumed noise.
+    """
+    n_prior = 3 + (mount is not None)  # the zero-translation prior and the mounting prior
+    jd, fd = jac[:-n_prior], fun[:-n_prior]
+    # A robust (median) residual level, so that the outliers the Cauchy loss rejected do not
+    # inflate the uncertainty of everything else.
+    sigma2 = max(float((1.4826 * np.median(np.abs(fd))) ** 2), 1.0)
+    info = jd.T @ jd
+    cov = np.linalg.pinv(info + 1e-12 * np.eye(7)) * sigma2
+    # The rotation's uncertainty keeps the zero-translation prior (a camera sits within about a
+    # metre of its LiDAR): without it, on a straight drive the tiny (R_A - I) t_X terms trade a
+    # rotation error for a translation of tens of metres, and the axes that the direction of
+    # travel pins read as undetermined (the real KITTI drive 0000: +-104 deg for a 3 deg one).
+    jp = jac[-3:]
+    cov_r = np.linalg.pinv(info / sigma2 + jp.T @ jp + 1e-12 * np.eye(7))
+    return sigma2, _principal(cov_r[:3, :3]), _principal(cov[3:6, 3:6])
+
+
+def _axis_names(lidar_poses: np.ndarray, r_x: np.ndarray) -> dict[str, np.ndarray]:
+    """The weak directions' names in the LiDAR's terms (x forward, z up on a car), mapped into the camera."""
+    names_l = {"x (LiDAR forward)": np.array([1.0, 0, 0]), "y (LiDAR left)": np.array([0, 1.0, 0]),
+               "z (LiDAR up)": np.array([0, 0, 1.0])}
+    travel = lidar_poses[-1, :3, 3] - lidar_poses[0, :3, 3]
+    if np.linalg.norm(travel) > 1e-6:
+        names_l["the driving direction"] = invert(lidar_poses[0])[:3, :3] @ travel / np.linalg.norm(travel)
+    return {k: r_x @ v for k, v in names_l.items()}
+
+
+def _rotation_warnings(div: dict, use_ground: bool, rot_std: np.ndarray, rot_axes: np.ndarray,
+                       names_c: dict[str, np.ndarray], warnings: list[str]) -> None:
+    if div["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
+        warnings.append(
+            f"the drive is nearly straight (the rig turned at most {div['max_rotation_deg']:.2f} deg between "
+            "paired frames): hand-eye rotation comes from the direction of travel"
+            + (" and the ground plane" if use_ground else " alone (no ground plane)")
+        )
+    for std, ax in zip(rot_std, rot_axes):
+        if std > MAX_ROT_STD:
+            warnings.append(
+                f"the rotation about {_describe_axis(ax, names_c)} is weakly determined "
+                f"(+-{np.rad2deg(std):.2f} deg): it needs turns about another axis"
+                + ("" if use_ground else " or a ground plane seen by both sensors")
+            )
+
+
+def _diagnostics(fun: np.ndarray, a_m: np.ndarray, b_m: np.ndarray, r0: np.ndarray, r_x: np.ndarray,
+                 n_pairs: int, use_ground: bool, sigma2: float, warnings: list[str]) -> dict:
+    """The fit's residual levels (and a warning, appended, when the motions disagree)."""
+    rot_res = fun[: 3 * len(a_m)].reshape(-1, 3) * SIGMA_ROT
+    med_rot = float(np.rad2deg(np.median(np.linalg.norm(rot_res, axis=1))))
+    if med_rot > MAX_MEDIAN_ROT_RESIDUAL_DEG:
+        warnings.append(
+            f"the camera and LiDAR motions do not agree (median rotation residual {med_rot:.2f} deg after "
+            "alignment): the SfM reconstruction or the LiDAR odometry is wrong, do not trust this extrinsic"
+        )
+    sig_t = np.hypot(SIGMA_TRANS, SIGMA_TRANS_REL * np.linalg.norm(b_m[:, :3, 3], axis=1))[:, None]
+    tr_res = fun[3 * len(a_m): 6 * len(a_m)].reshape(-1, 3) * sig_t
+    return {
+        "n_pairs": n_pairs,
+        "initial_rotation_change_deg": float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(r0.T @ r_x)))),
+        "rotation_residual_deg_median": float(np.rad2deg(np.median(np.linalg.norm(rot_res, axis=1)))),
+        "translation_residual_m_median": float(np.median(np.linalg.norm(tr_res, axis=1))),
+        "used_ground_plane": bool(use_ground),
+        "residual_sigma_ratio": float(np.sqrt(sigma2)),
+    }

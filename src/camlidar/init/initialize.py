@@ -10,20 +10,20 @@ from __future__ import annotations
 
 import json
 import os
-import time
-from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
+from camlidar.config import InitConfig
 from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
+from camlidar.geometry.lens import coupling_warning, rotation_pp_coupling
 from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec
 from camlidar.init.focal import focal_from_turns
-from camlidar.init.frames import FrameSelection, select_frames
+from camlidar.init.frames import FrameSelection, select_motion_frames
 from camlidar.init.ground import camera_ground, lidar_ground
 from camlidar.init.handeye import (
     MODEL_WRONG_ROT_RESIDUAL_DEG,
@@ -34,22 +34,15 @@ from camlidar.init.handeye import (
     hand_eye,
 )
 from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
+from camlidar.init.progress import Stages
 from camlidar.init.sfm import SfMError, SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
-from camlidar.init.surface_ba import (
-    PP_GUESS_STD_FRAC,
-    lidar_bundle_adjust,
-    unusual_lens_warnings,
-    widen_rotation_prior,
-)
+from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
+from camlidar.init.surface_priors import PP_GUESS_STD_FRAC, widen_rotation_prior
 from camlidar.init.tracks import triangulate_tracks
-from camlidar.optimize.observability import coupling_warning, rotation_pp_coupling
+from camlidar.metrics import rotation_error_deg, translation_error
 from camlidar.outputs import jsonable as _jsonable
 
-# The surface adjustment on tracks over every frame between the SfM frames (init.tracks), with the
-# tracks that slide over the scene left out (surface_ba._sliding): on six simulated drives the
-# principal point within 5 px on 6 of 6 instead of 4 (benchmarks/results_init.md, session 10).
-DENSE_TRACKS = True
 DENSE_MAX_POINTS = 20000  # all of a drive's dense tracks (~9 000): the point is more observations
 
 
@@ -63,45 +56,6 @@ class InitResult:
     sfm: SfMResult | None = None
     ground_lidar: GroundPlane | None = None
     ground_camera: GroundPlane | None = None
-
-
-class _Stages:
-    """Times each stage and drives one rich progress bar per stage (or stays silent)."""
-
-    def __init__(self, progress: bool):
-        self.progress = None
-        if progress:
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-            self.progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
-                                     "{task.total}"), TimeElapsedColumn(), transient=False)
-        self.times: dict[str, float] = {}
-
-    def __enter__(self):
-        if self.progress:
-            self.progress.start()
-        return self
-
-    def __exit__(self, *exc):
-        if self.progress:
-            self.progress.stop()
-
-    @contextmanager
-    def stage(self, name: str, total: int = 1):
-        task = self.progress.add_task(name, total=total) if self.progress else None
-        t0 = time.perf_counter()
-
-        def advance(_=None, description: str | None = None):
-            if task is not None:
-                self.progress.update(task, advance=1 if description is None else 0,
-                                     description=f"{name}: {description}" if description else None)
-
-        try:
-            yield advance
-        finally:
-            self.times[name] = round(time.perf_counter() - t0, 3)
-            if task is not None:
-                self.progress.update(task, completed=total, description=name)
 
 
 def _travel_dirs(poses: np.ndarray) -> np.ndarray:
@@ -128,7 +82,8 @@ def _camera_dict(cam: Camera) -> dict:
     return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "distortion": [float(v) for v in cam.distortion]}
 
 
-def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, adv):
+def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: HandEyeResult, adv,
+                     config: InitConfig):
     """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure)."""
     T, cam = he.T_cam_lidar, sfm.camera  # noqa: N806
     rep: dict = {"used": False}
@@ -153,11 +108,11 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he, 
     straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
     rep["prior_coupled_to_principal_point"] = not straight
     tracks, scale, maps_ba, ba_options = sfm, s1, maps, {}
-    if DENSE_TRACKS and not straight:
+    if config.dense_tracks and not straight:
         # Every frame between the SfM frames, the cameras at the odometry's poses (see init.tracks).
         frames_all = list(range(min(reg), max(reg) + 1))
         cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
-        tracks = triangulate_tracks(drive, frames_all, cam, cam_poses)
+        tracks = triangulate_tracks(drive, frames_all, cam, cam_poses, verbose=config.verbose)
         maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
         scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
@@ -200,7 +155,7 @@ def _selection_report(sel: FrameSelection) -> dict:
     return {"indices": sel.indices, "step": sel.step_m, "window": list(sel.window), "total_motion": sel.total_motion}
 
 
-def _refine_stage(st: _Stages, name: str, drive: Drive, raw_poses: np.ndarray, lo: int, hi: int):
+def _refine_stage(st: Stages, name: str, drive: Drive, raw_poses: np.ndarray, lo: int, hi: int):
     """Point-to-plane refinement of the KISS-ICP poses over frames lo..hi, as one timed stage."""
     with st.stage(name, total=max(1, min(hi, len(drive) - 1) - max(lo, 0))) as adv:
         return refine_poses(drive, raw_poses, lo, hi, on_frame=adv)
@@ -223,15 +178,15 @@ class _SfMAttempt:
     error: Exception | None = None
 
 
-def _sfm_attempt(st: _Stages, stage: str, drive: Drive, indices: list[int], lidar_at_images: np.ndarray, *,
-                 camera: Camera | None, focal_hint: float | None, max_image_size: int) -> _SfMAttempt:
+def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar_at_images: np.ndarray, *,
+                 camera: Camera | None, focal_hint: float | None, config: InitConfig) -> _SfMAttempt:
     """SfM on ``indices``, its model checked against the LiDAR's motion and cut to the part that agrees."""
     warnings: list[str] = []
     with st.stage(stage, total=4) as adv:
         try:
-            sfm = run_sfm(drive, indices, max_image_size=max_image_size, camera=camera,
+            sfm = run_sfm(drive, indices, max_image_size=config.max_image_size, camera=camera,
                           on_step=lambda s: adv(description=s), focal_hint=focal_hint,
-                          lidar_poses={k: lidar_at_images[k] for k in indices})
+                          lidar_poses={k: lidar_at_images[k] for k in indices}, verbose=config.verbose)
         except SfMError as e:
             return _SfMAttempt(None, [], None, [], {"error": str(e)}, str(e), e)
     cam = sfm.camera
@@ -276,149 +231,69 @@ def _sfm_attempt(st: _Stages, stage: str, drive: Drive, indices: list[int], lida
     return _SfMAttempt(sfm, reg, first, warnings, report, failure)
 
 
+@dataclass
+class _Run:
+    """What the stages of one initialization share, and the report and warnings they add to."""
+
+    drive: Drive
+    config: InitConfig
+    st: Stages
+    report: dict
+    warnings: list[str] = field(default_factory=list)
+    raw_poses: np.ndarray | None = None  # (N,4,4) KISS-ICP poses of every scan
+    lidar_poses: np.ndarray | None = None  # ... refined over the frames of ``window``
+    lidar_at_images: np.ndarray | None = None  # ... at the image times
+    sel: FrameSelection | None = None
+    window: tuple[int, int] = (0, 0)  # frames lo..hi the refinement covers
+
+    def refine(self, name: str, lo: int, hi: int) -> None:
+        self.window = (lo, hi)
+        self.lidar_poses, self.report["lidar_odometry"]["refinement"] = _refine_stage(
+            self.st, name, self.drive, self.raw_poses, lo, hi)
+
+
 def initialize(
     drive: Drive,
-    n_init: int = 20,
-    progress: bool = True,
+    config: InitConfig | None = None,
+    *,
     camera: Camera | None = None,
     T_init: np.ndarray | None = None,  # noqa: N803
-    max_image_size: int = 1600,
-    max_range: float = 100.0,
+    progress: bool = True,
 ) -> InitResult:
     """Initial intrinsics and extrinsic for ``drive`` without any user guess.
 
-    ``camera`` (optional) seeds SfM; ``T_init`` (optional) is a known extrinsic: it is
-    kept as the output and the motion alignment is reported beside it.
+    ``config``: the frame count, dense tracks, image size, LiDAR range and COLMAP's log
+    (:class:`camlidar.config.InitConfig`; None: its defaults). ``camera`` (optional) seeds
+    SfM; ``T_init`` (optional) is a known extrinsic: it is kept as the output and the motion
+    alignment is reported beside it.
     """
+    config = InitConfig() if config is None else config
     if len(drive) < 3:
         raise CamlidarError(f"{drive.root}: initialization needs at least 3 frames, the drive has {len(drive)}")
-    warnings: list[str] = []
-    report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": n_init}
-    with _Stages(progress) as st:
-        with st.stage("LiDAR odometry", total=len(drive)) as adv:
-            raw_poses = lidar_odometry(drive, max_range=max_range, on_frame=adv)
-        path_len = float(np.sum(np.linalg.norm(np.diff(raw_poses[:, :3, 3], axis=0), axis=1)))
-        report["lidar_odometry"] = {"path_length_m": path_len, "deskew": False, "max_range_m": max_range}
-
-        with st.stage("frame selection") as adv:
-            sel = select_frames(raw_poses, n_init)
-            warnings += sel.warnings
-        report["frame_selection"] = _selection_report(sel)
-
-        lo, hi = min(sel.indices) - 2, max(sel.indices) + 2
-        lidar_poses, report["lidar_odometry"]["refinement"] = _refine_stage(st, "LiDAR pose refinement", drive,
-                                                                            raw_poses, lo, hi)
-
-        with st.stage("time alignment") as adv:
-            lidar_at_images, max_shift = poses_at_image_times(drive, lidar_poses)
-        report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
-                                    "interpolated": bool(max_shift > 0)}
-
-        hint = None
-        if camera is None:
-            with st.stage("focal length from turns") as adv:
-                f_turns, f_info = focal_from_turns(drive, lidar_at_images)
-            report["focal_from_turns"] = {"focal_px": f_turns, **f_info}
-            if f_turns is not None:
-                hint = f_turns / max(drive.image_size())
-
-        sfm_args = dict(camera=camera, focal_hint=hint, max_image_size=max_image_size)
-        att = _sfm_attempt(st, "structure-from-motion", drive, sel.indices, lidar_at_images, **sfm_args)
-        n_retry = retry_n_init(n_init, len(drive))
-        if att.failure is not None and n_retry is not None:
-            # Which frames a drive needs is not known beforehand (the real KITTI drive 0000: with
-            # 20 the model agrees with the LiDAR over no 3 frames and the extrinsic is 117 deg
-            # off, with 15 frames 0-6 agree and it is 2.8 deg off), but a model no rigid rig
-            # fits is detected: SfM gets a second, sparser selection.
-            sel2 = select_frames(raw_poses, n_retry)
-            lo2, hi2 = min(sel2.indices) - 2, max(sel2.indices) + 2
-            if lo2 < lo or hi2 > hi:
-                lo, hi = min(lo, lo2), max(hi, hi2)
-                lidar_poses, report["lidar_odometry"]["refinement"] = _refine_stage(
-                    st, "LiDAR pose refinement (retry)", drive, raw_poses, lo, hi)
-                lidar_at_images, _ = poses_at_image_times(drive, lidar_poses)
-            att2 = _sfm_attempt(st, f"structure-from-motion (retry, {n_retry} frames)", drive, sel2.indices,
-                                lidar_at_images, **sfm_args)
-            report["sfm_retry"] = {"first_n_init": n_init, "first_failure": att.failure,
-                                   "first_indices": sel.indices, "retry_n_init": n_retry,
-                                   "retry_failure": att2.failure}
-            if att.error is not None and att2.error is not None:
-                raise SfMError(f"{att.error}; run again on {n_retry} frames: {att2.error}") from att2.error
-            if att2.failure is None or att.error is not None:
-                warnings.append(f"SfM on {n_init} frames failed ({att.failure}): it was run again on "
-                                f"{n_retry} frames" + ("" if att2.failure is None else
-                                                       f", which failed too ({att2.failure})"))
-                att, sel = att2, sel2
-                report["frame_selection"] = _selection_report(sel)
-                warnings += sel.warnings
-            else:
-                warnings.append(f"SfM on {n_init} frames failed ({att.failure}) and again on {n_retry} "
-                                f"frames ({att2.failure}): the first model is used")
-        if att.error is not None:
-            raise att.error
+    report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": config.n_frames}
+    with Stages(progress) as st:
+        run = _Run(drive, config, st, report)
+        _lidar_motion(run)
+        hint = _focal_hint(run) if camera is None else None
+        att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config))
         sfm, reg, first = att.sfm, att.reg, att.first
-        warnings += att.warnings
+        run.warnings += att.warnings
         report["sfm"] = att.report
         cam_poses = np.array([sfm.poses[k] for k in reg])
-        lid_poses = lidar_at_images[reg]
-
-        with st.stage("ground planes", total=2) as adv:
-            if first is None:
-                first = hand_eye(cam_poses, lid_poses)
-            up_l, up_c = _up_hints(lid_poses, first)
-            g_lidar, info_l = lidar_ground([drive[k].load_scan() for k in reg], travel_dir=_travel_dirs(lid_poses),
-                                           up_hint=up_l)
-            adv()
-            # Road points from SfM: the inlier band is 10 cm, in SfM units via the first scale.
-            travel_w = np.array([p[:3, :3] @ d for p, d in zip(cam_poses[:-1], _travel_dirs(cam_poses))])
-            g_cam, info_c = camera_ground(sfm.points, cam_poses, 0.1 / max(first.scale, 1e-9), travel_w,
-                                          up_hint_camera=up_c)
-            adv()
-        report["ground"] = {"lidar": info_l, "camera": info_c, "lidar_found": g_lidar is not None,
-                            "camera_found": g_cam is not None}
-        if g_lidar is not None:
-            report["ground"]["lidar_plane"] = {"normal": g_lidar.normal.tolist(), "height_m": g_lidar.height}
-        if g_cam is None or g_lidar is None:
-            warnings.append("the road plane was not found in " + ("the SfM points" if g_cam is None else "the scans")
-                            + ": no ground-plane constraint on roll and height")
-
-        with st.stage("hand-eye") as adv:
-            if g_cam and g_lidar:
-                he = hand_eye(cam_poses, lid_poses, g_cam, g_lidar)
-            else:
-                he = hand_eye(cam_poses, lid_poses, level_rows_up=g_lidar.normal if g_lidar else up_l)
-        warnings += he.warnings
-        if he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG and sfm.problems and he.translation_claimed.any():
-            # Without turns SfM cannot check its own camera, and the camera's height above the
-            # road it gives is then no better than that camera (simulated straight drive, cy
-            # 30 px off: the height 80 cm off, the translation 82 cm off against 27 cm for none).
-            he = replace(he, T_cam_lidar=make_pose(he.T_cam_lidar[:3, :3], np.zeros(3)),
-                         translation_claimed=np.zeros(3, dtype=bool))
-            warnings.append("on a nearly straight drive the camera's height above the road rests on an SfM camera "
-                            "the motion cannot check: the translation is set to zero (drive with turns, or give "
-                            "an initial camera)")
-        T = he.T_cam_lidar  # noqa: N806
-
-        report["hand_eye"] = {
-            "pairs": he.diagnostics["n_pairs"], "scale_m_per_unit": he.scale, "diversity": he.diversity,
-            "rotation_std_deg": he.rotation_std_deg.tolist(), "translation_std_m": he.translation_std_m.tolist(),
-            "translation_claimed": he.translation_claimed.tolist(), "diagnostics": he.diagnostics,
-            "rotation_deg": float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(T[:3, :3])))),
-            "translation_m": T[:3, 3].tolist(),
-        }
-
+        lid_poses = run.lidar_at_images[reg]
+        g_lidar, g_cam, up_l = _ground_stage(run, sfm, reg, cam_poses, lid_poses, first)
+        he = _hand_eye_stage(run, sfm, cam_poses, lid_poses, g_cam, g_lidar, up_l)
         with st.stage("structure alignment", total=len(reg) + 2) as adv:
-            T, cam, sa_report, sa_warnings = _structure_stage(drive, sfm, lidar_at_images, he, adv)  # noqa: N806
+            T, cam, sa_report, sa_warnings = _structure_stage(drive, sfm, run.lidar_at_images, he, adv,  # noqa: N806
+                                                              config)
         report["structure"] = sa_report
-        warnings += sa_warnings
+        run.warnings += sa_warnings
         if sa_report.get("used") and all(sa_report.get("translation_claimed", [])):
             # The motion could not fix the translation, the surfaces did: its warning no longer holds.
-            gone = [w for w in warnings if w.startswith("the translation is not observable from this motion")]
-            warnings = [w for w in warnings if w not in gone]
+            gone = [w for w in run.warnings if w.startswith("the translation is not observable from this motion")]
+            run.warnings = [w for w in run.warnings if w not in gone]
             report["hand_eye"]["superseded_warnings"] = gone
         if T_init is not None:
-            from camlidar.metrics import rotation_error_deg, translation_error
-
             report["hand_eye"]["vs_T_init"] = {"rotation_deg": rotation_error_deg(T_init, T),
                                                "translation_m": translation_error(T_init, T)}
             T = np.asarray(T_init, dtype=np.float64)  # noqa: N806
@@ -427,13 +302,142 @@ def initialize(
     coupling = rotation_pp_coupling(cam)
     report["principal_point_coupling"] = coupling
     if (text := coupling_warning(coupling)) is not None:
-        warnings.append(text)
+        run.warnings.append(text)
     report["stage_times_s"] = st.times
-    report["warnings"] = warnings
+    report["warnings"] = run.warnings
     calib = Calibration(cam, T, extras={"source": "camlidar initialize"})
-    return InitResult(calib, report, warnings, lidar_at_images, sfm, g_lidar, g_cam)
+    return InitResult(calib, report, run.warnings, run.lidar_at_images, sfm, g_lidar, g_cam)
 
 
+def _lidar_motion(run: _Run) -> None:
+    """The LiDAR odometry, the SfM frames chosen on its motion, its refinement around them and the
+    LiDAR poses at the image times."""
+    drive, report, st = run.drive, run.report, run.st
+    max_range = run.config.max_range
+    with st.stage("LiDAR odometry", total=len(drive)) as adv:
+        run.raw_poses = lidar_odometry(drive, max_range=max_range, on_frame=adv)
+    path_len = float(np.sum(np.linalg.norm(np.diff(run.raw_poses[:, :3, 3], axis=0), axis=1)))
+    report["lidar_odometry"] = {"path_length_m": path_len, "deskew": False, "max_range_m": max_range}
+
+    with st.stage("frame selection") as adv:
+        run.sel = select_motion_frames(run.raw_poses, run.config.n_frames)
+        run.warnings += run.sel.warnings
+    report["frame_selection"] = _selection_report(run.sel)
+
+    run.refine("LiDAR pose refinement", min(run.sel.indices) - 2, max(run.sel.indices) + 2)
+
+    with st.stage("time alignment") as adv:
+        run.lidar_at_images, max_shift = poses_at_image_times(drive, run.lidar_poses)
+    report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
+                                "interpolated": bool(max_shift > 0)}
+
+
+def _focal_hint(run: _Run) -> float | None:
+    """The focal length from the LiDAR's turns as a factor of the longer image side (None: not measured)."""
+    with run.st.stage("focal length from turns"):
+        f_turns, f_info = focal_from_turns(run.drive, run.lidar_at_images)
+    run.report["focal_from_turns"] = {"focal_px": f_turns, **f_info}
+    return None if f_turns is None else f_turns / max(run.drive.image_size())
+
+
+def _structure_from_motion(run: _Run, sfm_args: dict) -> _SfMAttempt:
+    """SfM on the selected frames, run again on a sparser selection when no rigid rig fits its model."""
+    att = _sfm_attempt(run.st, "structure-from-motion", run.drive, run.sel.indices, run.lidar_at_images, **sfm_args)
+    n_init = run.config.n_frames
+    n_retry = retry_n_init(n_init, len(run.drive))
+    if att.failure is not None and n_retry is not None:
+        # Which frames a drive needs is not known beforehand (the real KITTI drive 0000: with
+        # 20 the model agrees with the LiDAR over no 3 frames and the extrinsic is 117 deg
+        # off, with 15 frames 0-6 agree and it is 2.8 deg off), but a model no rigid rig
+        # fits is detected: SfM gets a second, sparser selection.
+        att = _retry_sfm(run, att, n_retry, sfm_args)
+    if att.error is not None:
+        raise att.error
+    return att
+
+
+def _retry_sfm(run: _Run, att: _SfMAttempt, n_retry: int, sfm_args: dict) -> _SfMAttempt:
+    """SfM again on ``n_retry`` frames; returns the attempt kept: the retry, unless it failed too and
+    the first built a model."""
+    n_init, sel, report = run.config.n_frames, run.sel, run.report
+    sel2 = select_motion_frames(run.raw_poses, n_retry)
+    lo, hi = run.window
+    lo2, hi2 = min(sel2.indices) - 2, max(sel2.indices) + 2
+    if lo2 < lo or hi2 > hi:
+        run.refine("LiDAR pose refinement (retry)", min(lo, lo2), max(hi, hi2))
+        run.lidar_at_images, _ = poses_at_image_times(run.drive, run.lidar_poses)
+    att2 = _sfm_attempt(run.st, f"structure-from-motion (retry, {n_retry} frames)", run.drive, sel2.indices,
+                        run.lidar_at_images, **sfm_args)
+    report["sfm_retry"] = {"first_n_init": n_init, "first_failure": att.failure,
+                           "first_indices": sel.indices, "retry_n_init": n_retry,
+                           "retry_failure": att2.failure}
+    if att.error is not None and att2.error is not None:
+        raise SfMError(f"{att.error}; run again on {n_retry} frames: {att2.error}") from att2.error
+    if att2.failure is None or att.error is not None:
+        run.warnings.append(f"SfM on {n_init} frames failed ({att.failure}): it was run again on "
+                            f"{n_retry} frames" + ("" if att2.failure is None else
+                                                   f", which failed too ({att2.failure})"))
+        run.sel = sel2
+        report["frame_selection"] = _selection_report(sel2)
+        run.warnings += sel2.warnings
+        return att2
+    run.warnings.append(f"SfM on {n_init} frames failed ({att.failure}) and again on {n_retry} "
+                        f"frames ({att2.failure}): the first model is used")
+    return att
+
+
+def _ground_stage(run: _Run, sfm: SfMResult, reg: list[int], cam_poses: np.ndarray, lid_poses: np.ndarray,
+                  first: HandEyeResult | None) -> tuple[GroundPlane | None, GroundPlane | None, np.ndarray]:
+    """The road plane in the scans and in the SfM points; returns them and the LiDAR's up hint."""
+    with run.st.stage("ground planes", total=2) as adv:
+        if first is None:
+            first = hand_eye(cam_poses, lid_poses)
+        up_l, up_c = _up_hints(lid_poses, first)
+        g_lidar, info_l = lidar_ground([run.drive[k].load_scan() for k in reg],
+                                       travel_dir=_travel_dirs(lid_poses), up_hint=up_l)
+        adv()
+        # Road points from SfM: the inlier band is 10 cm, in SfM units via the first scale.
+        travel_w = np.array([p[:3, :3] @ d for p, d in zip(cam_poses[:-1], _travel_dirs(cam_poses))])
+        g_cam, info_c = camera_ground(sfm.points, cam_poses, 0.1 / max(first.scale, 1e-9), travel_w,
+                                      up_hint_camera=up_c)
+        adv()
+    run.report["ground"] = {"lidar": info_l, "camera": info_c, "lidar_found": g_lidar is not None,
+                            "camera_found": g_cam is not None}
+    if g_lidar is not None:
+        run.report["ground"]["lidar_plane"] = {"normal": g_lidar.normal.tolist(), "height_m": g_lidar.height}
+    if g_cam is None or g_lidar is None:
+        run.warnings.append("the road plane was not found in " + ("the SfM points" if g_cam is None else "the scans")
+                            + ": no ground-plane constraint on roll and height")
+    return g_lidar, g_cam, up_l
+
+
+def _hand_eye_stage(run: _Run, sfm: SfMResult, cam_poses: np.ndarray, lid_poses: np.ndarray,
+                    g_cam: GroundPlane | None, g_lidar: GroundPlane | None, up_l: np.ndarray) -> HandEyeResult:
+    """The motion alignment with the ground planes (or the mounting prior), reported."""
+    with run.st.stage("hand-eye"):
+        if g_cam and g_lidar:
+            he = hand_eye(cam_poses, lid_poses, g_cam, g_lidar)
+        else:
+            he = hand_eye(cam_poses, lid_poses, level_rows_up=g_lidar.normal if g_lidar else up_l)
+    run.warnings += he.warnings
+    if he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG and sfm.problems and he.translation_claimed.any():
+        # Without turns SfM cannot check its own camera, and the camera's height above the
+        # road it gives is then no better than that camera (simulated straight drive, cy
+        # 30 px off: the height 80 cm off, the translation 82 cm off against 27 cm for none).
+        he = replace(he, T_cam_lidar=make_pose(he.T_cam_lidar[:3, :3], np.zeros(3)),
+                     translation_claimed=np.zeros(3, dtype=bool))
+        run.warnings.append("on a nearly straight drive the camera's height above the road rests on an SfM camera "
+                            "the motion cannot check: the translation is set to zero (drive with turns, or give "
+                            "an initial camera)")
+    T = he.T_cam_lidar  # noqa: N806
+    run.report["hand_eye"] = {
+        "pairs": he.diagnostics["n_pairs"], "scale_m_per_unit": he.scale, "diversity": he.diversity,
+        "rotation_std_deg": he.rotation_std_deg.tolist(), "translation_std_m": he.translation_std_m.tolist(),
+        "translation_claimed": he.translation_claimed.tolist(), "diagnostics": he.diagnostics,
+        "rotation_deg": float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(T[:3, :3])))),
+        "translation_m": T[:3, 3].tolist(),
+    }
+    return he
 
 
 def write_outputs(result: InitResult, out_dir: str | os.PathLike, force: bool = False) -> tuple[Path, Path]:

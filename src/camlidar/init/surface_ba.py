@@ -21,20 +21,13 @@ import numpy as np
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotation_angle, rotvec_to_matrix, skew
 from camlidar.init.handeye import MAX_RIG_TRANSLATION_M
-from camlidar.init.sfm import plausibility_problems
+from camlidar.init.sfm_checks import plausibility_problems
 from camlidar.init.structure import LocalMap
+from camlidar.init.surface_priors import FREE_INTRINSICS, ROT_PRIOR_FLOOR_DEG, SurfacePriors
 
 SIGMA_PX = 1.0
 SIGMA_SURFACE_M = 0.03
 GATES_M = (0.3, 0.2, 0.1)
-# fx fy cx cy k1 k2 p1 p2 k3. SfM's OPENCV model has no k3 (COLMAP's FULL_OPENCV does not start
-# from scratch); on a wide lens that model is 4.5 px RMS off (benchmarks/pp_rotation_coupling.py),
-# which the principal point and the rotation absorbed (wide simulated drives: cx 6-8 px and
-# 0.44 deg off with k3 held at zero, 0.4-1.1 px and 0.05-0.09 deg with it free).
-FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7, 8)
-PP_PRIOR_PX = 50.0
-ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
-ROT_PRIOR_FLOOR_DEG = 0.1
 MAX_TRANS_ERROR = 0.05  # metres: a translation component is claimed below this estimated error
 # Halves 1 deg apart still put the whole solution within ~0.5 deg, and refusing the adjustment
 # falls back to the motion alone (61 cm off on the small simulated drive of the initialize
@@ -42,9 +35,6 @@ MAX_TRANS_ERROR = 0.05  # metres: a translation component is claimed below this 
 MAX_ROT_SPREAD_DEG = 1.0
 MAX_FOCAL_SPREAD = 0.01
 MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
-# A principal point nobody measured: its guess's 1-sigma error as a share of the larger image
-# side (KITTI camera 02: 11 / 15 px from the centre of 1242x375; the simulated KITTI lens: cy 31 px).
-PP_GUESS_STD_FRAC = 0.05
 # Real lenses keep p1, p2 within a few 1e-3 (KITTI's cameras: 1e-3 and below).
 MAX_USUAL_TANGENTIAL = 0.01
 SLIDE_CHI2: float | None = 16.0  # a track whose residuals trend with time by more is left out (_sliding)
@@ -140,52 +130,7 @@ class _Surfaces:
     ok: np.ndarray  # (M,) bool
 
 
-def pp_frame_rotation(d_pp: np.ndarray, fx: float, fy: float) -> np.ndarray:
-    """Rotation vector (camera axes) of the camera frame that a principal point ``d_pp`` px off gives.
-
-    A camera whose principal point is taken (cx + dx, cy + dy) reads every pixel as a ray turned
-    by about -dx / fx about its y axis and +dy / fy about its x axis: SfM run with it recovers
-    that turned frame, and so does any alignment of its motion with the LiDAR's.
-    """
-    return np.array([d_pp[1] / fy, -d_pp[0] / fx, 0.0])
-
-
-@dataclass
-class _Priors:
-    pp0: np.ndarray  # principal point start
-    R0: np.ndarray  # rotation of the motion alignment
-    rot_whiten: np.ndarray  # (3,3): rows = principal axes (camera frame) / their sigma (radians)
-    couple_pp: bool = True  # the prior's rotation follows the principal point (see lidar_bundle_adjust)
-
-    def residuals(self, st: _State) -> tuple[np.ndarray, np.ndarray]:
-        """Whitened prior residuals (6,) and their Jacobian (6, n_globals) in the global parameters."""
-        cam = st.camera
-        rot = matrix_to_rotvec(st.R @ self.R0.T)
-        if self.couple_pp:
-            rot = rot + pp_frame_rotation(self.pp0 - np.array([cam.cx, cam.cy]), cam.fx, cam.fy)
-        r = np.concatenate([(np.array([cam.cx, cam.cy]) - self.pp0) / PP_PRIOR_PX,
-                            self.rot_whiten @ rot,
-                            [(cam.fy - cam.fx) / (cam.fx * ASPECT_PRIOR)]])
-        free = list(FREE_INTRINSICS)
-        g = len(free)
-        j = np.zeros((6, g + 6))
-        # Columns of the intrinsics that are free (the priors on fixed ones are constant).
-        for row, name in ((0, 2), (1, 3)):
-            if name in free:
-                j[row, free.index(name)] = 1.0 / PP_PRIOR_PX
-        if self.couple_pp:
-            # pp_frame_rotation is linear in its offset, which is pp0 - (cx, cy).
-            for name, unit in ((2, (1.0, 0.0)), (3, (0.0, 1.0))):
-                if name in free:
-                    j[2:5, free.index(name)] = -self.rot_whiten @ pp_frame_rotation(np.array(unit), cam.fx, cam.fy)
-        j[2:5, g:g + 3] = self.rot_whiten  # small-angle: log(exp(d) R R0^T) ~ log(R R0^T) + d
-        if 0 in free and 1 in free:
-            j[5, free.index(0)] = -cam.fy / (cam.fx**2 * ASPECT_PRIOR)
-            j[5, free.index(1)] = 1.0 / (cam.fx * ASPECT_PRIOR)
-        return r, j
-
-
-def _residuals(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, jac: bool):
+def _residuals(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, jac: bool):
     """Whitened residuals (observations (O,2), surfaces (M,), priors) and, with ``jac``, their blocks."""
     lw = prob.l_from_w[prob.obs_f]
     xl = np.einsum("oij,oj->oi", lw[:, :3, :3], st.points[prob.obs_p]) + lw[:, :3, 3]
@@ -197,7 +142,7 @@ def _residuals(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, jac: b
     valid = valid & prob.obs_on
     r_o = np.where(valid[:, None], (uv - prob.obs_xy) / SIGMA_PX, 0.0)
     r_s = np.where(surf.ok, np.einsum("ij,ij->i", st.points - surf.q, surf.n) / SIGMA_SURFACE_M, 0.0)
-    r_pp, j_pri = pri.residuals(st)
+    r_pp, j_pri = pri.residuals(st.camera, st.R)
     if not jac:
         return r_o, r_s, r_pp, valid
     j_pt = j_pt * valid[:, None, None] / SIGMA_PX
@@ -219,7 +164,8 @@ def _apply(st: _State, dg: np.ndarray, dp: np.ndarray) -> _State:
                   st.points + dp)
 
 
-def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, iterations: int = 30) -> tuple[_State, np.ndarray]:
+def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, iterations: int = 30
+        ) -> tuple[_State, np.ndarray]:
     """Levenberg-Marquardt with the points eliminated (Schur complement), Cauchy by reweighting.
 
     Returns the state and the covariance of the global parameters (free intrinsics, rotation,
@@ -307,7 +253,7 @@ def _associate(pts_w: np.ndarray, ref_row: np.ndarray, prob: _Problem, maps: dic
     return _Surfaces(q, nrm, ok)
 
 
-def _sliding(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, min_views: int = 4) -> np.ndarray:
+def _sliding(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, min_views: int = 4) -> np.ndarray:
     """Track points whose re-projection residuals trend with time (bool (M,)).
 
     A fixed scene point leaves residuals that scatter about zero in every frame; a feature that
@@ -335,7 +281,7 @@ def _sliding(prob: _Problem, st: _State, surf: _Surfaces, pri: _Priors, min_view
     return (n >= min_views) & (sxx > 0) & (chi2 > SLIDE_CHI2)
 
 
-def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: _Priors):
+def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: SurfacePriors):
     surf = None
     cov = np.full((len(FREE_INTRINSICS) + 6,) * 2, np.nan)
     for gate in gates:
@@ -368,25 +314,6 @@ def unusual_lens_warnings(camera: Camera) -> list[str]:
     return [f"the surface adjustment gave a tangential distortion p1 = {p1:.4f}, p2 = {p2:.4f}, about ten "
             "times what real lenses show: it may have traded it against the principal point's cy and the "
             "camera's height (check the overlays, or give an initial camera)"]
-
-
-def widen_rotation_prior(
-    prior: tuple[np.ndarray, np.ndarray, np.ndarray], camera: Camera, pp_std_px: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The motion alignment's rotation prior, made as uncertain as a principal point ``pp_std_px`` unknown.
-
-    The camera's motion comes from SfM, through its camera: with the principal point held at
-    a guess, that camera frame is turned about its x axis by the error of cy over fy and about
-    its y axis by that of cx over fx, however well the motions agree (simulated KITTI-lens
-    s-curve, SfM kept the image centre: cy 25 px and the rotation 1.47 deg off, held there by
-    a 0.05-0.1 deg prior; widened by 3.7 deg, 3 px and 0.16 deg: benchmarks/results_init.md,
-    session 7).
-    """
-    r, std, axes = (np.asarray(v, float) for v in prior)
-    cov = axes.T @ np.diag(np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG)) ** 2) @ axes
-    cov += np.diag([np.arctan(pp_std_px / camera.fy) ** 2, np.arctan(pp_std_px / camera.fx) ** 2, 0.0])
-    w, v = np.linalg.eigh(cov)
-    return r, np.sqrt(w), v.T
 
 
 def lidar_bundle_adjust(
@@ -422,34 +349,61 @@ def lidar_bundle_adjust(
     """
     rng = np.random.default_rng(seed)
     frames = [k for k in sorted(sfm.poses) if k in maps]
+    prob, pts_idx = _problem(sfm, frames, lidar_poses, rng, max_points)
+    ref_row = _first_rows(prob)
+    pts_w = _start_points(sfm, prob, pts_idx, ref_row, T_cam_lidar, scale)
+    if rotation_prior is None:
+        rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
+    r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
+    whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
+    pri = SurfacePriors(np.array([camera.cx, camera.cy]), r_pri, whiten, couple_principal_point)
+    start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
+    st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pri)
+    cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806
+
+    (ca, ta), (cb, tb) = _halves(prob, maps, st, pri)
+    spread_t = np.abs(ta[:3, 3] - tb[:3, 3])
+    spread_r = float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(ta[:3, :3].T @ tb[:3, :3]))))
+    spread_f = float(abs(ca.fx - cb.fx) / cam_f.fx)
+    warnings = _result_warnings(stats, prob.n_points, spread_r, spread_f, cam_f, T_f, r_pri)
+    diag = {**stats, "frames": frames, "formal_std": np.sqrt(np.abs(np.diag(cov))).tolist(),
+            "halves_translation_m": [ta[:3, 3].tolist(), tb[:3, 3].tolist()],
+            "halves_fx": [ca.fx, cb.fx]}
+    return SurfaceBAResult(cam_f, T_f, prob.n_points, len(prob.obs_f), stats["on_surface"],
+                           stats["median_reprojection_px"], stats["median_surface_m"], spread_t, spread_r, spread_f,
+                           warnings, diag)
+
+
+def _problem(sfm, frames: list[int], lidar_poses: np.ndarray, rng: np.random.Generator,
+             max_points: int) -> tuple[_Problem, np.ndarray]:
+    """The adjustment's observations over ``frames``, and the SfM point index of each of its points."""
     obs_f, obs_p, obs_xy, pts_idx = _tracks(sfm, frames, rng, max_points)
-    warnings: list[str] = []
     if len(pts_idx) < 50:
         raise ValueError(f"only {len(pts_idx)} SfM points are seen in two or more frames")
     remap = np.full(len(sfm.points), -1)
     remap[pts_idx] = np.arange(len(pts_idx))
     prob = _Problem(np.array(frames), np.asarray(lidar_poses)[frames], obs_f, remap[obs_p], obs_xy, len(pts_idx))
-    # Start: each track point through its first frame's SfM pose, scaled, into the LiDAR world.
-    ref_row = _first_rows(prob)
+    return prob, pts_idx
+
+
+def _start_points(sfm, prob: _Problem, pts_idx: np.ndarray, ref_row: np.ndarray, T_cam_lidar: np.ndarray,  # noqa: N803
+                  scale: float) -> np.ndarray:
+    """Each track point through its first frame's SfM pose, scaled, into the LiDAR world (M,3)."""
     x_inv = invert(T_cam_lidar)
     pts_w = np.zeros((len(pts_idx), 3))
     for r in np.unique(ref_row):
         sel = np.nonzero(ref_row == r)[0]
-        pose = sfm.poses[frames[r]]  # camera-to-world (SfM)
+        pose = sfm.poses[int(prob.frames[r])]  # camera-to-world (SfM)
         pc = (sfm.points[pts_idx[sel]] - pose[:3, 3]) @ pose[:3, :3] * scale
         pl = pc @ x_inv[:3, :3].T + x_inv[:3, 3]
         w = prob.w_from_l[r]
         pts_w[sel] = pl @ w[:3, :3].T + w[:3, 3]
-    if rotation_prior is None:
-        rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
-    r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
-    whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
-    pri = _Priors(np.array([camera.cx, camera.cy]), r_pri, whiten, couple_principal_point)
-    start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
-    st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pri)
-    cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806
+    return pts_w
 
-    # Two independent halves of the frames, each from the full solution.
+
+def _halves(prob: _Problem, maps: dict[int, LocalMap], st: _State, pri: SurfacePriors
+            ) -> list[tuple[Camera, np.ndarray]]:
+    """(camera, T_cam_lidar) solved again on each of two independent halves of the frames, from ``st``."""
     halves = []
     for parity in (0, 1):
         keep = (prob.obs_f % 2) == parity
@@ -463,11 +417,14 @@ def lidar_bundle_adjust(
         sh, _, _ = _run(sub, maps, _State(st.camera, st.R, st.t, st.points[pts_ok]), _first_rows(sub),
                         GATES_M[-1:], pri)
         halves.append((sh.camera, make_pose(sh.R, sh.t)))
-    (ca, ta), (cb, tb) = halves
-    spread_t = np.abs(ta[:3, 3] - tb[:3, 3])
-    spread_r = float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(ta[:3, :3].T @ tb[:3, :3]))))
-    spread_f = float(abs(ca.fx - cb.fx) / cam_f.fx)
-    on_surface_share = stats["on_surface"] / max(prob.n_points, 1)
+    return halves
+
+
+def _result_warnings(stats: dict, n_points: int, spread_r: float, spread_f: float, cam_f: Camera,
+                     T_f: np.ndarray, r_pri: np.ndarray) -> list[str]:  # noqa: N803
+    """Why the adjustment's result should not be used, in words (empty: use it)."""
+    warnings: list[str] = []
+    on_surface_share = stats["on_surface"] / max(n_points, 1)
     if on_surface_share < 0.15:
         warnings.append(f"only {100 * on_surface_share:.0f} % of the SfM points lie on LiDAR surfaces")
     if stats["median_reprojection_px"] > 2.0:
@@ -482,9 +439,4 @@ def lidar_bundle_adjust(
     if moved > MAX_ROT_CHANGE_DEG:
         warnings.append(f"it turned the extrinsic by {moved:.1f} deg from the motion alignment")
     warnings += [f"its camera is implausible: {p}" for p in plausibility_problems(cam_f)]
-    diag = {**stats, "frames": frames, "formal_std": np.sqrt(np.abs(np.diag(cov))).tolist(),
-            "halves_translation_m": [ta[:3, 3].tolist(), tb[:3, 3].tolist()],
-            "halves_fx": [ca.fx, cb.fx]}
-    return SurfaceBAResult(cam_f, T_f, prob.n_points, len(prob.obs_f), stats["on_surface"],
-                           stats["median_reprojection_px"], stats["median_surface_m"], spread_t, spread_r, spread_f,
-                           warnings, diag)
+    return warnings

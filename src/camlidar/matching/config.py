@@ -8,7 +8,7 @@ Example (configs/stage1.yaml in the repository)::
     train_sources:
       - {type: kitti_raw, path: /data/kitti/2011_09_26/2011_09_26_drive_0001_sync, camera: image_02}
     val_sources:
-      - {type: kitti_raw, path: ..., frames: "40-49"}
+      - {type: kitti_raw, path: ..., frames: "40:50"}   # camlidar.frames' syntax: 40..49
     steps: 4000
 """
 

@@ -5,7 +5,7 @@ A source is a mapping (from the training YAML)::
     {type: folder,   path: DRIVE}                         # images/ + scans/ + ground_truth.yaml
     {type: kitti_raw, path: DAY/DAY_drive_NNNN_sync, camera: image_02}   # calib from the day folder
     {type: kitti_odometry, path: dataset/sequences/05, camera: 2}       # image_2/, velodyne/, calib.txt
-    optional on each: frames: "0-39" | [0, 3, 7],  every: N,  ground_truth: SPEC (any
+    optional on each: frames: "0:40" | [0, 3, 7],  every: N,  ground_truth: SPEC (any
     camlidar.data.kitti.load_ground_truth spec or a calibration.yaml), weight: sampling weight per frame
 
 Frames are held as (image, points in the *true camera frame*, true lens): the scan is cut
@@ -21,8 +21,11 @@ from pathlib import Path
 import numpy as np
 
 from camlidar.data.calibration import Calibration
-from camlidar.data.drive import Drive, open_folder, read_image, read_scan
+from camlidar.data.drive import Drive, Frame, list_files, open_folder, read_image, read_scan
+from camlidar.data.kitti import load_ground_truth, open_kitti_raw
 from camlidar.errors import CamlidarError, InputError
+from camlidar.frames import SYNTAX as FRAME_SYNTAX
+from camlidar.frames import parse_frame_spec
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import transform_points
 
@@ -35,25 +38,21 @@ class CachedFrame:
     camera: Camera  # true lens
 
 
-def parse_frames(spec, n: int) -> list[int]:
-    """"a-b" (inclusive), "a-b,c", a list of ints, or None (all)."""
-    if spec is None:
-        return list(range(n))
-    if isinstance(spec, int):
-        return [spec]
-    if isinstance(spec, (list, tuple)):
-        return [int(v) for v in spec]
-    out: list[int] = []
-    for part in str(spec).split(","):
-        part = part.strip()
-        if not part:
-            continue
-        if "-" in part:
-            a, b = part.split("-", 1)
-            out.extend(range(int(a), int(b) + 1))
-        else:
-            out.append(int(part))
-    return out
+def source_frames(src: dict, n_available: int) -> list[int]:
+    """The frames a source selects: ``frames`` in :mod:`camlidar.frames`' syntax ('a:b[:step]', b
+    excluded, or 'i,j,k'), a list of ints or one int (all frames when absent), those inside the
+    drive, then every ``every``-th."""
+    spec = src.get("frames")
+    if isinstance(spec, int) and not isinstance(spec, bool):
+        spec = [spec]
+    try:
+        idx = parse_frame_spec(spec)
+    except CamlidarError:
+        hint = " (the old inclusive 'a-b' is now 'a:b+1')" if isinstance(spec, str) and "-" in spec else ""
+        raise InputError(src.get("path", "training source"),
+                         f"frames '{spec}': expected {FRAME_SYNTAX}{hint}") from None
+    idx = list(range(n_available)) if idx is None else idx
+    return [i for i in idx if 0 <= i < n_available][:: int(src.get("every", 1))]
 
 
 def frustum_filter(points_cam: np.ndarray, camera: Camera, margin: float = 0.45, min_depth: float = 0.5) -> np.ndarray:
@@ -90,8 +89,6 @@ def _drive_and_calib(src: dict) -> tuple[Drive, Calibration]:
         if not str(gt_path).startswith("kitti") and not gt_path.is_file():
             raise InputError(gt_path, "ground truth not found (a training folder needs ground_truth.yaml)")
     elif kind == "kitti_raw":
-        from camlidar.data.kitti import open_kitti_raw
-
         cam = src.get("camera", "image_02")
         drive = open_kitti_raw(path, camera=cam)
         gt_path = gt or f"kitti:{path}:{cam}"
@@ -100,22 +97,18 @@ def _drive_and_calib(src: dict) -> tuple[Drive, Calibration]:
         gt_path = gt or gt_path
     else:
         raise CamlidarError(f"unknown training source type '{kind}' (folder, kitti_raw, kitti_odometry)")
-    from camlidar.data.kitti import load_ground_truth
-
     return drive, load_ground_truth(str(gt_path))
 
 
 def _open_odometry(seq: Path, camera) -> tuple[Drive, str]:
     """KITTI odometry sequence folder: image_N/*.png, velodyne/*.bin, calib.txt."""
-    from camlidar.data.drive import Frame, _listing
-
     cam = int(str(camera).replace("image_", ""))
     img_dir, velo_dir = seq / f"image_{cam}", seq / "velodyne"
     for d in (img_dir, velo_dir):
         if not d.is_dir():
             raise InputError(d, "folder not found (a KITTI odometry sequence needs image_N/ and velodyne/)")
-    images = {p.stem: p for p in _listing(img_dir, (".png", ".jpg"))}
-    scans = {p.stem: p for p in _listing(velo_dir, (".bin",))}
+    images = {p.stem: p for p in list_files(img_dir, (".png", ".jpg"))}
+    scans = {p.stem: p for p in list_files(velo_dir, (".bin",))}
     stems = sorted(set(images) & set(scans))
     if not stems:
         raise InputError(seq, "no image/scan pairs with matching names")
@@ -128,10 +121,8 @@ def load_source(src: dict, progress=None) -> list[CachedFrame]:
     drive, calib = _drive_and_calib(src)
     if calib.camera is None or calib.T_cam_lidar is None:
         raise CamlidarError(f"{src['path']}: the ground truth needs both a camera and lidar_to_camera")
-    idx = parse_frames(src.get("frames"), len(drive))
-    idx = [i for i in idx if 0 <= i < len(drive)][:: int(src.get("every", 1))]
     out = []
-    for i in idx:
+    for i in source_frames(src, len(drive)):
         f = drive[i]
         image = read_image(f.image_path)
         scan = read_scan(f.scan_path)

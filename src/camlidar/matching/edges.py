@@ -177,29 +177,3 @@ def edge_correspondences(frame: PreparedFrame, calib: Calibration, cfg: EdgeMatc
     if not out_p:
         return empty
     return np.concatenate(out_p), np.concatenate(out_u), np.concatenate(out_c)
-
-
-def make_edge_predictor(images, scans, levels=DEFAULT_LEVELS):
-    """A pipeline predictor (images, scans, calib, stage) -> per-frame correspondences, one level per stage.
-
-    The frames' contours and edge maps are computed once here; the predictor must be called
-    with the same images and scans, in the same order.
-    """
-    prepared = [prepare_frame(im, sc, levels) for im, sc in zip(images, scans)]
-
-    def predict(images_, scans_, calib, stage):
-        if len(images_) != len(prepared):
-            raise ValueError("the edge predictor was prepared for other frames")
-        return [edge_correspondences(f, calib, levels[stage]) for f in prepared]
-
-    return predict
-
-
-def level_ranges(levels=DEFAULT_LEVELS) -> list[tuple[float, float]]:
-    """(rotation deg, translation m) each level can correct, coarse to fine (the pipeline's stage ranges)."""
-    return [(lv.rotation_deg, lv.translation_m) for lv in levels]
-
-
-def level_free(levels=DEFAULT_LEVELS) -> list[tuple[str, ...] | None]:
-    """What each level's matches determine (the pipeline's ``stage_free``)."""
-    return [lv.free for lv in levels]

@@ -17,9 +17,9 @@ import torch
 from camlidar.data.calibration import Calibration
 from camlidar.errors import CamlidarError
 from camlidar.geometry.transforms import transform_points
+from camlidar.matching.checkpoint import load_checkpoint, model_from_checkpoint
 from camlidar.matching.encoding import fourier_depth, normalize_rgb, pad_chw, padded_size, project_scan
 from camlidar.matching.model import FlowNet, sample_at
-from camlidar.matching.train import load_checkpoint, model_from_checkpoint
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 

@@ -10,28 +10,29 @@ validates, logs ``train.csv`` / ``val.csv`` / ``curves.png`` and writes the chec
 from __future__ import annotations
 
 import csv
-import datetime as _dt
 import math
 import os
-import subprocess
 import sys
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.distributed as dist
 import torch.nn.functional as F  # noqa: N812 - the usual alias
+import yaml
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, IterableDataset
 
 from camlidar.errors import CamlidarError
+from camlidar.matching.checkpoint import load_checkpoint, save_checkpoint
 from camlidar.matching.config import TrainConfig
 from camlidar.matching.datasets import CachedFrame, load_sources
-from camlidar.matching.model import FlowNet, ModelConfig, count_parameters, load_widening, sample_at
+from camlidar.matching.model import FlowNet, count_parameters, load_widening, sample_at
 from camlidar.matching.samples import Augment, Perturbation, Sample, make_sample
-
-CKPT_FORMAT = "camlidar-matching-v1"
 
 
 # ---------------------------------------------------------------------------- data
@@ -129,63 +130,6 @@ def flow_loss(flows, log_b, batch, gamma: float, conf_weight: float, max_flow: f
     return loss, metrics
 
 
-# ---------------------------------------------------------------------------- checkpoints
-def git_commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10,
-                             cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip() or "unknown"
-    except Exception:  # noqa: BLE001 - provenance only
-        return "unknown"
-
-
-def save_checkpoint(path: Path, model: FlowNet, cfg: TrainConfig, step: int, extra: dict) -> None:
-    """Atomic write of a self-contained checkpoint (config, weights, range, provenance)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    state = {
-        "format": CKPT_FORMAT,
-        "name": cfg.name,
-        "stage": cfg.stage,
-        "model_config": model.cfg.to_dict(),
-        "state_dict": model.state_dict(),
-        "perturbation": cfg.perturbation.to_dict(),
-        "train_config": cfg.to_dict(),
-        "provenance": {
-            "train_sources": cfg.train_sources,
-            "val_sources": cfg.val_sources,
-            "steps": step,
-            "seed": cfg.seed,
-            "commit": git_commit(),
-            "torch": torch.__version__,
-            "date": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "init_from": cfg.init_from,
-        },
-        **extra,
-    }
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
-
-def load_checkpoint(path: str | Path, map_location="cpu") -> dict:
-    path = Path(path)
-    if not path.is_file():
-        raise CamlidarError(f"{path}: checkpoint not found")
-    try:
-        ck = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as exc:  # noqa: BLE001 - any unreadable file is the user's input
-        raise CamlidarError(f"{path}: not a readable checkpoint ({exc.__class__.__name__})") from None
-    if not isinstance(ck, dict) or ck.get("format") != CKPT_FORMAT:
-        raise CamlidarError(f"{path}: not a camlidar matching checkpoint")
-    return ck
-
-
-def model_from_checkpoint(ck: dict) -> FlowNet:
-    model = FlowNet(ModelConfig.from_dict(ck["model_config"]))
-    model.load_state_dict(ck["state_dict"])
-    return model
-
-
 # ---------------------------------------------------------------------------- logging
 def _append_csv(path: Path, row: dict) -> None:
     new = not path.is_file()
@@ -198,7 +142,7 @@ def _append_csv(path: Path, row: dict) -> None:
 
 def plot_curves(out: Path) -> None:
     """curves.png from train.csv and val.csv (loss and EPE against steps)."""
-    import matplotlib
+    import matplotlib  # deferred: ~0.5 s to import, for this one figure
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -273,35 +217,51 @@ def validate(model: FlowNet, batches: list[dict], cfg: TrainConfig, device) -> d
 
 
 # ---------------------------------------------------------------------------- training
-def train(cfg: TrainConfig, out: str | Path, resume: str | Path | None = None, device: str = "cpu",
-          force: bool = False, max_steps: int | None = None, quiet: bool = False) -> dict:
-    """Train one stage; returns the final metrics. ``max_steps`` stops early (tests)."""
-    out = Path(out)
+@dataclass
+class _Ranks:
+    """This process's place in a torchrun job (one process: world 1, rank 0)."""
+
+    world: int
+    rank: int
+    local: int
+    device: torch.device
+
+    @property
+    def distributed(self) -> bool:
+        return self.world > 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _start_process(device: str, threads: int) -> _Ranks:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
-    distributed = world > 1
     if device == "cuda" and not torch.cuda.is_available():
         raise CamlidarError("--device cuda: no CUDA device is available")
-    if distributed:
+    if world > 1:
         dist.init_process_group("nccl" if device == "cuda" else "gloo")
     dev = torch.device(f"cuda:{local}" if device == "cuda" else "cpu")
     if device == "cuda":
         torch.cuda.set_device(dev)
-    torch.set_num_threads(max(1, cfg.threads))
-    main = rank == 0
-    if main:
-        if out.exists() and any(out.iterdir()) and resume is None and not force:
-            raise CamlidarError(f"{out}: output folder is not empty (use --force, or --resume a checkpoint)")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.yaml").write_text(__import__("yaml").safe_dump(cfg.to_dict(), sort_keys=False))
-        if resume is None:
-            for name in ("train.csv", "val.csv"):
-                (out / name).unlink(missing_ok=True)
+    torch.set_num_threads(max(1, threads))
+    return _Ranks(world, rank, local, dev)
 
-    frames, probs = load_sources(cfg.train_sources)
-    val_frames, _ = load_sources(cfg.val_sources) if (cfg.val_sources and main) else ([], None)
 
+def _prepare_output(out: Path, cfg: TrainConfig, resume: str | Path | None, force: bool) -> None:
+    if out.exists() and any(out.iterdir()) and resume is None and not force:
+        raise CamlidarError(f"{out}: output folder is not empty (use --force, or --resume a checkpoint)")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(yaml.safe_dump(cfg.to_dict(), sort_keys=False))
+    if resume is None:
+        for name in ("train.csv", "val.csv"):
+            (out / name).unlink(missing_ok=True)
+
+
+def _model_and_optimizer(cfg: TrainConfig, resume: str | Path | None, dev: torch.device):
+    """(model, optimizer, schedule, first step, best validation EPE so far), resumed or fresh."""
     model = FlowNet(cfg.model)
     start = 0
     best = math.inf
@@ -327,89 +287,120 @@ def train(cfg: TrainConfig, out: str | Path, resume: str | Path | None = None, d
                 warnings.simplefilter("ignore", UserWarning)
                 for _ in range(min(start, cfg.steps)):
                     sched.step()
-    net = model
-    if distributed:
-        from torch.nn.parallel import DistributedDataParallel
+    return model, opt, sched, start, best
 
-        net = DistributedDataParallel(model, device_ids=[local] if device == "cuda" else None)
+
+def _progress_bar(cfg: TrainConfig, start: int, end: int) -> tuple[Progress, int]:
+    progress = Progress(TextColumn(f"[{cfg.name}]"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                        TextColumn("{task.fields[info]}"), TimeRemainingColumn())
+    progress.start()
+    return progress, progress.add_task("train", total=end, completed=start, info="")
+
+
+def _train_step(net, model: FlowNet, batch: dict, cfg: TrainConfig, opt, sched, dev: torch.device) -> dict:
+    """One optimisation step on a batch; its metrics (loss, EPE, ..., seconds)."""
+    batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+    ts = time.time()
+    flows, log_b = net(batch["rgb"], batch["lidar"], iters=cfg.train_iters)
+    loss, met = flow_loss(flows, log_b, batch, cfg.gamma, cfg.conf_weight, cfg.max_flow_loss)
+    if cfg.match_weight > 0:
+        ml = match_loss(model.corr0, batch)
+        loss = loss + cfg.match_weight * ml
+        met["match"] = float(ml.detach())
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+    opt.step()
+    sched.step()
+    met["step_s"] = time.time() - ts
+    return met
+
+
+def _log_train(out: Path, cfg: TrainConfig, step: int, elapsed: float, lr: float, acc: list[dict],
+               echo: bool) -> None:
+    """train.csv's row: the mean of each metric over the steps since the last row."""
+    row = {"step": step, "elapsed_s": round(elapsed, 1), "lr": lr}
+    for k in ("loss", "epe", "epe_median", "px1", "px3", "init_epe", "step_s", "match"):
+        if k in acc[0]:
+            row[k] = float(np.nanmean([a[k] for a in acc]))
+    _append_csv(out / "train.csv", row)
+    if echo:
+        print(f"[{cfg.name}] step {step} loss {row['loss']:.4f} epe {row['epe']:.3f}px "
+              f"(init {row['init_epe']:.3f}px" + (f", match {row['match']:.3f}" if "match" in row else "")
+              + f", {row['step_s']:.2f} s/step)", flush=True)
+
+
+def _validate_and_keep_best(model: FlowNet, batches: list[dict], cfg: TrainConfig, dev: torch.device, out: Path,
+                            step: int, best: float, say) -> float:
+    """val.csv's row; best.pt when the validation EPE is the lowest so far. Returns the best EPE."""
+    v = validate(model, batches, cfg, dev)
+    _append_csv(out / "val.csv", {"step": step, **v})
+    if say is not None:
+        say(f"[{cfg.name}] step {step} val epe {v['epe']:.3f}px median {v['epe_median']:.3f}px")
+    if v["epe"] < best:
+        best = v["epe"]
+        save_checkpoint(out / "best.pt", model, cfg, step, {"best_val": best, "val": v})
+    return best
+
+
+def train(cfg: TrainConfig, out: str | Path, resume: str | Path | None = None, device: str = "cpu",
+          force: bool = False, max_steps: int | None = None, quiet: bool = False) -> dict:
+    """Train one stage; returns the final metrics. ``max_steps`` stops early (tests)."""
+    out = Path(out)
+    ranks = _start_process(device, cfg.threads)
+    main, dev = ranks.main, ranks.device
+    if main:
+        _prepare_output(out, cfg, resume, force)
+    frames, probs = load_sources(cfg.train_sources)
+    val_frames, _ = load_sources(cfg.val_sources) if (cfg.val_sources and main) else ([], None)
+    model, opt, sched, start, best = _model_and_optimizer(cfg, resume, dev)
+    net = model
+    if ranks.distributed:
+        net = DistributedDataParallel(model, device_ids=[ranks.local] if device == "cuda" else None)
 
     # Each rank (and resume point) gets its own sample stream.
     stream = SampleStream(frames, probs, cfg.perturbation, cfg.augment, cfg.model.fourier_levels,
-                          seed=cfg.seed * 1_000_003 + rank * 7919 + start)
+                          seed=cfg.seed * 1_000_003 + ranks.rank * 7919 + start)
     loader = DataLoader(stream, batch_size=cfg.batch_size, collate_fn=collate, num_workers=cfg.num_workers,
                         persistent_workers=cfg.num_workers > 0, prefetch_factor=2 if cfg.num_workers > 0 else None)
     val_batches = make_val_batches(cfg, val_frames) if main else []
     if main and not quiet:
         print(f"[{cfg.name}] {len(frames)} training frames, {len(val_frames)} validation frames, "
-              f"{count_parameters(model)} parameters, world size {world}, device {dev}", flush=True)
+              f"{count_parameters(model)} parameters, world size {ranks.world}, device {dev}", flush=True)
 
     end = min(cfg.steps, max_steps if max_steps is not None else cfg.steps)
     t0 = time.time()
     last_metrics: dict = {}
     acc: list[dict] = []
-    progress = None
-    if main and not quiet and sys.stdout.isatty():
-        from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
-
-        progress = Progress(TextColumn(f"[{cfg.name}]"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                            TextColumn("{task.fields[info]}"), TimeRemainingColumn())
-        progress.start()
-        task = progress.add_task("train", total=end, completed=start, info="")
+    progress, task = _progress_bar(cfg, start, end) if main and not quiet and sys.stdout.isatty() else (None, 0)
+    say = None if quiet else (progress.console.print if progress else print)
     it = iter(loader)
     step = start
     try:
         while step < end:
-            batch = next(it)
-            batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
-            ts = time.time()
-            flows, log_b = net(batch["rgb"], batch["lidar"], iters=cfg.train_iters)
-            loss, met = flow_loss(flows, log_b, batch, cfg.gamma, cfg.conf_weight, cfg.max_flow_loss)
-            if cfg.match_weight > 0:
-                ml = match_loss(model.corr0, batch)
-                loss = loss + cfg.match_weight * ml
-                met["match"] = float(ml.detach())
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
-            sched.step()
+            met = _train_step(net, model, next(it), cfg, opt, sched, dev)
             step += 1
-            met["step_s"] = time.time() - ts
             acc.append(met)
             last_metrics = met
             if progress is not None:
                 progress.update(task, completed=step, info=f"loss {met['loss']:.3f} epe {met['epe']:.2f}px")
             if main and (step % cfg.log_every == 0 or step == end):
-                row = {"step": step, "elapsed_s": round(time.time() - t0, 1), "lr": sched.get_last_lr()[0]}
-                for k in ("loss", "epe", "epe_median", "px1", "px3", "init_epe", "step_s", "match"):
-                    if k in acc[0]:
-                        row[k] = float(np.nanmean([a[k] for a in acc]))
+                _log_train(out, cfg, step, time.time() - t0, sched.get_last_lr()[0], acc,
+                           echo=progress is None and not quiet)
                 acc = []
-                _append_csv(out / "train.csv", row)
-                if progress is None and not quiet:
-                    print(f"[{cfg.name}] step {step} loss {row['loss']:.4f} epe {row['epe']:.3f}px "
-                          f"(init {row['init_epe']:.3f}px" + (f", match {row['match']:.3f}" if "match" in row else "")
-                          + f", {row['step_s']:.2f} s/step)", flush=True)
             if main and val_batches and (step % cfg.val_every == 0 or step == end):
-                v = validate(model, val_batches, cfg, dev)
-                _append_csv(out / "val.csv", {"step": step, **v})
-                if not quiet:
-                    msg = f"[{cfg.name}] step {step} val epe {v['epe']:.3f}px median {v['epe_median']:.3f}px"
-                    (progress.console.print if progress else print)(msg)
-                if v["epe"] < best:
-                    best = v["epe"]
-                    save_checkpoint(out / "best.pt", model, cfg, step, {"best_val": best, "val": v})
+                best = _validate_and_keep_best(model, val_batches, cfg, dev, out, step, best, say)
             if main and (step % cfg.checkpoint_every == 0 or step == end):
                 save_checkpoint(out / "last.pt", model, cfg, step,
                                 {"step": step, "best_val": best, "optimizer": opt.state_dict(),
                                  "scheduler": sched.state_dict()})
                 plot_curves(out)
-            if distributed and val_batches is not None and step % cfg.val_every == 0:
+            if ranks.distributed and val_batches is not None and step % cfg.val_every == 0:
                 dist.barrier()
     finally:
         if progress is not None:
             progress.stop()
-        if distributed:
+        if ranks.distributed:
             dist.destroy_process_group()
     if main and not (out / "best.pt").exists():
         save_checkpoint(out / "best.pt", model, cfg, step, {"best_val": best})

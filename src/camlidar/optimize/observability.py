@@ -15,10 +15,19 @@ from typing import Any
 
 import numpy as np
 
-from camlidar.geometry.camera import PARAM_NAMES, Camera
-from camlidar.geometry.transforms import rotvec_to_matrix
+from camlidar.geometry.camera import Camera
 
-ALL_NAMES: tuple[str, ...] = PARAM_NAMES + ("rx", "ry", "rz", "tx", "ty", "tz")
+# The lens' rotation/principal-point coupling lives in camlidar.geometry.lens (the
+# initialization uses it too); re-exported here for benchmarks/pp_rotation_coupling.py.
+from camlidar.geometry.lens import (  # noqa: F401
+    COUPLING_WEAK_PX_PER_DEG,
+    coupling_warning,
+    grid_rays,
+    refit_lens,
+    rotation_pp_coupling,
+)
+from camlidar.metrics import POOR_PX, sigma_pixel_effect
+from camlidar.params import ALL, DISTORTION, FOCAL, INTRINSICS, PRINCIPAL_POINT, ROTATION, TRANSLATION
 
 # Thresholds of "poorly determined", in the units a user judges a calibration by.
 MIN_CORRESPONDENCES = 200
@@ -28,25 +37,10 @@ COVERAGE_MIN = 0.30  # fraction of a 10x10 grid over the image holding inliers
 EXTENT_MIN = 0.40  # inlier extent as a fraction of the image width / height
 FOCAL_REL_MAX = 0.01  # σ(f) / f
 PP_MAX_PX = 5.0
-DIST_MAX_PX = 1.0  # pixel effect of 1σ of a distortion coefficient at the image corner
 ROT_MAX_DEG = 0.2
 TRANS_MAX_M = 0.05
 CORR_MAX = 0.995
 COND_MAX = 1e10
-
-
-def _distortion_pixel_effect(name: str, sigma: float, camera: Camera) -> float:
-    """Pixels moved at the farthest image corner by a 1σ change of a distortion coefficient."""
-    corners = camera.corner_pixels()
-    xd = (corners[:, 0] - camera.cx) / camera.fx
-    yd = (corners[:, 1] - camera.cy) / camera.fy
-    r = float(np.hypot(xd, yd).max())
-    if math.isfinite(camera.r_max):
-        r = min(r, camera.r_max)
-    f = max(camera.fx, camera.fy)
-    power = {"k1": 3, "k2": 5, "k3": 7, "p1": 2, "p2": 2}[name]
-    scale = 3.0 if name in ("p1", "p2") else 1.0  # |r² + 2x²| ≤ 3r²
-    return sigma * scale * f * r**power
 
 
 def analyze(
@@ -64,7 +58,7 @@ def analyze(
     """Conditioning of the joint problem at its solution.
 
     ``info_free`` is the information matrix (inverse covariance) over ``free_names``;
-    ``cov`` the 15×15 covariance over ALL_NAMES. Returns a dict with ``eigenvalues``
+    ``cov`` the 15×15 covariance over :data:`camlidar.params.ALL`. Returns a dict with ``eigenvalues``
     (of the information matrix normalised to unit diagonal, ascending), ``condition``,
     ``weakest_direction`` (parameter -> component of the eigenvector of the smallest
     eigenvalue), ``correlations`` (free×free matrix), ``strong_correlations`` (pairs
@@ -73,18 +67,32 @@ def analyze(
     """
     warnings: list[str] = []
     names = list(free_names)
-    m = len(names)
-    idx = [ALL_NAMES.index(n) for n in names]
     out: dict[str, Any] = {"names": names, "n_inliers": n_inliers, "n_total": n_total}
+    _check_counts(n_inliers, len(names), warnings)
+    _spectrum(info_free, names, out, warnings)
+    strong = _correlations(cov, names, out)
+    _depth_spread(depths, names, out, warnings)
+    _image_coverage(pixels, camera, names, out, warnings)
+    poor = _poorly_determined(names, std, camera)
+    out["poorly_determined"] = poor
+    if poor:
+        warnings.append("poorly determined by the data: " + ", ".join(poor))
+    out["notes"] = _correlation_notes(strong, poor, warnings)
+    out["warnings"] = warnings
+    return out
 
-    # ---- counts
+
+def _check_counts(n_inliers: int, m: int, warnings: list[str]) -> None:
     if n_inliers < max(MIN_CORRESPONDENCES, MIN_PER_PARAMETER * m):
         warnings.append(
             f"only {n_inliers} inlier correspondences for {m} free parameters: too few for a reliable "
             f"solve (use at least {max(MIN_CORRESPONDENCES, MIN_PER_PARAMETER * m)}, from more frames)"
         )
 
-    # ---- spectrum of the normalised information
+
+def _spectrum(info_free: np.ndarray, names: list[str], out: dict[str, Any], warnings: list[str]) -> None:
+    """Eigenvalues and condition of the information normalised to unit diagonal, its weakest direction."""
+    m = len(names)
     d = np.sqrt(np.clip(np.diag(info_free), 0.0, None))
     ok = d > 0
     eig = np.full(m, 0.0)
@@ -105,7 +113,11 @@ def analyze(
     out["eigenvalues"] = [float(v) for v in eig]
     out["condition"] = cond
 
-    # ---- correlations
+
+def _correlations(cov: np.ndarray, names: list[str], out: dict[str, Any]) -> list[tuple[str, str, float]]:
+    """The free parameters' correlation matrix (into ``out``) and the pairs above 0.95, strongest first."""
+    m = len(names)
+    idx = [ALL.index(n) for n in names]
     sub = cov[np.ix_(idx, idx)]
     sd = np.sqrt(np.clip(np.diag(sub), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -119,11 +131,13 @@ def analyze(
                 strong.append((names[i], names[j], float(corr[i, j])))
     strong.sort(key=lambda e: -abs(e[2]))
     out["strong_correlations"] = strong
+    return strong
 
-    # ---- geometry of the data
+
+def _depth_spread(depths: np.ndarray, names: list[str], out: dict[str, Any], warnings: list[str]) -> None:
     depths = np.asarray(depths, dtype=np.float64)
-    translation_free = any(n in names for n in ("tx", "ty", "tz"))
-    intrinsics_free = any(n in names for n in PARAM_NAMES)
+    translation_free = any(n in names for n in TRANSLATION)
+    intrinsics_free = any(n in names for n in INTRINSICS)
     if depths.size >= 2:
         lo, hi = np.percentile(depths, [5, 95])
         out["depth_range_m"] = (float(lo), float(hi))
@@ -134,6 +148,11 @@ def analyze(
                 + (" and the principal point/focal length" if intrinsics_free else "")
                 + "; add points at other distances (near ground, far structure)"
             )
+
+
+def _image_coverage(pixels: np.ndarray, camera: Camera, names: list[str], out: dict[str, Any],
+                    warnings: list[str]) -> None:
+    intrinsics_free = any(n in names for n in INTRINSICS)
     pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 2)
     if pixels.shape[0] >= 1 and camera.width > 0 and camera.height > 0:
         gx = np.clip((pixels[:, 0] + 0.5) / camera.width * 10, 0, 9).astype(int)
@@ -151,107 +170,39 @@ def analyze(
                 f"outside that region; use frames with structure across the whole image"
             )
 
-    # ---- parameters whose standard deviation is too large to be useful
+
+def _poorly_determined(names: list[str], std: dict[str, float], camera: Camera) -> list[str]:
+    """Parameters whose standard deviation is too large to be useful, with it in report units."""
     poor = []
     for n in names:
         s = std.get(n, math.nan)
         if not math.isfinite(s):
             poor.append(f"{n} (undetermined)")
-        elif n in ("fx", "fy") and s > FOCAL_REL_MAX * getattr(camera, n):
+        elif n in FOCAL and s > FOCAL_REL_MAX * getattr(camera, n):
             poor.append(f"{n} (±{s:.3g} px, {100 * s / getattr(camera, n):.2g} %)")
-        elif n in ("cx", "cy") and s > PP_MAX_PX:
+        elif n in PRINCIPAL_POINT and s > PP_MAX_PX:
             poor.append(f"{n} (±{s:.3g} px)")
-        elif n in ("k1", "k2", "k3", "p1", "p2") and _distortion_pixel_effect(n, s, camera) > DIST_MAX_PX:
-            poor.append(f"{n} (±{s:.3g}, ≈{_distortion_pixel_effect(n, s, camera):.2g} px at the corner)")
-        elif n in ("rx", "ry", "rz") and math.degrees(s) > ROT_MAX_DEG:
+        elif n in DISTORTION and (moved := sigma_pixel_effect(camera, {n: s})[n]) > POOR_PX:
+            # One measure with the report's (camlidar.metrics): 1σ's largest displacement over the
+            # image border; before session 11 this was a corner formula against 1 px.
+            poor.append(f"{n} (±{s:.3g}, ≈{moved:.2g} px at the image border)")
+        elif n in ROTATION and math.degrees(s) > ROT_MAX_DEG:
             poor.append(f"{n} (±{math.degrees(s):.3g}°)")
-        elif n in ("tx", "ty", "tz") and s > TRANS_MAX_M:
+        elif n in TRANSLATION and s > TRANS_MAX_M:
             poor.append(f"{n} (±{100 * s:.3g} cm)")
-    out["poorly_determined"] = poor
-    if poor:
-        warnings.append("poorly determined by the data: " + ", ".join(poor))
-    # Near-interchangeable pairs are normal for this model (a small rotation about the
-    # camera's y axis moves pixels almost like cx): they are notes, and become warnings
-    # only when one of the pair is also poorly determined.
+    return poor
+
+
+def _correlation_notes(strong: list[tuple[str, str, float]], poor: list[str], warnings: list[str]) -> list[str]:
+    """Near-interchangeable pairs as notes; a warning (appended) when one of the pair is also poorly determined.
+
+    They are normal for this model (a small rotation about the camera's y axis moves pixels
+    almost like cx), so they stay notes unless the data also leave one of them loose.
+    """
     notes: list[str] = []
     poor_names = {p.split(" ")[0] for p in poor}
     for a, b, c in strong:
         if abs(c) > CORR_MAX:
             text = f"{a} and {b} are {100 * abs(c):.1f} % correlated: the data barely tell them apart"
             (warnings if (a in poor_names or b in poor_names) else notes).append(text)
-    out["notes"] = notes
-    out["warnings"] = warnings
-    return out
-
-
-# A rotation that the intrinsics can mimic to within this many pixels RMS per degree leaves
-# the principal point to priors and noise (KITTI's 1242×375 lens: 0.27 px/° about y; a
-# 1920×1200 wide lens: 2.1 px/°). See benchmarks/pp_rotation_coupling.py.
-COUPLING_WEAK_PX_PER_DEG = 0.5
-
-
-def grid_rays(camera: Camera, grid: int = 24) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels of a ``grid`` × ``grid`` pattern spanning the image (corners included) and their rays,
-    where the lens does not fold."""
-    u, v = np.meshgrid(np.linspace(0, camera.width - 1, grid), np.linspace(0, camera.height - 1, grid))
-    uv = np.stack([u.ravel(), v.ravel()], 1)
-    rays, ok = camera.unproject(uv, return_valid=True)
-    return uv[ok], rays[ok]
-
-
-def refit_lens(camera: Camera, rays: np.ndarray, uv: np.ndarray, free: list[int] | None = None
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """The ``free`` intrinsics (default all nine; the others as in ``camera``) that best map ``rays`` to ``uv``.
-
-    Returns the parameters (9,) and the residuals (K,2) in pixels.
-    """
-    from scipy.optimize import least_squares
-
-    base = camera.params.copy()
-    idx = list(range(len(base))) if free is None else list(free)
-
-    def res(q):
-        p = base.copy()
-        p[idx] = q
-        return (camera.with_params(p).project(rays)[0] - uv).ravel()
-
-    sol = least_squares(res, base[idx], x_scale="jac")
-    base[idx] = sol.x
-    return base, sol.fun.reshape(-1, 2)
-
-
-def rotation_pp_coupling(camera: Camera, angle_deg: float = 0.5, grid: int = 24) -> dict[str, dict[str, float]]:
-    """How well a rotation of the camera about its y (yaw) and x (pitch) axes is told from its intrinsics.
-
-    The camera is turned by ``angle_deg`` and all nine intrinsics are re-fitted to the same
-    rays (:func:`grid_rays`): the principal-point shift that absorbs the turn and what is left
-    of it (RMS over the image), both per degree; empty when the lens folds over most of the
-    image. The lens alone decides this, whatever the data: the residual is the only trace a yaw
-    or pitch leaves that a principal-point error cannot.
-    """
-    uv, rays = grid_rays(camera, grid)
-    out: dict[str, dict[str, float]] = {}
-    if len(uv) < 2 * len(camera.params):  # a lens folding over most of the image: nothing to measure
-        return out
-    for axis, name, pp in ((1, "yaw", 2), (0, "pitch", 3)):
-        rv = np.zeros(3)
-        rv[axis] = math.radians(angle_deg)
-        params, r = refit_lens(camera, rays @ rotvec_to_matrix(rv).T, uv)
-        out[name] = {"pp_shift_px_per_deg": float((params[pp] - camera.params[pp]) / angle_deg),
-                     "residual_rms_px_per_deg": float(np.sqrt(np.mean(np.sum(r**2, axis=1))) / angle_deg)}
-    return out
-
-
-def coupling_warning(coupling: dict[str, dict[str, float]]) -> str | None:
-    """A sentence for the weakest of the two couplings, or None when both are told apart."""
-    if not coupling:
-        return None
-    name = min(coupling, key=lambda k: coupling[k]["residual_rms_px_per_deg"])
-    c = coupling[name]
-    if c["residual_rms_px_per_deg"] >= COUPLING_WEAK_PX_PER_DEG:
-        return None
-    pp = "cx" if name == "yaw" else "cy"
-    shift = abs(c["pp_shift_px_per_deg"])
-    return (f"on this lens a {shift:.0f} px error of {pp} looks like a 1° {name} of the extrinsic to within "
-            f"{c['residual_rms_px_per_deg']:.2f} px over the image: the principal point is weakly determined "
-            f"and its error appears as extrinsic rotation (the overlay can look right while both are off)")
+    return notes

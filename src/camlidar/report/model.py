@@ -15,34 +15,33 @@ the correction and its 1σ do.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from camlidar import params
 from camlidar.data.calibration import Calibration
-from camlidar.geometry.camera import PARAM_NAMES, Camera
-from camlidar.geometry.transforms import matrix_to_rotvec, pose_from_rotvec, rotation_angle
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import matrix_to_rotvec, rotation_angle
+from camlidar.metrics import POOR_PX, calibration_errors, sigma_pixel_effect
 
-INTRINSIC_NAMES: tuple[str, ...] = PARAM_NAMES
-DISTORTION_NAMES: tuple[str, ...] = PARAM_NAMES[4:]
-EXTRINSIC_NAMES: tuple[str, ...] = ("rx", "ry", "rz", "tx", "ty", "tz")
-ALL_NAMES: tuple[str, ...] = INTRINSIC_NAMES + EXTRINSIC_NAMES
+if TYPE_CHECKING:  # the refinement (and its solver) is not needed to build or read a report
+    from camlidar.refinement import IterationRecord
 
-UNITS: dict[str, str] = {
-    "fx": "px", "fy": "px", "cx": "px", "cy": "px",
-    "k1": "", "k2": "", "p1": "", "p2": "", "k3": "",
-    "rx": "deg", "ry": "deg", "rz": "deg",
-    "tx": "cm", "ty": "cm", "tz": "cm",
-}  # fmt: skip
+# The page's units (the parameter names are camlidar.params'; inside, rad and m).
+REPORT_UNITS: dict[str, str] = {
+    **dict.fromkeys(params.PINHOLE, "px"),
+    **dict.fromkeys(params.DISTORTION, ""),
+    **dict.fromkeys(params.ROTATION, "deg"),
+    **dict.fromkeys(params.TRANSLATION, "cm"),
+}
 
 LEVELS: tuple[str, ...] = ("error", "warning", "info")
 
-# Thresholds of the automatic checks (see automatic_warnings). A parameter is "poorly
-# determined" when moving it by 1σ moves image points by more than POOR_PX pixels:
-# intrinsics measured at the image border, rotation as f·σ, translation at REFERENCE_DEPTH_M.
-POOR_PX = 2.0
-REFERENCE_DEPTH_M = 10.0
+# Thresholds of the automatic checks (see automatic_warnings); "poorly determined" is
+# camlidar.metrics.POOR_PX, shared with the solver's observability analysis.
 FEW_INLIERS_WARNING = 200
 FEW_INLIERS_ERROR = 50
 HIGH_OUTLIER_FRACTION = 0.5
@@ -77,18 +76,14 @@ class ReportWarning:
 class ReportData:
     """Everything the report shows. Only ``dataset``, ``initial`` and ``final`` are required.
 
-    iterations: one dict per outer iteration, in order, with keys (all optional):
-        "iteration" (int, 1-based), "stage" (str, e.g. "extrinsic" / "joint"),
-        "free" (which parameters were optimised: a list of names from ALL_NAMES, or a
-        string "all" / "extrinsic" / "intrinsic" / names joined by "+" or ","; missing = all),
-        "params" ({name: value} after the iteration; intrinsics fx..k3 in px/unitless;
-        rx, ry, rz = rotation vector of R_cam_lidar in rad, tx, ty, tz in m — only used when
-        "T_cam_lidar" is absent), "T_cam_lidar" (4x4 nested list or array after the iteration),
-        "cost_initial", "cost_final" (robust cost before/after the iteration's solve),
-        "correspondences", "inliers" (counts), "seconds" (wall time of the iteration).
-    std: 1σ per parameter name, internal units: fx..k3 as the parameters, rx, ry, rz in rad
-        (rotation perturbation about the camera axes, R = exp(δ) R̂), tx, ty, tz in m.
-    covariance: optional (15,15) covariance in ALL_NAMES order and internal units. Distortion
+    iterations: the refinement's :class:`~camlidar.refinement.IterationRecord` list, in order
+        (``RefineResult.iterations``): the calibration kept after each iteration (``params``
+        for the camera, ``T_cam_lidar``), the parameters it freed, its counts, costs, step,
+        edge score and verdict.
+    std: 1σ per parameter name (:data:`camlidar.params.ALL`), internal units: fx..k3 as the
+        parameters, rx, ry, rz in rad (rotation perturbation about the camera axes,
+        R = exp(δ) R̂), tx, ty, tz in m.
+    covariance: optional (15,15) covariance in :data:`camlidar.params.ALL` order and internal units. Distortion
         coefficients are strongly correlated, so each one's marginal σ overstates how uncertain
         the lens is; with the covariance the report also shows the joint 1σ pixel effect of the
         distortion and judges "poorly determined" distortion on that instead.
@@ -113,7 +108,7 @@ class ReportData:
     final: Calibration
     std: dict[str, float] = field(default_factory=dict)
     covariance: np.ndarray | None = None
-    iterations: list[dict[str, Any]] = field(default_factory=list)
+    iterations: list[IterationRecord] = field(default_factory=list)
     residuals_px: np.ndarray = field(default_factory=lambda: np.zeros(0))
     inliers: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     frames: list[ReportFrame] = field(default_factory=list)
@@ -143,14 +138,12 @@ class ReportData:
         self.residuals_px, self.inliers = r[keep], inl[keep]
         if self.covariance is not None:
             self.covariance = np.asarray(self.covariance, dtype=np.float64)
-            if self.covariance.shape != (len(ALL_NAMES), len(ALL_NAMES)):
-                raise ValueError(
-                    f"covariance must be {len(ALL_NAMES)}x{len(ALL_NAMES)} in {ALL_NAMES} order, "
-                    f"got {self.covariance.shape}"
-                )
-        unknown = set(self.std) - set(ALL_NAMES)
+            n = len(params.ALL)
+            if self.covariance.shape != (n, n):
+                raise ValueError(f"covariance must be {n}x{n} in {params.ALL} order, got {self.covariance.shape}")
+        unknown = set(self.std) - set(params.ALL)
         if unknown:
-            raise ValueError(f"unknown parameter names in std: {sorted(unknown)}; expected some of {ALL_NAMES}")
+            raise ValueError(f"unknown parameter names in std: {sorted(unknown)}; expected some of {params.ALL}")
 
 
 # ---------------------------------------------------------------------- parameters in report units
@@ -163,9 +156,9 @@ def extrinsic_report_values(t_cam_lidar: np.ndarray, t_reference: np.ndarray) ->
 
 
 def report_values(camera: Camera, t_cam_lidar: np.ndarray, t_reference: np.ndarray) -> dict[str, float]:
-    """All 15 parameters of one calibration in report units, keyed by ALL_NAMES."""
+    """All 15 parameters of one calibration in report units, keyed by :data:`camlidar.params.ALL`."""
     vals = np.concatenate([camera.params, extrinsic_report_values(t_cam_lidar, t_reference)])
-    return {n: float(v) for n, v in zip(ALL_NAMES, vals)}
+    return {n: float(v) for n, v in zip(params.ALL, vals)}
 
 
 def report_sigmas(std: dict[str, float]) -> dict[str, float]:
@@ -174,41 +167,18 @@ def report_sigmas(std: dict[str, float]) -> dict[str, float]:
     for name, s in std.items():
         if s is None or not np.isfinite(s):
             continue
-        if name in ("rx", "ry", "rz"):
+        if name in params.ROTATION:
             out[name] = math.degrees(float(s))
-        elif name in ("tx", "ty", "tz"):
+        elif name in params.TRANSLATION:
             out[name] = 100.0 * float(s)
         else:
             out[name] = float(s)
     return out
 
 
-def free_names(free: Any) -> tuple[str, ...]:
-    """Normalise an iteration's "free" entry to a tuple of parameter names (see ReportData)."""
-    if free is None:
-        return ALL_NAMES
-    if isinstance(free, str):
-        tokens = [t.strip() for t in free.replace(",", "+").split("+") if t.strip()]
-    else:
-        tokens = [str(t).strip() for t in free]
-    groups = {
-        "all": ALL_NAMES, "joint": ALL_NAMES,
-        "extrinsic": EXTRINSIC_NAMES, "extrinsics": EXTRINSIC_NAMES, "pose": EXTRINSIC_NAMES,
-        "intrinsic": INTRINSIC_NAMES, "intrinsics": INTRINSIC_NAMES,
-        "rotation": ("rx", "ry", "rz"), "translation": ("tx", "ty", "tz"),
-        "focal": ("fx", "fy"), "principal_point": ("cx", "cy"), "distortion": ("k1", "k2", "p1", "p2", "k3"),
-    }  # fmt: skip
-    names: list[str] = []
-    for tok in tokens:
-        key = tok.lower()
-        for n in groups.get(key, (key,)):
-            if n in ALL_NAMES and n not in names:
-                names.append(n)
-    return tuple(n for n in ALL_NAMES if n in names)
-
-
-def intrinsics_fixed(free: Any) -> bool:
-    return not any(n in INTRINSIC_NAMES for n in free_names(free))
+def intrinsics_fixed(free: Iterable[str]) -> bool:
+    """Whether an iteration that freed these parameters held every intrinsic fixed."""
+    return not any(n in params.INTRINSICS for n in free)
 
 
 @dataclass
@@ -218,84 +188,21 @@ class IterationState:
     iteration: int
     camera: Camera
     T_cam_lidar: np.ndarray  # noqa: N815
-    record: dict[str, Any]
+    record: IterationRecord | None  # None for the initial guess
 
     def values(self, t_reference: np.ndarray) -> dict[str, float]:
         return report_values(self.camera, self.T_cam_lidar, t_reference)
 
 
 def iteration_states(data: ReportData) -> list[IterationState]:
-    """The initial guess followed by the state after each recorded iteration.
-
-    Missing values carry over from the previous state, so a history that only records
-    the extrinsic (intrinsics fixed) still plots correctly.
-    """
+    """The initial guess followed by the calibration kept after each recorded iteration."""
     cam = data.initial.camera
-    t = np.asarray(data.initial.T_cam_lidar, dtype=np.float64)
-    states = [IterationState(0, cam, t, {})]
-    for k, rec in enumerate(data.iterations):
-        params = rec.get("params") or {}
-        p = cam.params.copy()
-        for j, n in enumerate(INTRINSIC_NAMES):
-            if n in params and params[n] is not None:
-                p[j] = float(params[n])
-        cam = cam.with_params(p)
-        if rec.get("T_cam_lidar") is not None:
-            t = np.asarray(rec["T_cam_lidar"], dtype=np.float64).reshape(4, 4)
-        elif all(n in params for n in EXTRINSIC_NAMES):
-            t = pose_from_rotvec([params[n] for n in ("rx", "ry", "rz")], [params[n] for n in ("tx", "ty", "tz")])
-        states.append(IterationState(int(rec.get("iteration", k + 1)), cam, t, rec))
+    states = [IterationState(0, cam, np.asarray(data.initial.T_cam_lidar, dtype=np.float64), None)]
+    for rec in data.iterations:
+        cam = cam.with_params(np.array([float(rec.params[n]) for n in params.INTRINSICS]))
+        t = np.asarray(rec.T_cam_lidar, dtype=np.float64).reshape(4, 4)
+        states.append(IterationState(int(rec.iteration), cam, t, rec))
     return states
-
-
-def border_rays(camera: Camera) -> np.ndarray:
-    """Rays (z = 1) through the image corners and edge midpoints, those the lens can invert."""
-    w, h = camera.width - 1.0, camera.height - 1.0
-    uv = np.array([[0, 0], [w, 0], [0, h], [w, h], [w / 2, 0], [w / 2, h], [0, h / 2], [w, h / 2]], dtype=float)
-    centre = np.array([camera.cx, camera.cy])
-    for shrink in (1.0, 0.75, 0.5, 0.25):
-        # Where the lens folds before the border, measure closer to the centre instead.
-        rays, ok = camera.unproject(centre + shrink * (uv - centre), return_valid=True)
-        if ok.any():
-            return rays[ok]
-    return np.zeros((0, 3))
-
-
-def sigma_pixel_effect(camera: Camera, std: dict[str, float], covariance: np.ndarray | None = None) -> dict[str, float]:
-    """How far (px) moving each parameter by 1σ moves image points.
-
-    Intrinsics: the largest displacement over the image border (first order, from the
-    projection Jacobian). Rotation: f·σ. Translation: f·σ / REFERENCE_DEPTH_M. These are
-    marginal σ, so strongly correlated parameters (k1, k2, k3) can each look poor while
-    their joint effect is small. With ``covariance`` (15x15, ALL_NAMES order) the result
-    also has "distortion": the largest 1σ pixel displacement over the border due to the
-    five distortion coefficients together (the square root of the largest eigenvalue of
-    J Σ J^T), which accounts for those correlations.
-    """
-    out: dict[str, float] = {}
-    f = 0.5 * (camera.fx + camera.fy)
-    rays = border_rays(camera)
-    if rays.size:
-        _, _, _, j_intr = camera.project_with_jacobians(rays)
-        col_norm = np.linalg.norm(j_intr, axis=1).max(axis=0)  # (9,)
-    else:
-        col_norm = np.full(9, np.nan)
-    for j, n in enumerate(INTRINSIC_NAMES):
-        if n in std and std[n] is not None and np.isfinite(std[n]):
-            out[n] = float(col_norm[j] * abs(std[n]))
-    if covariance is not None and rays.size:
-        jd = j_intr[:, :, 4:9]  # (N,2,5)
-        cov_px = np.einsum("nij,jk,nlk->nil", jd, np.asarray(covariance)[4:9, 4:9], jd)  # (N,2,2)
-        lam = np.linalg.eigvalsh(cov_px)[:, -1]
-        if np.all(np.isfinite(lam)):
-            out["distortion"] = float(np.sqrt(max(float(lam.max()), 0.0)))
-    for n in ("rx", "ry", "rz"):
-        if n in std and std[n] is not None and np.isfinite(std[n]):
-            out[n] = float(f * abs(std[n]))
-    for n in ("tx", "ty", "tz"):
-        if n in std and std[n] is not None and np.isfinite(std[n]):
-            out[n] = float(f * abs(std[n]) / REFERENCE_DEPTH_M)
-    return out
 
 
 def final_counts(data: ReportData) -> tuple[int | None, int | None]:
@@ -304,8 +211,7 @@ def final_counts(data: ReportData) -> tuple[int | None, int | None]:
         return int(data.residuals_px.size), int(data.inliers.sum())
     if data.iterations:
         last = data.iterations[-1]
-        n, m = last.get("correspondences"), last.get("inliers")
-        return (int(n) if n is not None else None), (int(m) if m is not None else None)
+        return int(last.correspondences), int(last.inliers)
     return None, None
 
 
@@ -315,8 +221,6 @@ def ground_truth_errors(data: ReportData) -> dict[str, dict[str, float]]:
     ``data.errors`` (given by the pipeline) wins for the final column; the initial column
     needs ``data.ground_truth``.
     """
-    from camlidar.metrics import calibration_errors
-
     out: dict[str, dict[str, float]] = {}
     if data.ground_truth is not None:
         out["initial"] = calibration_errors(data.ground_truth, data.initial)
@@ -401,7 +305,8 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
     - the final lens folds inside the image (error);
     - too few inliers in the final solve (< FEW_INLIERS_ERROR: error, < FEW_INLIERS_WARNING: warning);
     - more than HIGH_OUTLIER_FRACTION outliers (warning);
-    - parameters whose 1σ moves image points by more than POOR_PX pixels (warning);
+    - parameters whose 1σ moves image points by more than :data:`camlidar.metrics.POOR_PX`
+      pixels (:func:`camlidar.metrics.sigma_pixel_effect`; warning);
     - no uncertainties given (info);
     - the last iteration still moved the extrinsic by more than its 1σ (info).
     Weak motion cannot be judged from these inputs; the pipeline reports it.
@@ -436,8 +341,9 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
         sig = report_sigmas(data.std)
         joint = "distortion" in effect
         # With the covariance the distortion is judged jointly (its coefficients are correlated).
-        poor = [k for k in ALL_NAMES if effect.get(k, 0.0) > POOR_PX and not (joint and k in DISTORTION_NAMES)]
-        parts = [f"{k} (±{_fmt_sigma(k, sig[k])}{UNITS[k] and ' ' + UNITS[k]}, ≈{effect[k]:.1f} px)" for k in poor]
+        poor = [k for k in params.ALL if effect.get(k, 0.0) > POOR_PX and not (joint and k in params.DISTORTION)]
+        unit = REPORT_UNITS
+        parts = [f"{k} (±{_fmt_sigma(k, sig[k])}{unit[k] and ' ' + unit[k]}, ≈{effect[k]:.1f} px)" for k in poor]
         if joint and effect["distortion"] > POOR_PX:
             parts.append(f"the distortion as a whole (≈{effect['distortion']:.1f} px at the image border)")
         if parts:
@@ -452,8 +358,8 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
         step_rot = math.degrees(rotation_angle(b.T_cam_lidar[:3, :3] @ a.T_cam_lidar[:3, :3].T))
         step_t = 100.0 * float(np.linalg.norm(b.T_cam_lidar[:3, 3] - a.T_cam_lidar[:3, 3]))
         sig = report_sigmas(data.std)
-        rot_sig = max([sig.get(k, 0.0) for k in ("rx", "ry", "rz")] + [0.02])
-        t_sig = max([sig.get(k, 0.0) for k in ("tx", "ty", "tz")] + [0.2])
+        rot_sig = max([sig.get(k, 0.0) for k in params.ROTATION] + [0.02])
+        t_sig = max([sig.get(k, 0.0) for k in params.TRANSLATION] + [0.2])
         if step_rot > rot_sig or step_t > t_sig:
             out.append(ReportWarning(
                 f"The last iteration still moved the extrinsic by {step_rot:.3f}° and {step_t:.2f} cm "
@@ -473,8 +379,8 @@ def all_warnings(data: ReportData) -> list[ReportWarning]:
 
 
 # ---------------------------------------------------------------------- number formatting
-_DECIMALS = {"fx": 2, "fy": 2, "cx": 2, "cy": 2, "k1": 5, "k2": 5, "p1": 6, "p2": 6, "k3": 5,
-             "rx": 3, "ry": 3, "rz": 3, "tx": 2, "ty": 2, "tz": 2}  # fmt: skip
+_DECIMALS = {**dict.fromkeys(params.PINHOLE, 2), "k1": 5, "k2": 5, "p1": 6, "p2": 6, "k3": 5,
+             **dict.fromkeys(params.ROTATION, 3), **dict.fromkeys(params.TRANSLATION, 2)}
 
 
 def fmt_value(name: str, value: float | None) -> str:

@@ -5,6 +5,7 @@ Pure functions: nothing is read or written here.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from camlidar.data.calibration import Calibration
@@ -32,7 +33,7 @@ def project_scan(
 
 def depth_colors(depth: np.ndarray, max_depth: float = 60.0) -> np.ndarray:
     """uint8 RGB (N,3): near points red, far points (>= max_depth) blue (reversed turbo)."""
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # deferred: matplotlib costs ~0.5 s to import, only drawing needs it
 
     x = np.clip(np.asarray(depth, dtype=np.float64) / float(max_depth), 0.0, 1.0)
     rgba = colormaps[COLORMAP](1.0 - x)
@@ -51,8 +52,6 @@ def draw_lidar_overlay(
     Far points are drawn first so that near ones stay on top; points with non-finite pixels
     or non-positive depth are skipped. ``radius`` 0 draws single pixels.
     """
-    import cv2
-
     out = np.array(image_rgb, dtype=np.uint8, copy=True)
     if out.ndim == 2:
         out = np.repeat(out[:, :, None], 3, axis=2)

@@ -32,3 +32,21 @@ def summary_table(calib: Calibration, std: dict[str, float], errors: dict[str, d
         for key, e in errors.items():
             lines.append(f"{key:<24}{e['translation_cm']:>18.2f}{e['rotation_deg']:>16.3f}{e['reprojection_px']:>14.2f}")
     return "\n".join(lines)
+
+
+def inspect_lines(calib: Calibration) -> list[str]:
+    """``camlidar inspect``: what a calibration file holds, the lens's valid radius and plausibility."""
+    lines = []
+    if calib.camera is not None:
+        cam = calib.camera
+        lines.append(f"camera {cam.width}x{cam.height}: fx={cam.fx:.3f} fy={cam.fy:.3f} "
+                     f"cx={cam.cx:.3f} cy={cam.cy:.3f}")
+        lines.append(f"  distortion [k1 k2 p1 p2 k3] = {list(cam.distortion)}")
+        lines.append(f"  r_max = {cam.r_max:.4f}")
+        problems = cam.plausibility()
+        lines.append("  lens: plausible" if not problems else "  lens: " + "; ".join(problems))
+    if calib.T_cam_lidar is not None:
+        angle = math.degrees(float(np.linalg.norm(matrix_to_rotvec(calib.T_cam_lidar[:3, :3]))))
+        lines.append(f"lidar_to_camera: rotation {angle:.3f} deg, "
+                     f"translation {[round(float(v), 4) for v in calib.T_cam_lidar[:3, 3]]} m")
+    return lines

@@ -27,10 +27,6 @@ class Consistency:
     def agree_share(self) -> float:
         return self.n_agree / max(self.n_points, 1)
 
-    @property
-    def disagree_share(self) -> float:
-        return 1.0 - self.agree_share
-
 
 def depth_consistency(points_lidar: np.ndarray, depth: np.ndarray, camera: Camera, T_cam_lidar: np.ndarray,  # noqa: N803
                       tol: float = 0.01) -> Consistency:

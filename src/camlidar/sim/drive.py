@@ -29,11 +29,13 @@ from camlidar.data.drive import write_scan
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
+from camlidar.sim.cars import Mover, make_movers, world_with_movers
 from camlidar.sim.lidar import LidarModel, lidar_preset, simulate_scan
+from camlidar.sim.mesh import World
 from camlidar.sim.raycast import RayCaster
 from camlidar.sim.render import RenderSettings, render_image
 from camlidar.sim.trajectory import KINDS, Trajectory, make_trajectory
-from camlidar.sim.world import Mover, World, build_world, make_movers, world_with_movers
+from camlidar.sim.world import build_world
 
 # KITTI raw 2011-09-26 camera 02 (K_02, D_02), cropped from 1392x512 to the 1242x375 of the
 # rectified images (the principal point moves by the crop offset, the lens stays the same).
@@ -171,7 +173,7 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         it = range(frames)
         bar = None
         if progress and frames > 1:
-            from rich.progress import Progress
+            from rich.progress import Progress  # ~0.1-0.2 s to import, and only a progress bar needs it
 
             bar = Progress(transient=True)
             bar.start()

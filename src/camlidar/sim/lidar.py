@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from camlidar.errors import CamlidarError
+from camlidar.sim.mesh import World
 from camlidar.sim.raycast import RayCaster
 from camlidar.sim.render import sample_albedo
-from camlidar.sim.world import World
 
 
 @dataclass(frozen=True)

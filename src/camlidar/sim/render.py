@@ -20,9 +20,9 @@ import cv2
 import numpy as np
 
 from camlidar.geometry.camera import Camera
+from camlidar.sim.mesh import World
 from camlidar.sim.raycast import Hits, RayCaster
-from camlidar.sim.textures import fft_noise
-from camlidar.sim.world import World
+from camlidar.sim.textures import fft_noise, remap_points
 
 
 @dataclass(frozen=True)
@@ -72,20 +72,6 @@ def camera_rays(camera: Camera, antialias: bool = True):
 
 
 # ---------------------------------------------------------------------------- texturing
-def remap_points(tex: np.ndarray, x: np.ndarray, y: np.ndarray, border: int) -> np.ndarray:
-    """Bilinear samples of ``tex`` at (x, y) pixel coordinates, via cv2.remap on a 2-D layout of the points."""
-    n = len(x)
-    cols = 1024
-    rows = max((n + cols - 1) // cols, 1)
-    mx = np.zeros(rows * cols, np.float32)
-    my = np.zeros(rows * cols, np.float32)
-    mx[:n] = x
-    my[:n] = y
-    out = cv2.remap(tex, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=border)
-    ch = 1 if out.ndim == 2 else out.shape[2]
-    return out.reshape(rows * cols, ch)[:n] if ch > 1 else out.reshape(-1)[:n]
-
-
 def sample_albedo(world: World, hits: Hits, idx: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """Bilinear texture lookups at the mip level that matches each hit's footprint (metres per sample)."""
     out = np.zeros((len(idx), 3), np.float32)

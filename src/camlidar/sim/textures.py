@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
+import skimage.data
 
 TEX_SIZE = 512
 
@@ -50,9 +51,7 @@ def build_mips(tex: np.ndarray) -> list[np.ndarray]:
 @functools.cache
 def _photo(name: str) -> np.ndarray:
     """A scikit-image sample image as float32 grey or RGB in [0,1] (cached per process)."""
-    import skimage.data as data
-
-    img = getattr(data, name)()
+    img = getattr(skimage.data, name)()
     if isinstance(img, tuple):  # stereo pairs: keep the left image
         img = img[0]
     if img.dtype == bool:
@@ -111,6 +110,20 @@ def fft_noise(size: int, beta: float, rng: np.random.Generator, channels: int = 
         n = (n - n.mean()) / (n.std() + 1e-12)
         out.append(n.astype(np.float32))
     return out[0] if channels == 1 else np.stack(out, axis=2)
+
+
+def remap_points(tex: np.ndarray, x: np.ndarray, y: np.ndarray, border: int) -> np.ndarray:
+    """Bilinear samples of ``tex`` at (x, y) pixel coordinates, via cv2.remap on a 2-D layout of the points."""
+    n = len(x)
+    cols = 1024
+    rows = max((n + cols - 1) // cols, 1)
+    mx = np.zeros(rows * cols, np.float32)
+    my = np.zeros(rows * cols, np.float32)
+    mx[:n] = x
+    my[:n] = y
+    out = cv2.remap(tex, mx.reshape(rows, cols), my.reshape(rows, cols), cv2.INTER_LINEAR, borderMode=border)
+    ch = 1 if out.ndim == 2 else out.shape[2]
+    return out.reshape(rows * cols, ch)[:n] if ch > 1 else out.reshape(-1)[:n]
 
 
 def _tint(grey: np.ndarray, rgb) -> np.ndarray:

@@ -16,6 +16,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.spatial import cKDTree
 
 from camlidar.errors import CamlidarError
 from camlidar.geometry.transforms import make_pose
@@ -79,8 +81,6 @@ class RoadPath:
 
     def locate(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Arc length and signed lateral offset (left positive) of points (N,2) relative to the centre line."""
-        from scipy.spatial import cKDTree
-
         tree = getattr(self, "_tree", None)
         if tree is None:
             tree = cKDTree(self.xy)
@@ -114,8 +114,6 @@ def _smooth_noise(n: int, corr: float, rng: np.random.Generator) -> np.ndarray:
     Smooth, not a random walk: a car's position, heading and body angles change smoothly at
     10 Hz, and jerky ground truth would be unlike any real drive.
     """
-    from scipy.ndimage import gaussian_filter1d
-
     pad = int(4 * corr) + 1
     w = rng.standard_normal(n + 2 * pad)
     x = gaussian_filter1d(w, max(corr, 1e-3), mode="wrap")[pad:pad + n]

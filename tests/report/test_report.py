@@ -12,23 +12,28 @@ import cv2
 import numpy as np
 import pytest
 
+from camlidar import params
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import interpolate_pose, make_pose, rotvec_to_matrix, transform_points
+from camlidar.geometry.transforms import interpolate_pose, make_pose, rotation_angle, rotvec_to_matrix, transform_points
+from camlidar.metrics import sigma_pixel_effect
+from camlidar.optimize.joint import joint_optimize
+from camlidar.refinement import IterationRecord, calibration_params
 from camlidar.report import ReportData, ReportFrame, ReportWarning, render_report, write_report
-from camlidar.report.html import overlay_images
+from camlidar.report import images as report_images
+from camlidar.report.images import overlay_images
 from camlidar.report.model import (
-    ALL_NAMES,
     all_warnings,
     automatic_warnings,
     extrinsic_report_values,
+    fields_from_joint_result,
     fmt_sigma,
     fmt_value,
-    free_names,
+    ground_truth_errors,
     intrinsics_fixed,
     iteration_states,
-    sigma_pixel_effect,
 )
+from fixtures.synthetic import make_correspondences, perturb_calibration
 
 W, H = 1242, 375
 R_KITTI = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])  # LiDAR x fwd, y left, z up -> camera
@@ -66,6 +71,21 @@ def _image(rng: np.random.Generator, calib: Calibration, points: np.ndarray) -> 
     return img
 
 
+def record(iteration: int, calib: Calibration, previous: Calibration, *, stage: int = 1,
+           free: tuple[str, ...] = params.ALL, cost_initial: float = 100.0, cost_final: float = 90.0,
+           correspondences: int = 4000, inliers: int = 3000, seconds: float = 5.0) -> IterationRecord:
+    """An accepted iteration that moved ``previous`` to ``calib`` (as camlidar.refinement records it)."""
+    step = calib.T_cam_lidar[:3, :3] @ previous.T_cam_lidar[:3, :3].T
+    return IterationRecord(
+        iteration=iteration, stage=stage, free=tuple(free), accepted=True, verdict="accepted",
+        edge_alignment=0.2 + 0.01 * iteration, edge_gain_t=4.0, params=calibration_params(calib),
+        T_cam_lidar=calib.T_cam_lidar.tolist(), correspondences=correspondences, inliers=inliers,
+        cost_initial=cost_initial, cost_final=cost_final, change_rot_deg=math.degrees(rotation_angle(step)),
+        change_trans_m=float(np.linalg.norm(calib.T_cam_lidar[:3, 3] - previous.T_cam_lidar[:3, 3])),
+        step_within_stage_range=True, seconds_predict=0.5 * seconds, seconds=seconds,
+    )  # fmt: skip
+
+
 def make_report_data(seed: int = 0, n_frames: int = 3, with_truth: bool = True) -> ReportData:
     """A plausible report: a KITTI-sized camera, an 11-iteration history (5 joint, then 6 extrinsic-only)."""
     rng = np.random.default_rng(seed)
@@ -82,25 +102,20 @@ def make_report_data(seed: int = 0, n_frames: int = 3, with_truth: bool = True) 
     iterations = []
     n_it = 11
     p0, p1 = cam_init.params, cam_final.params
+    previous = initial
     for i in range(1, n_it + 1):
         a = (1 - 0.45**i) / (1 - 0.45**n_it)  # geometric convergence that ends exactly at the final values
-        # As in camlidar.pipeline: intrinsics free for the first 5 iterations, then fixed.
+        # As in camlidar.refinement: intrinsics free for the first 5 iterations, then fixed.
         joint = i <= 5
         a_intr = (1 - 0.5**i) / (1 - 0.5**5) if joint else 1.0
-        params = dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), p0 + a_intr * (p1 - p0)))
+        calib = Calibration(cam_init.with_params(p0 + a_intr * (p1 - p0)), interpolate_pose(t_init, t_final, a))
         n_corr = int(5200 - 150 * i + rng.integers(-50, 50))
-        iterations.append({
-            "iteration": i,
-            "stage": 1 if i <= 3 else 2,
-            "free": "all" if joint else "extrinsics",
-            "params": params,
-            "T_cam_lidar": interpolate_pose(t_init, t_final, a).tolist(),
-            "cost_initial": 2000.0 * 0.55**i + 180.0,
-            "cost_final": 1400.0 * 0.55**i + 150.0,
-            "correspondences": n_corr,
-            "inliers": int(n_corr * (0.55 + 0.03 * i)),
-            "seconds": float(rng.uniform(3, 9)),
-        })  # fmt: skip
+        iterations.append(record(
+            i, calib, previous, stage=1 if i <= 3 else 2, free=params.ALL if joint else params.EXTRINSICS,
+            cost_initial=2000.0 * 0.55**i + 180.0, cost_final=1400.0 * 0.55**i + 150.0, correspondences=n_corr,
+            inliers=int(n_corr * (0.55 + 0.03 * i)), seconds=float(rng.uniform(3, 9)),
+        ))  # fmt: skip
+        previous = calib
     residuals = np.concatenate([np.abs(rng.normal(0, 0.9, (3000, 2))).sum(1) * 0.8, rng.uniform(3, 40, 400)])
     inliers = residuals < 3.0
     points = _scene_points(rng)
@@ -113,7 +128,7 @@ def make_report_data(seed: int = 0, n_frames: int = 3, with_truth: bool = True) 
            "k3": 0.002, "rx": math.radians(0.03), "ry": math.radians(0.05), "rz": math.radians(0.02),
            "tx": 0.008, "ty": 0.011, "tz": 0.015}  # fmt: skip
     # k1 and k2 trade off against each other (correlation -0.95), as they do in a real solve.
-    sd = np.array([std[n] for n in ALL_NAMES])
+    sd = np.array([std[n] for n in params.ALL])
     corr = np.eye(15)
     corr[4, 5] = corr[5, 4] = -0.95
     return ReportData(
@@ -251,9 +266,7 @@ def test_overlays_align_only_with_final(report_data):
 
 
 def test_overlay_frames_are_thinned_evenly(report_data, monkeypatch):
-    import camlidar.report.html as rh
-
-    monkeypatch.setattr(rh, "MAX_OVERLAY_FRAMES", 2)
+    monkeypatch.setattr(report_images, "MAX_OVERLAY_FRAMES", 2)
     names = [o[0] for o in overlay_images(report_data)]
     assert names == [report_data.frames[0].name, report_data.frames[-1].name]
 
@@ -264,7 +277,7 @@ def test_iteration_states_and_rotation_convention(report_data):
     np.testing.assert_allclose(states[-1].camera.params, report_data.final.camera.params, atol=1e-9)
     np.testing.assert_allclose(states[-1].T_cam_lidar, report_data.final.T_cam_lidar, atol=1e-9)
     # Once the intrinsics are fixed (iterations 6-11) they stay at their value after iteration 5.
-    assert [intrinsics_fixed(r["free"]) for r in report_data.iterations] == [False] * 5 + [True] * 6
+    assert [intrinsics_fixed(r.free) for r in report_data.iterations] == [False] * 5 + [True] * 6
     for st in states[6:]:
         np.testing.assert_allclose(st.camera.params, states[5].camera.params)
     assert not np.allclose(states[4].camera.params, states[5].camera.params)
@@ -274,33 +287,9 @@ def test_iteration_states_and_rotation_convention(report_data):
     np.testing.assert_allclose(extrinsic_report_values(pert, ref), [0.4, -0.2, 0.1, 1.0, 2.0, 3.0], atol=1e-9)
 
 
-def test_iteration_states_from_params_only():
-    d = make_report_data(n_frames=0, with_truth=False)
-    rv = np.array([1.2, -1.2, 1.2])
-    for rec in d.iterations:
-        rec.pop("T_cam_lidar")
-        rec["params"].update(rx=rv[0], ry=rv[1], rz=rv[2], tx=0.1, ty=0.2, tz=0.3)
-    last = iteration_states(d)[-1]
-    np.testing.assert_allclose(last.T_cam_lidar[:3, :3], rotvec_to_matrix(rv), atol=1e-12)
-    np.testing.assert_allclose(last.T_cam_lidar[:3, 3], [0.1, 0.2, 0.3])
-
-
-def test_free_names():
-    assert free_names(None) == free_names("all") and len(free_names("joint")) == 15
-    assert free_names("extrinsic") == ("rx", "ry", "rz", "tx", "ty", "tz")
-    assert free_names("fx+fy, rotation") == ("fx", "fy", "rx", "ry", "rz")
-    assert free_names(["k1", "tz"]) == ("k1", "tz")
-    assert intrinsics_fixed("extrinsic") and not intrinsics_fixed("all") and not intrinsics_fixed(["cx"])
-
-
-def test_sigma_pixel_effect_matches_pinhole_geometry():
-    cam = Camera(500.0, 500.0, 319.5, 239.5, width=640, height=480)
-    eff = sigma_pixel_effect(cam, {"fx": 2.0, "cx": 0.7, "rx": 0.001, "tz": 0.05})
-    # u = fx·x + cx: a σ of fx moves the border pixel farthest from cx by σ·|x|max = 2·319.5/500.
-    assert eff["fx"] == pytest.approx(2.0 * 319.5 / 500.0, rel=1e-6)
-    assert eff["cx"] == pytest.approx(0.7)
-    assert eff["rx"] == pytest.approx(0.5)  # f·σ
-    assert eff["tz"] == pytest.approx(500.0 * 0.05 / 10.0)
+def test_intrinsics_fixed_reads_the_freed_names():
+    assert intrinsics_fixed(params.EXTRINSICS) and intrinsics_fixed(("rx", "tz"))
+    assert not intrinsics_fixed(params.ALL) and not intrinsics_fixed(("cx",))
 
 
 def test_automatic_checks():
@@ -368,24 +357,18 @@ def test_report_data_validation():
 def test_report_from_a_real_joint_solve():
     """End to end with the real solver on synthetic correspondences: an extrinsic-only solve,
     then the joint one; the report shows the solver's σ, counts and errors against the truth."""
-    from camlidar.optimize.joint import joint_optimize
-    from camlidar.optimize.synthetic import make_correspondences, perturb_calibration
-    from camlidar.report.model import fields_from_joint_result, ground_truth_errors
-
     cs = make_correspondences(n_points=3000, n_frames=5, seed=5)
     init = perturb_calibration(cs.truth, intrinsic_rel=0.03, rotation_deg=1.5, translation_m=0.1, seed=6)
     history, calib = [], init
     for i, free in enumerate(("extrinsics", "all"), start=1):
         t0 = time.perf_counter()
         res = joint_optimize(cs.points_lidar, cs.pixels, calib, free=free)
+        history.append(record(
+            i, res.calibration, calib, stage=i, free=res.free, cost_initial=res.summary.initial_cost,
+            cost_final=res.summary.final_cost, correspondences=int(res.used.sum()), inliers=int(res.inliers.sum()),
+            seconds=time.perf_counter() - t0,
+        ))  # fmt: skip
         calib = res.calibration
-        history.append({
-            "iteration": i, "stage": free, "free": list(res.free),
-            "params": dict(zip(ALL_NAMES[:9], calib.camera.params)), "T_cam_lidar": calib.T_cam_lidar.tolist(),
-            "cost_initial": res.summary.initial_cost, "cost_final": res.summary.final_cost,
-            "correspondences": int(res.used.sum()), "inliers": int(res.inliers.sum()),
-            "seconds": time.perf_counter() - t0,
-        })  # fmt: skip
     fields = fields_from_joint_result(res)
     assert fields["residuals_px"].shape == (int(res.used.sum()),)
     data = ReportData(dataset="synthetic correspondences", initial=init, final=calib, iterations=history,
@@ -396,16 +379,19 @@ def test_report_from_a_real_joint_solve():
     page = render_report(data)
     assert f'{fmt_value("fx", calib.camera.fx)} <span class="pm">± {fmt_sigma("fx", res.std["fx"])}' in page
     # The two stages: intrinsics fixed in the first (σ of intrinsics would be 0 there), free in the second.
-    assert intrinsics_fixed(history[0]["free"]) and not intrinsics_fixed(history[1]["free"])
+    assert intrinsics_fixed(history[0].free) and not intrinsics_fixed(history[1].free)
     assert f"/ {int(res.inliers[res.used].sum())}</div>" in page  # the header card's inlier count
 
 
-def test_sparse_history_and_partial_sigma_render(tmp_path):
-    """Iteration records with missing keys, NaN costs, σ for the extrinsic only (intrinsics fixed, σ = 0)."""
+def test_refused_step_nan_cost_and_partial_sigma_render(tmp_path):
+    """A refused iteration (the calibration kept), a NaN cost, σ for the extrinsic only (intrinsics fixed, σ = 0)."""
     d = _minimal_data()
     t1 = make_pose(rotvec_to_matrix(np.radians([0.3, 0.0, 0.0])) @ R_KITTI, np.array([0.0, -0.1, -0.3]))
     d.final = Calibration(d.initial.camera, t1)
-    d.iterations = [{}, {"free": "extrinsics", "cost_initial": float("nan"), "T_cam_lidar": t1}]
+    refused = record(1, d.initial, d.initial, free=params.EXTRINSICS)
+    refused.accepted, refused.verdict, refused.change_rot_deg = False, "refused: edge alignment fell", 0.8
+    moved = record(2, d.final, d.initial, free=params.EXTRINSICS, cost_initial=float("nan"))
+    d.iterations = [refused, moved]
     d.std = {"fx": 0.0, "rx": math.radians(0.01), "tz": 0.004}
     d.residuals_px = np.array([0.5, np.nan, 1.0, 7.0])
     d.inliers = np.array([True, False, True, False])
@@ -413,8 +399,9 @@ def test_sparse_history_and_partial_sigma_render(tmp_path):
     assert d.residuals_px.tolist() == [0.5, 1.0, 7.0] and d.inliers.tolist() == [True, True, False]
     page = render_report(d)
     assert "(fixed)" in page and "± 0.010" in page and "± 0.40" in page
+    assert "refused: edge alignment fell" in page and "<td>0.800</td>" in page  # the step proposed, not taken
     states = iteration_states(d)
-    np.testing.assert_allclose(states[1].T_cam_lidar, d.initial.T_cam_lidar)  # {} keeps the previous state
+    np.testing.assert_allclose(states[1].T_cam_lidar, d.initial.T_cam_lidar)  # a refused step keeps the state
     np.testing.assert_allclose(states[2].T_cam_lidar, t1)
 
 

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from camlidar.data.drive import open_dataset, open_folder, read_image, read_scan, write_scan
+from camlidar.data.dataset import open_dataset
+from camlidar.data.drive import open_folder, read_image, read_scan, write_scan
 from camlidar.errors import InputError
 
 

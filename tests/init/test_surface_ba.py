@@ -11,11 +11,15 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
+import camlidar.init.surface_ba as sba
 from camlidar.geometry.camera import Camera
+from camlidar.geometry.pointcloud import estimate_normals, point_to_plane_icp
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
 from camlidar.init.sfm import SfMResult
+from camlidar.init.sfm_checks import rotation_disagreement_deg
 from camlidar.init.structure import LocalMap, align_structure
-from camlidar.init.surface_ba import lidar_bundle_adjust
+from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
+from camlidar.init.surface_priors import pp_frame_rotation, widen_rotation_prior
 from camlidar.metrics import rotation_error_deg, translation_error
 
 # Camera axes from the LiDAR's (x forward, y left, z up): x_c = -y_l, y_c = -z_l, z_c = x_l.
@@ -130,8 +134,6 @@ def test_surface_bundle_adjustment_recovers_intrinsics_and_extrinsic():
 
 
 def test_point_to_plane_icp_recovers_a_known_motion():
-    from camlidar.geometry.pointcloud import estimate_normals, point_to_plane_icp
-
     rng = np.random.default_rng(3)
     pts, _ = _sample(rng, spacing=0.2, n=None)
     pts = pts[np.linalg.norm(pts, axis=1) < 40]
@@ -149,8 +151,6 @@ def test_point_to_plane_icp_recovers_a_known_motion():
 
 
 def test_rotation_agreement_flags_a_wrong_focal_length():
-    from camlidar.init.sfm import rotation_disagreement_deg
-
     yaw = np.deg2rad(np.linspace(0, 40, 10))
     lidar = {k: make_pose(rotvec_to_matrix(np.array([0, 0, a])), np.zeros(3)) for k, a in enumerate(yaw)}
     # The camera sees the same turns about its own (rotated) axis: same angles.
@@ -192,8 +192,6 @@ def _pitched_by_sfm_pp(dcy: float):
 
 
 def test_rotation_prior_coupled_to_the_principal_point_lets_the_surfaces_fix_both():
-    from camlidar.init.surface_ba import pp_frame_rotation
-
     # A cy 12 px off turns SfM's frame by +12 / fy about x (the sign the simulated drives showed:
     # SfM's cy +18.8 px, motion alignment +0.77 deg about x).
     assert np.allclose(pp_frame_rotation(np.array([0.0, 12.0]), CAM.fx, CAM.fy), [12.0 / CAM.fy, 0.0, 0.0])
@@ -209,8 +207,6 @@ def test_rotation_prior_coupled_to_the_principal_point_lets_the_surfaces_fix_bot
 
 
 def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_cy():
-    from camlidar.init.surface_ba import widen_rotation_prior
-
     sfm, maps, poses, s_true = _street()
     # SfM held the principal point at a guess 25 px above the truth: the motion alignment's
     # camera frame is pitched to match, and it claims that rotation to 0.05 deg.
@@ -231,8 +227,6 @@ def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_c
 
 
 def test_a_tangential_distortion_no_real_lens_has_is_warned_of():
-    from camlidar.init.surface_ba import unusual_lens_warnings
-
     assert unusual_lens_warnings(CAM) == []
     bent = Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy, (-0.3, 0.1, 0.0134, -0.0003, 0.0), width=CAM.width,
                   height=CAM.height)
@@ -243,8 +237,6 @@ def test_a_tangential_distortion_no_real_lens_has_is_warned_of():
 def test_tracks_that_slide_over_the_scene_are_left_out(monkeypatch):
     # 12 % of the features drift outward by 0.6 px a frame (an occlusion junction, a reflection):
     # held on the surface their ray meets, the drift would go into the extrinsic.
-    import camlidar.init.surface_ba as sba
-
     sfm, maps, poses, s_true = _street()
     slide = np.random.default_rng(7).random(len(sfm.points)) < 0.12
     obs = {}

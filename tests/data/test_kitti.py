@@ -118,7 +118,7 @@ def test_drive_reads_50_frames_in_time_order(kitti_day):
     assert scan.shape[1] == 4 and len(scan) > 100_000
     assert drive[0].load_image().shape == (375, 1242, 3)
     # The generic entry point dispatches here.
-    from camlidar.data.drive import open_dataset
+    from camlidar.data.dataset import open_dataset
 
     assert len(open_dataset(kitti_day / DRIVE, camera="image_02")) == 50
 

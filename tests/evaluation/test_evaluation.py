@@ -5,17 +5,24 @@ from __future__ import annotations
 import csv
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from camlidar.cli import main
+from camlidar.config import CalibrateConfig, RefineConfig
 from camlidar.data.calibration import Calibration
+from camlidar.data.dataset import open_dataset
 from camlidar.errors import CamlidarError
 from camlidar.evaluation.matches import Ranges, evaluate_matches, input_flow, perturb_calibration
+from camlidar.evaluation.protocol import run_protocol
+from camlidar.evaluation.results import csv_columns
 from camlidar.geometry.transforms import transform_points
-from camlidar.matching.infer import WEIGHTS_DIR
+from camlidar.matching.infer import WEIGHTS_DIR, load_cascade, predict_correspondences_batch
 from camlidar.metrics import rotation_error_deg
+from camlidar.sim.drive import camera_preset, simulate_drive
 
 
 @pytest.fixture(scope="module")
@@ -29,17 +36,13 @@ def shipped_weights() -> list[Path]:
 @pytest.fixture(scope="module")
 def tiny_drive(tmp_path_factory) -> Path:
     """2 frames at half the KITTI resolution (fast to render and to run the network on)."""
-    from camlidar.sim.drive import camera_preset, simulate_drive
-
     cam = camera_preset("kitti").scaled(0.5)
     return simulate_drive(tmp_path_factory.mktemp("eval") / "drive", frames=2, seed=4242, camera=cam, progress=False)
 
 
 def test_zero_noise_gives_zero_input_flow(tiny_drive: Path):
-    from camlidar.data.drive import open_dataset
-
     gt = Calibration.load(tiny_drive / "ground_truth.yaml")
-    scan = open_dataset(tiny_drive)[0].load_scan()[:, :3].astype(np.float64)
+    scan = open_dataset(tiny_drive)[0].load_points()
     est, t_err = perturb_calibration(np.random.default_rng(0), gt, Ranges(0.0, 0.0, 0.0))
     np.testing.assert_array_equal(t_err, np.eye(4))
     flow, ok = input_flow(scan, gt, est)
@@ -54,10 +57,6 @@ def test_zero_noise_gives_zero_input_flow(tiny_drive: Path):
 
 
 def test_evaluate_matches_schema_and_direct_epe(tiny_drive: Path, shipped_weights, tmp_path: Path):
-    from camlidar.cli import main
-    from camlidar.data.drive import open_dataset
-    from camlidar.matching.infer import load_cascade, predict_correspondences_batch
-
     gt_path = tiny_drive / "ground_truth.yaml"
     res = evaluate_matches(tiny_drive, gt_path, frames="0:1", seed=5, rot_noise=2.0, trans_noise=0.1,
                            intr_noise=0.02, progress=False)
@@ -75,7 +74,7 @@ def test_evaluate_matches_schema_and_direct_epe(tiny_drive: Path, shipped_weight
     gt = Calibration.load(gt_path)
     drive = open_dataset(tiny_drive)
     images = [drive[0].load_image()]
-    scans = [drive[0].load_scan()[:, :3].astype(np.float64)]
+    scans = [drive[0].load_points()]
     st = load_cascade()[0]
     est, _ = perturb_calibration(np.random.default_rng([5, st.stage, 0]), gt, Ranges(2.0, 0.1, 0.02))
     epe = []
@@ -114,13 +113,10 @@ def test_evaluate_matches_through_a_new_lens_with_solve(tiny_drive: Path, shippe
 
 
 def test_protocol_writes_csv_table_and_resumes(tiny_drive: Path, shipped_weights, tmp_path: Path):
-    from camlidar.cli import main
-    from camlidar.evaluation.protocol import csv_columns, run_protocol
-
     gt_path = str(tiny_drive / "ground_truth.yaml")
     out = tmp_path / "protocol"
-    res = run_protocol(tiny_drive, gt_path, out, runs=2, iterations=1, frames=[0, 1], extrinsic="noise:1,0.05",
-                       progress=False)
+    config = CalibrateConfig(frames="0:2", refine=RefineConfig(n_total=1))
+    res = run_protocol(tiny_drive, gt_path, out, config, runs=2, extrinsic="noise:1,0.05", progress=False)
     assert res["new"] == [1, 2] and res["done"] == []
     with open(out / "runs.csv", newline="") as f:
         rows = list(csv.DictReader(f))
@@ -145,6 +141,6 @@ def test_protocol_writes_csv_table_and_resumes(tiny_drive: Path, shipped_weights
         assert [int(r["run"]) for r in csv.DictReader(f)] == [1, 2, 3]
     assert "(3 runs)" in (out / "table.md").read_text()
     # Other settings on the same folder: refused, nothing is mixed.
-    with pytest.raises(CamlidarError, match="other settings"):
-        run_protocol(tiny_drive, gt_path, out, runs=3, iterations=1, frames=[0, 1], extrinsic="noise:1,0.05",
-                     pp_prior=False, progress=False)
+    no_prior = replace(config, refine=replace(config.refine, pp_prior_sigma_px=None))
+    with pytest.raises(CamlidarError, match=r"other settings \(config\.refine\.pp_prior_sigma_px\)"):
+        run_protocol(tiny_drive, gt_path, out, no_prior, runs=3, extrinsic="noise:1,0.05", progress=False)

@@ -9,10 +9,12 @@ import pytest
 
 from camlidar import CamlidarError, joint_optimize
 from camlidar.data.calibration import Calibration
+from camlidar.geometry.lens import COUPLING_WEAK_PX_PER_DEG, coupling_warning, rotation_pp_coupling
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix, transform_points
 from camlidar.metrics import calibration_errors
-from camlidar.optimize.joint import ALL_NAMES, _Problem, _State
-from camlidar.optimize.synthetic import (
+from camlidar.optimize.residuals import Problem, State
+from camlidar.params import ALL
+from fixtures.synthetic import (
     cramer_rao_bound,
     kitti_like_calibration,
     make_correspondences,
@@ -22,8 +24,6 @@ from camlidar.optimize.synthetic import (
 )
 
 PP_AUTO = 0.10 * 1392  # the default prior's σ for the KITTI-like camera
-
-
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +42,8 @@ def solved(problem):
 def test_analytic_jacobian_matches_finite_differences():
     cs = make_correspondences(n_points=50, outlier_fraction=0.0, seed=3)
     calib = perturb_calibration(cs.truth, seed=4, intrinsic_rel=0.03, rotation_deg=2.0, translation_m=0.1)
-    prob = _Problem(cs.points_lidar, cs.pixels, np.ones(50), 1392, 512)
-    st = _State(calib.camera.params, calib.T_cam_lidar[:3, :3], calib.T_cam_lidar[:3, 3])
+    prob = Problem(cs.points_lidar, cs.pixels, np.ones(50), 1392, 512)
+    st = State(calib.camera.params, calib.T_cam_lidar[:3, :3], calib.T_cam_lidar[:3, 3])
     idx = np.arange(50)
     r0, valid, jac = prob.linearize(st, idx, np.arange(15))
     assert valid.all()
@@ -55,7 +55,7 @@ def test_analytic_jacobian_matches_finite_differences():
         rm, _ = prob.residuals(st.step(-e, np.arange(15)), idx)
         num = (rp - rm) / (2 * steps[k])
         scale = np.abs(jac[:, :, k]).max() + 1e-12
-        assert np.abs(num - jac[:, :, k]).max() < 1e-5 * scale, ALL_NAMES[k]
+        assert np.abs(num - jac[:, :, k]).max() < 1e-5 * scale, ALL[k]
     _, _, jt = prob.linearize_t(st, np.arange(15))
     assert np.allclose(np.moveaxis(jt, 0, -1), jac)
 
@@ -122,7 +122,7 @@ def test_points_behind_camera_and_beyond_rmax_are_left_out(problem, solved):
     assert np.isnan(res.residuals[5000:]).all()
     assert res.used[:5000].all()
     d = param_error(solved.calibration, res.calibration)
-    assert np.all(np.abs(d) <= 0.05 * np.array([solved.std[n] for n in ALL_NAMES]) + 1e-12)
+    assert np.all(np.abs(d) <= 0.05 * np.array([solved.std[n] for n in ALL]) + 1e-12)
 
 
 def test_observability_warnings():
@@ -169,11 +169,11 @@ def test_covariance_matches_monte_carlo_spread():
         init = perturb_calibration(truth, seed=100 + k)
         res = joint_optimize(base.points_lidar, pix, init)
         errs.append(param_error(truth, res.calibration))
-        preds.append([res.std[n] for n in ALL_NAMES])
+        preds.append([res.std[n] for n in ALL])
     spread = np.std(errs, axis=0, ddof=1)
     pred = np.sqrt(np.mean(np.square(preds), axis=0))
     ratio = pred / spread
-    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(ALL_NAMES, ratio.round(2), strict=True))
+    assert np.all((ratio > 1 / 1.5) & (ratio < 1.5)), dict(zip(ALL, ratio.round(2), strict=True))
 
 
 def test_weights_down_weight_bad_matches(problem, solved):
@@ -192,7 +192,7 @@ def test_weights_down_weight_bad_matches(problem, solved):
     w = np.concatenate([np.ones(5000), np.full(keep.sum(), 1e-6)])
     down = joint_optimize(pts, pix, init, weights=w)
     full = joint_optimize(pts, pix, init)
-    sd = np.array([solved.std[n] for n in ALL_NAMES])
+    sd = np.array([solved.std[n] for n in ALL])
     d_down = np.abs(param_error(solved.calibration, down.calibration)) / sd
     d_full = np.abs(param_error(solved.calibration, full.calibration)) / sd
     assert d_down.max() < 0.1
@@ -231,7 +231,7 @@ def test_bad_input_raises_clear_errors(problem):
 def test_rotation_update_is_a_left_perturbation():
     # The covariance's rx, ry, rz are about the camera axes: exp(δ) R.
     calib = kitti_like_calibration()
-    st = _State(calib.camera.params, calib.T_cam_lidar[:3, :3], calib.T_cam_lidar[:3, 3])
+    st = State(calib.camera.params, calib.T_cam_lidar[:3, :3], calib.T_cam_lidar[:3, 3])
     delta = np.zeros(15)
     delta[9:12] = [0.01, -0.02, 0.005]
     new = st.step(delta, np.arange(15))
@@ -240,7 +240,7 @@ def test_rotation_update_is_a_left_perturbation():
 
 
 def test_cli_joint_solve(tmp_path, capsys):
-    from camlidar.cli import main
+    from camlidar.cli import main  # deferred: typer and the CLI's imports (~0.3 s)
 
     cs = make_correspondences(n_points=2000, seed=40)
     init = perturb_calibration(cs.truth, seed=41)
@@ -302,8 +302,7 @@ def test_prior_center_can_be_anchored_elsewhere(problem):
 
 
 def test_rotation_pp_coupling_depends_on_the_lens():
-    from camlidar.optimize.observability import COUPLING_WEAK_PX_PER_DEG, coupling_warning, rotation_pp_coupling
-    from camlidar.sim.drive import CAMERA_PRESETS
+    from camlidar.sim.drive import CAMERA_PRESETS  # deferred: the simulator's imports (trimesh, ~1-3 s)
 
     kitti = rotation_pp_coupling(CAMERA_PRESETS["kitti"])
     # A 1° yaw is absorbed by a cx shift of about fx·π/180 px (opposite sign: the image moves the other way).

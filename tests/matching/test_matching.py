@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -13,22 +14,29 @@ import pytest
 import torch
 import yaml
 
+from camlidar.cli import main
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import write_scan
+from camlidar.errors import InputError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
+from camlidar.matching.checkpoint import load_checkpoint, save_checkpoint
+from camlidar.matching.config import TrainConfig
+from camlidar.matching.datasets import load_source, source_frames
 from camlidar.matching.encoding import fourier_depth, project_scan
-from camlidar.matching.model import FlowNet, ModelConfig, count_parameters
+from camlidar.matching.infer import WEIGHTS_DIR, load_cascade, predict_correspondences, predict_correspondences_batch
+from camlidar.matching.model import FlowNet, ModelConfig, count_parameters, image_edges, lidar_contours, load_widening
 from camlidar.matching.samples import (
     Augment,
     Perturbation,
+    ground_truth_flow,
     lens_problems,
     make_sample,
     mirror_camera,
     perturb_intrinsics,
     sample_plausible_distortion,
 )
-from camlidar.matching.train import collate, flow_loss, load_checkpoint, save_checkpoint
+from camlidar.matching.train import collate, flow_loss, match_loss, train
 
 TINY = {"widths": [8, 16, 24], "feature_dim": 24, "hidden_dim": 24, "context_dim": 16, "motion_dim": 24,
         "corr_levels": 2, "corr_radius": 2, "iters": 3}
@@ -117,8 +125,6 @@ def test_ground_truth_flow_matches_camera_model(remap):
         est_uv, _ = cv2.projectPoints(pe, np.zeros(3), np.zeros(3), ec.K, ec.D)
         np.testing.assert_allclose(s.uv[m], est_uv[:, 0], atol=2e-3)
         # In float64 (before storage) the identity holds to 1e-6 px.
-        from camlidar.matching.samples import ground_truth_flow
-
         uv_e, fl, ok = ground_truth_flow(p, tc, ec, te)
         np.testing.assert_allclose((uv_e + fl)[ok], true_uv[ok, 0], atol=1e-6)
         assert np.all(tc.in_image(s.uv[m] + s.flow[m]))
@@ -199,19 +205,14 @@ def _tiny_config(tmp_path: Path, drive: Path, steps: int) -> Path:
 
 
 def _env() -> dict:
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(Path(__file__).resolve().parents[1] / "src"))
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(Path(__file__).resolve().parents[2] / "src"))
     return env
 
 
 def test_train_cli_resume_and_checkpoint_contents(tmp_path):
-    from camlidar.cli import main
-
     drive = write_synthetic_drive(tmp_path / "drive")
     cfg = _tiny_config(tmp_path, drive, steps=4)
     out = tmp_path / "run"
-    from camlidar.matching.config import TrainConfig
-    from camlidar.matching.train import train
-
     train(TrainConfig.load(cfg), out, max_steps=2, quiet=True)  # an interrupted run
     assert load_checkpoint(out / "last.pt")["step"] == 2
     assert main(["train", str(cfg), "--out", str(out)]) == 2  # non-empty output, no --resume/--force
@@ -241,9 +242,6 @@ def test_two_process_gloo_ddp_run(tmp_path):
 
 # ---------------------------------------------------------------------------- inference
 def test_inference_api_shapes_ranges_and_batching(tmp_path):
-    from camlidar.matching.config import TrainConfig
-    from camlidar.matching.infer import load_cascade, predict_correspondences, predict_correspondences_batch
-
     torch.manual_seed(0)
     drive = write_synthetic_drive(tmp_path / "drive", n=1)
     calib = Calibration.load(drive / "ground_truth.yaml")
@@ -270,8 +268,6 @@ def test_inference_api_shapes_ranges_and_batching(tmp_path):
 
 
 def test_shipped_weights_load_if_present():
-    from camlidar.matching.infer import WEIGHTS_DIR, load_cascade
-
     if not list(WEIGHTS_DIR.glob("stage*.pt")):
         pytest.skip("no shipped weights yet")
     stages = load_cascade()
@@ -284,8 +280,6 @@ def test_shipped_weights_load_if_present():
 # ---------------------------------------------------------------------------- real data
 def test_kitti_raw_source_and_samples(kitti_day):
     """The KITTI loader caches frames with their ground truth; samples from them carry exact flows."""
-    from camlidar.matching.datasets import load_source
-
     drive = kitti_day / "2011_09_26_drive_0000_sync"
     frames = load_source({"type": "kitti_raw", "path": str(drive), "camera": "image_02", "frames": "3"})
     assert len(frames) == 1 and frames[0].name.endswith("0000000003")
@@ -307,8 +301,6 @@ def test_kitti_raw_source_and_samples(kitti_day):
 
 def test_kitti_odometry_layout_loader(tmp_path):
     """A KITTI odometry sequence (image_2/, velodyne/, calib.txt with P2 and Tr) loads with its ground truth."""
-    from camlidar.matching.datasets import load_source
-
     drive = write_synthetic_drive(tmp_path / "drive", n=1)
     gt = Calibration.load(drive / "ground_truth.yaml")
     seq = tmp_path / "sequences" / "05"
@@ -336,13 +328,18 @@ def test_kitti_odometry_layout_loader(tmp_path):
     assert d.max() < 1e-4
 
 
+def test_source_frames_use_the_one_frame_syntax():
+    """Training sources select frames as every command does: 'a:b' excludes b (camlidar.frames)."""
+    assert source_frames({"frames": "0:4"}, 10) == [0, 1, 2, 3]
+    assert source_frames({"frames": "40:50"}, 45) == [40, 41, 42, 43, 44]  # cut to the drive
+    assert source_frames({"frames": "1,5,7", "every": 2}, 10) == [1, 7]
+    assert source_frames({"frames": [2, 3]}, 10) == [2, 3] and source_frames({"frames": 3}, 10) == [3]
+    assert source_frames({}, 3) == [0, 1, 2]
+    with pytest.raises(InputError, match="old inclusive 'a-b' is now 'a:b\\+1'"):
+        source_frames({"path": "drive", "frames": "0-39"}, 50)
+
+
 def test_match_loss_rewards_a_volume_peaked_at_the_true_cell():
-    import math
-
-    import torch
-
-    from camlidar.matching.train import match_loss
-
     b, hh, ww = 1, 4, 6
     uv = torch.tensor([[[9.0, 3.0], [20.0, 17.0]]])  # cells (1, 0) and (2, 2)
     flow = torch.tensor([[[8.0, 8.0], [-16.0, 0.0]]])  # true cells (2, 1) and (0, 2)
@@ -360,8 +357,6 @@ def test_match_loss_rewards_a_volume_peaked_at_the_true_cell():
 
 
 def test_edge_channels_mark_depth_jumps_and_widening_keeps_the_old_network():
-    from camlidar.matching.model import image_edges, lidar_contours, load_widening
-
     depth = torch.zeros(1, 1, 20, 20)
     depth[0, 0, ::2, :10] = 5.0  # a near surface on the left
     depth[0, 0, ::2, 10:] = 20.0  # a far one on the right

@@ -1,4 +1,4 @@
-"""The paper's error measures on cases with known answers."""
+"""The paper's error measures, and the pixel effect of a 1σ, on cases with known answers."""
 
 from __future__ import annotations
 
@@ -10,7 +10,13 @@ import pytest
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose, pose_from_rotvec, rotvec_to_matrix
-from camlidar.metrics import calibration_errors, reprojection_error_px, rotation_error_deg, translation_error
+from camlidar.metrics import (
+    calibration_errors,
+    reprojection_error_px,
+    rotation_error_deg,
+    sigma_pixel_effect,
+    translation_error,
+)
 
 CAM = Camera(721.5, 721.5, 609.6, 172.9, (-0.05, 0.01, 1e-4, -2e-4, 0.0), 1242, 375)
 GT = pose_from_rotvec(np.array([1.2, -1.2, 1.2]), np.array([0.06, -0.075, -0.27]))
@@ -68,3 +74,13 @@ def test_calibration_errors_report_units():
     assert errs["translation_cm"] == pytest.approx(2.0, abs=1e-9)
     assert errs["rotation_deg"] == pytest.approx(0.5, abs=1e-9)
     assert errs["reprojection_px"] == pytest.approx(2.0, abs=1e-9)
+
+
+def test_sigma_pixel_effect_matches_pinhole_geometry():
+    cam = Camera(500.0, 500.0, 319.5, 239.5, width=640, height=480)
+    eff = sigma_pixel_effect(cam, {"fx": 2.0, "cx": 0.7, "rx": 0.001, "tz": 0.05})
+    # u = fx·x + cx: a σ of fx moves the border pixel farthest from cx by σ·|x|max = 2·319.5/500.
+    assert eff["fx"] == pytest.approx(2.0 * 319.5 / 500.0, rel=1e-6)
+    assert eff["cx"] == pytest.approx(0.7)
+    assert eff["rx"] == pytest.approx(0.5)  # f·σ
+    assert eff["tz"] == pytest.approx(500.0 * 0.05 / 10.0)

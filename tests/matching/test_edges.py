@@ -5,7 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from camlidar.alignment import edge_scores, paired_gain_t, prepare_frames
+from camlidar.config import RefineConfig
+from camlidar.data.calibration import Calibration
+from camlidar.data.dataset import open_dataset
+from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
 from camlidar.matching.edges import EdgeMatcherConfig, patch_shift
+from camlidar.metrics import rotation_error_deg
+from camlidar.predictors import edge_predictor
+from camlidar.refinement import Refinement
+from camlidar.sim.drive import simulate_drive
 
 
 def _blurred_lines(shape, rows=(), cols=(), sigma=2.0):
@@ -53,9 +62,6 @@ def test_patch_shift_refuses_a_shift_beyond_its_window_and_an_empty_patch():
 
 @pytest.fixture(scope="module")
 def sim_drive(tmp_path_factory):
-    from camlidar.data.drive import open_dataset
-    from camlidar.sim.drive import simulate_drive
-
     root = tmp_path_factory.mktemp("edges") / "drive"
     simulate_drive(root, frames=6, seed=3, trajectory="turns", progress=False)
     return open_dataset(root)
@@ -63,21 +69,13 @@ def sim_drive(tmp_path_factory):
 
 def test_edge_refinement_cuts_a_one_degree_rotation_error(sim_drive):
     """Extrinsic refinement with true intrinsics: the coupled loop on edge matches only."""
-    from camlidar.data.calibration import Calibration
-    from camlidar.matching.edges import level_free, level_ranges, make_edge_predictor
-    from camlidar.metrics import rotation_error_deg
-    from camlidar.pipeline import RefineConfig, refine
-
     gt = Calibration.load(sim_drive.root / "ground_truth.yaml")
     images = [f.load_image() for f in sim_drive]
-    scans = [f.load_scan()[:, :3].astype(np.float64) for f in sim_drive]
-    from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
-
+    scans = [f.load_points() for f in sim_drive]
     err = make_pose(rotvec_to_matrix(np.radians([0.6, -0.6, 0.4])), np.zeros(3))
     start = Calibration(gt.camera, err @ gt.T_cam_lidar)
     before = rotation_error_deg(gt.T_cam_lidar, start.T_cam_lidar)
-    res = refine(images, scans, start, make_edge_predictor(images, scans), level_ranges(),
-                 RefineConfig(n_intr=0), stage_free=level_free())
+    res = Refinement(images, scans, start, edge_predictor(images, scans), RefineConfig(n_intr=0)).run()
     after = rotation_error_deg(gt.T_cam_lidar, res.calibration.T_cam_lidar)
     assert before > 0.9
     assert after < 0.4 * before, (before, after)
@@ -85,11 +83,6 @@ def test_edge_refinement_cuts_a_one_degree_rotation_error(sim_drive):
 
 def test_the_guard_sees_a_step_back_from_a_small_error_as_significant(sim_drive):
     """The refinement's noise test (paired t >= 2 over the frames) must let a real 0.2 deg / 2 cm gain through."""
-    from camlidar.alignment import edge_scores, paired_gain_t, prepare_frames
-    from camlidar.data.calibration import Calibration
-    from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
-    from camlidar.pipeline import RefineConfig
-
     gt = Calibration.load(sim_drive.root / "ground_truth.yaml")
     frames = prepare_frames([f.load_image() for f in sim_drive], [f.load_scan() for f in sim_drive])
     at_gt = edge_scores(frames, gt)

@@ -3,15 +3,22 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import pytest
 
+from camlidar.config import InitConfig
 from camlidar.data.calibration import Calibration
+from camlidar.data.dataset import open_dataset
+from camlidar.data.kitti import load_ground_truth
+from camlidar.data.reimage import filling_lens, reimage_drive
+from camlidar.init.initialize import initialize
 from camlidar.metrics import rotation_error_deg, translation_error
 
 
 @pytest.mark.slow
 def test_initialize_cli_on_a_small_simulated_turning_drive(tmp_path):
+    # Deferred: the CLI's imports (typer, ~0.3 s) and the simulator's (trimesh, ~1-3 s).
     from camlidar.cli import main
     from camlidar.sim.drive import camera_preset, simulate_drive
 
@@ -19,7 +26,7 @@ def test_initialize_cli_on_a_small_simulated_turning_drive(tmp_path):
     drive = simulate_drive(tmp_path / "sim", frames=24, seed=0, camera=cam, lidar="vlp32", trajectory="turns",
                            progress=False)
     out = tmp_path / "init"
-    assert main(["initialize", str(drive), "--out", str(out), "--frames", "16"]) == 0
+    assert main(["initialize", str(drive), "--out", str(out), "--n-frames", "16"]) == 0
     est = Calibration.load(out / "initial.yaml")
     gt = Calibration.load(drive / "ground_truth.yaml")
     report = json.loads((out / "initialize.json").read_text())
@@ -43,13 +50,6 @@ def test_real_drive_sfm_model_that_no_rig_fits_is_retried_on_fewer_frames(kitti_
     # lens, with that camera given 2.5-8 % off: on 20 frames SfM builds a model whose motion
     # agrees with the LiDAR's over no 3 frames (its extrinsic was 117 deg off); on 15 it holds
     # for frames 0-6, and the extrinsic comes out 2.8 deg off (benchmarks/results_calibrate.md).
-    from dataclasses import replace
-
-    from camlidar.data.drive import open_dataset
-    from camlidar.data.kitti import load_ground_truth
-    from camlidar.data.reimage import filling_lens, reimage_drive
-    from camlidar.init.initialize import initialize
-
     gt0 = load_ground_truth(f"kitti:{kitti_day}:image_02")
     lens = filling_lens(gt0.camera, (-0.28, 0.09, 0.0008, -0.0006, -0.015))
     path = reimage_drive(kitti_day / "2011_09_26_drive_0000_sync", gt0, lens, tmp_path / "kr", progress=False)
@@ -58,7 +58,7 @@ def test_real_drive_sfm_model_that_no_rig_fits_is_retried_on_fewer_frames(kitti_
     d = list(c.distortion)
     given = replace(c, fx=c.fx * 1.025, fy=c.fy * 1.079, cx=c.cx * 1.055, cy=c.cy * 0.945,
                     distortion=(d[0] * 0.96, d[1] * 1.07, *d[2:]))
-    res = initialize(open_dataset(path), n_init=20, progress=False, camera=given)
+    res = initialize(open_dataset(path), InitConfig(n_frames=20), progress=False, camera=given)
     retry = res.report["sfm_retry"]
     assert retry["first_failure"] is not None and retry["retry_n_init"] == 15
     assert retry["retry_failure"] is None

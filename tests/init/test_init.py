@@ -8,15 +8,16 @@ import numpy as np
 import pytest
 
 from camlidar.data.calibration import Calibration
+from camlidar.data.dataset import open_dataset
 from camlidar.data.drive import Drive, Frame
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
-from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
-from camlidar.init.frames import frame_motion, select_frames
+from camlidar.geometry.transforms import invert, make_pose, rotation_angle, rotvec_to_matrix
+from camlidar.init.frames import frame_motion, select_motion_frames
 from camlidar.init.ground import camera_ground, ransac_ground
 from camlidar.init.initialize import InitResult, write_outputs
-from camlidar.init.odometry import poses_at_image_times
-from camlidar.init.sfm import plausibility_problems
+from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
+from camlidar.init.sfm_checks import plausibility_problems
 
 
 def _path(speeds, yaw_rates=None):
@@ -31,7 +32,7 @@ def _path(speeds, yaw_rates=None):
 def test_selection_spreads_frames_evenly_in_motion():
     # Slowing down: frames must crowd where the car moves slowly, not in index space.
     speeds = np.linspace(0.5, 0.05, 100)
-    sel = select_frames(_path(speeds), n_init=10, rot_weight=0.0, max_step=5.0)
+    sel = select_motion_frames(_path(speeds), n_init=10, rot_weight=0.0, max_step=5.0)
     assert len(sel.indices) == 10 and sel.indices[0] == 0 and sel.indices[-1] == 99
     cum = np.concatenate([[0], np.cumsum(speeds[:-1])])
     gaps = np.diff(cum[sel.indices])
@@ -43,7 +44,7 @@ def test_selection_on_a_long_drive_takes_the_window_that_turns():
     speeds = np.full(300, 1.0)
     yaw = np.zeros(300)
     yaw[200:240] = np.deg2rad(2.0)  # one turn late in the drive
-    sel = select_frames(_path(speeds, yaw), n_init=15, max_step=2.0)
+    sel = select_motion_frames(_path(speeds, yaw), n_init=15, max_step=2.0)
     lo, hi = sel.window
     assert 195 <= lo and hi <= 245  # inside the turn
     trans, rot = frame_motion(_path(speeds, yaw)[sel.indices])
@@ -52,7 +53,7 @@ def test_selection_on_a_long_drive_takes_the_window_that_turns():
 
 
 def test_short_drive_uses_every_frame_with_a_warning():
-    sel = select_frames(_path(np.full(8, 1.0)), n_init=15)
+    sel = select_motion_frames(_path(np.full(8, 1.0)), n_init=15)
     assert sel.indices == list(range(8))
     assert sel.warnings
 
@@ -131,10 +132,7 @@ def test_outputs_are_written_and_not_overwritten(tmp_path):
 
 @pytest.mark.slow
 def test_pose_refinement_onto_previous_scans_keeps_a_32_beam_lidar_level(tmp_path):
-    from camlidar.data.drive import open_dataset
-    from camlidar.geometry.transforms import invert, rotation_angle
-    from camlidar.init.odometry import lidar_odometry, refine_poses
-    from camlidar.sim.drive import camera_preset, read_poses, simulate_drive
+    from camlidar.sim.drive import camera_preset, read_poses, simulate_drive  # deferred: trimesh, ~1-3 s
 
     path = simulate_drive(tmp_path / "sim", frames=24, seed=20, camera=camera_preset("pinhole").scaled(0.25),
                           lidar="vlp32", trajectory="scurve", progress=False)
