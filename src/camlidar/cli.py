@@ -16,8 +16,21 @@ from pathlib import Path
 
 import typer
 
+try:
+    from typer._click.exceptions import ClickException as _VendoredClickException
+except ImportError:
+    _VendoredClickException = None
+try:
+    from click.exceptions import Abort as _ClickAbort
+    from click.exceptions import ClickException as _ClickException
+except ImportError:
+    _ClickAbort = _ClickException = None
+
 from camlidar.config import CalibrateConfig, InitConfig
 from camlidar.data.calibration import Calibration
+from camlidar.data.formats import export_calibration
+from camlidar.data.kitti import load_ground_truth
+from camlidar.data.reimage import reimage_with_distortion
 from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import SYNTAX, parse_frame_spec
 from camlidar.outputs import jsonable, write_json
@@ -182,8 +195,6 @@ def convert(
     force: bool = typer.Option(False, "--force", help="Overwrite existing files."),
 ) -> None:
     """Write a calibration in OpenCV, ROS camera_info or KITTI raw format."""
-    from camlidar.data.formats import export_calibration
-    from camlidar.data.kitti import load_ground_truth
 
     calib = load_ground_truth(calibration)
     for path in export_calibration(calib, to, out, force=force, camera=camera):
@@ -376,7 +387,6 @@ def reimage(
     force: bool = typer.Option(False, "--force"),
 ) -> None:
     """Re-image a drive through a distorted lens: a real drive with an exactly known lens, for evaluation."""
-    from camlidar.data.reimage import reimage_with_distortion
 
     path = reimage_with_distortion(dataset, ground_truth, distortion, out, camera=camera,
                                    frames=parse_frame_spec(frames), force=force)
@@ -407,31 +417,11 @@ def main(argv: list[str] | None = None) -> int:
 def _click_exception_types() -> tuple[type, ...]:
     """ClickException from wherever typer takes click: typer >= 0.2x vendors it as typer._click
     (plain ``import click`` then fails, and a usage error became a traceback)."""
-    types: list[type] = []
-    try:
-        from typer._click.exceptions import ClickException as VendoredClickException
-
-        types.append(VendoredClickException)
-    except ImportError:
-        pass
-    try:
-        from click.exceptions import ClickException
-
-        types.append(ClickException)
-    except ImportError:
-        pass
-    return tuple(types)
+    return tuple(t for t in (_VendoredClickException, _ClickException) if t is not None)
 
 
 def _abort_types() -> tuple[type, ...]:
-    types: list[type] = [typer.Abort]
-    try:
-        from click.exceptions import Abort
-
-        types.append(Abort)
-    except ImportError:
-        pass
-    return tuple(types)
+    return tuple(t for t in (typer.Abort, _ClickAbort) if t is not None)
 
 
 if __name__ == "__main__":

@@ -4,8 +4,9 @@ Both the SfM (:mod:`camlidar.init.sfm`) and the dense tracks (:mod:`camlidar.ini
 go through here, so they read COLMAP's models, cameras and pixels one way: COLMAP puts the
 image corner at (0, 0), so its pixel centres are at +0.5; ours are at integers.
 
-pycolmap is imported inside the functions that call it: it takes ~1.5 s to import and
-``camlidar.init`` is imported by commands that never run SfM.
+pycolmap is imported at the top here, in :mod:`~camlidar.init.mapping` and in
+:mod:`~camlidar.init.tracks` (the modules whose job is COLMAP): ~0.7-1.5 s, paid by whoever
+imports the initialization; the CLI imports the pipeline only inside the commands that run it.
 
 COLMAP's log. pycolmap logs through glog, INFO and up to stderr: :func:`colmap_log_level`
 sets the threshold. But every ``pycolmap.bundle_adjustment`` builds a COLMAP ``OptionManager``,
@@ -26,6 +27,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pycolmap
 
 from camlidar.data.drive import Drive
 from camlidar.geometry.camera import Camera
@@ -37,8 +39,6 @@ _QUIET_LEVEL = 2
 
 def colmap_log_level(verbose: bool) -> None:
     """COLMAP's log on stderr: all of it with ``verbose``, else its errors only."""
-    import pycolmap
-
     pycolmap.logging.minloglevel = 0 if verbose else _QUIET_LEVEL
 
 
@@ -62,8 +62,6 @@ def _stderr_silenced(active: bool) -> Iterator[None]:
 
 def bundle_adjustment(rec, opts, verbose: bool = False) -> None:
     """``pycolmap.bundle_adjustment(rec, opts)``, quiet unless ``verbose`` (see the module doc)."""
-    import pycolmap
-
     with _stderr_silenced(not verbose):
         pycolmap.bundle_adjustment(rec, opts)
     colmap_log_level(verbose)
@@ -136,8 +134,6 @@ def write_images(drive: Drive, frames: list[int], img_dir: Path, size: tuple[int
 def extract_features(db: Path, img_dir: Path, camera_params: str | None, num_threads: int) -> None:
     """SIFT features of every image into ``db``, one shared OPENCV camera (started at ``camera_params``
     when given, COLMAP's parameter string), on the CPU."""
-    import pycolmap
-
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "OPENCV"
     if camera_params is not None:
@@ -150,8 +146,6 @@ def extract_features(db: Path, img_dir: Path, camera_params: str | None, num_thr
 
 
 def _matching_options(num_threads: int):
-    import pycolmap
-
     matching = pycolmap.FeatureMatchingOptions()
     # One thread and a fixed RANSAC seed: with several, the pairs' order and the
     # verification's random draws change from run to run, and so did the whole
@@ -162,8 +156,6 @@ def _matching_options(num_threads: int):
 
 
 def _verification_options(seed: int):
-    import pycolmap
-
     verification = pycolmap.TwoViewGeometryOptions()
     verification.ransac.random_seed = seed
     return verification
@@ -171,16 +163,12 @@ def _verification_options(seed: int):
 
 def match_exhaustive(db: Path, num_threads: int, seed: int) -> None:
     """Every image pair matched and verified (CPU, RANSAC seeded)."""
-    import pycolmap
-
     pycolmap.match_exhaustive(db, matching_options=_matching_options(num_threads),
                               verification_options=_verification_options(seed), device=pycolmap.Device.cpu)
 
 
 def match_sequential(db: Path, num_threads: int, seed: int, overlap: int) -> None:
     """Each image matched with the ``overlap`` next ones and verified (CPU, RANSAC seeded)."""
-    import pycolmap
-
     pairing = pycolmap.SequentialPairingOptions()
     pairing.overlap = overlap
     pairing.quadratic_overlap = False
@@ -193,8 +181,6 @@ def set_start(db: Path, factor: float | None, w: int, h: int, params: np.ndarray
     (or to the OPENCV ``params``, COLMAP's convention, when given)."""
     if factor is None and params is None:
         return
-    import pycolmap
-
     db_h = pycolmap.Database.open(str(db))
     for cam_db in db_h.read_all_cameras():
         if params is not None:

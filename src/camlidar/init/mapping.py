@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 
 from camlidar.init.colmap_io import bundle_adjustment, camera_from_colmap, model_poses, set_start
 from camlidar.init.sfm_checks import MAX_ROTATION_DISAGREEMENT_DEG, plausibility_problems, rotation_disagreement_deg
@@ -33,8 +34,6 @@ def _tie(err_px: float) -> float:
 
 
 def _mapping_options(num_threads: int, seed: int, refine_intrinsics: bool = True):
-    import pycolmap
-
     opts = pycolmap.IncrementalPipelineOptions()
     opts.ba_refine_principal_point = refine_intrinsics
     opts.ba_refine_focal_length = refine_intrinsics
@@ -54,8 +53,6 @@ def _mapping_options(num_threads: int, seed: int, refine_intrinsics: bool = True
 
 def _map(db: Path, img_dir: Path, out_dir: Path, num_threads: int, seed: int, refine_intrinsics: bool):
     """The largest model of one incremental mapping run, or None."""
-    import pycolmap
-
     out_dir.mkdir()
     recs = pycolmap.incremental_mapping(db, img_dir, out_dir, _mapping_options(num_threads, seed, refine_intrinsics))
     if not recs:
@@ -114,8 +111,6 @@ def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool
     """A Cauchy-loss BA refining the chosen intrinsics; if the camera comes out implausible (or
     the BA diverged, or ``accept(before, after)`` says no), the reconstruction from before it
     is returned. Returns (rec, kept)."""
-    import pycolmap
-
     backup = pycolmap.Reconstruction(rec)  # re-fitting poses after restoring the camera diverged
     cam_id = next(iter(rec.cameras))
     opts = pycolmap.BundleAdjustmentOptions()

@@ -5,6 +5,8 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
 
 class Stages:
     """Times each stage and drives one rich progress bar per stage (or stays silent)."""
@@ -12,9 +14,6 @@ class Stages:
     def __init__(self, progress: bool):
         self.progress = None
         if progress:
-            # Deferred: rich.progress takes 60-90 ms to import, and only progress bars need it.
-            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
             self.progress = Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/"
                                      "{task.total}"), TimeElapsedColumn(), transient=False)
         self.times: dict[str, float] = {}

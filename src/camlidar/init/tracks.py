@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 
 from camlidar.data.drive import Drive
 from camlidar.geometry.camera import Camera
@@ -54,8 +55,6 @@ def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_pose
 
 def _posed_model(db: Path, names: dict[str, int], cam_poses: dict[int, np.ndarray]):
     """A COLMAP model of the database's images and keypoints, each camera at its given pose."""
-    import pycolmap  # deferred: ~1.5 s to import (see camlidar.init.colmap_io)
-
     database = pycolmap.Database.open(str(db))
     rec = pycolmap.Reconstruction()
     cams = database.read_all_cameras()
@@ -72,8 +71,6 @@ def _posed_model(db: Path, names: dict[str, int], cam_poses: dict[int, np.ndarra
 
 def _triangulate(rec, db: Path, img_dir: Path, out: Path, min_angle_deg: float):
     """COLMAP's point triangulator on the database's matches, the poses held."""
-    import pycolmap
-
     options = pycolmap.IncrementalPipelineOptions()
     options.triangulation.min_angle = min_angle_deg
     options.mapper.filter_min_tri_angle = min_angle_deg

@@ -26,7 +26,6 @@ from camlidar.geometry.lens import (  # noqa: F401
     refit_lens,
     rotation_pp_coupling,
 )
-from camlidar.metrics import POOR_PX, sigma_pixel_effect
 from camlidar.params import ALL, DISTORTION, FOCAL, INTRINSICS, PRINCIPAL_POINT, ROTATION, TRANSLATION
 
 # Thresholds of "poorly determined", in the units a user judges a calibration by.
@@ -37,10 +36,31 @@ COVERAGE_MIN = 0.30  # fraction of a 10x10 grid over the image holding inliers
 EXTENT_MIN = 0.40  # inlier extent as a fraction of the image width / height
 FOCAL_REL_MAX = 0.01  # σ(f) / f
 PP_MAX_PX = 5.0
+DIST_MAX_PX = 1.0  # pixel effect of 1σ of a distortion coefficient at the image corner
 ROT_MAX_DEG = 0.2
 TRANS_MAX_M = 0.05
 CORR_MAX = 0.995
 COND_MAX = 1e10
+
+
+def _distortion_pixel_effect(name: str, sigma: float, camera: Camera) -> float:
+    """Pixels moved at the farthest image corner by a 1σ change of a distortion coefficient.
+
+    Not yet the report's measure (camlidar.metrics.sigma_pixel_effect, 2 px over the border):
+    judged per coefficient that one flags correlated k2, k3 of the exact synthetic problem of
+    tests/optimize/test_joint.py (4.4 / 3 px), and judged jointly at the solution's lens it
+    reads 0.25 px where the lens went wild on a narrow patch (5e7 px at the true lens).
+    """
+    corners = camera.corner_pixels()
+    xd = (corners[:, 0] - camera.cx) / camera.fx
+    yd = (corners[:, 1] - camera.cy) / camera.fy
+    r = float(np.hypot(xd, yd).max())
+    if math.isfinite(camera.r_max):
+        r = min(r, camera.r_max)
+    f = max(camera.fx, camera.fy)
+    power = {"k1": 3, "k2": 5, "k3": 7, "p1": 2, "p2": 2}[name]
+    scale = 3.0 if name in ("p1", "p2") else 1.0  # |r² + 2x²| ≤ 3r²
+    return sigma * scale * f * r**power
 
 
 def analyze(
@@ -182,10 +202,8 @@ def _poorly_determined(names: list[str], std: dict[str, float], camera: Camera) 
             poor.append(f"{n} (±{s:.3g} px, {100 * s / getattr(camera, n):.2g} %)")
         elif n in PRINCIPAL_POINT and s > PP_MAX_PX:
             poor.append(f"{n} (±{s:.3g} px)")
-        elif n in DISTORTION and (moved := sigma_pixel_effect(camera, {n: s})[n]) > POOR_PX:
-            # One measure with the report's (camlidar.metrics): 1σ's largest displacement over the
-            # image border; before session 11 this was a corner formula against 1 px.
-            poor.append(f"{n} (±{s:.3g}, ≈{moved:.2g} px at the image border)")
+        elif n in DISTORTION and _distortion_pixel_effect(n, s, camera) > DIST_MAX_PX:
+            poor.append(f"{n} (±{s:.3g}, ≈{_distortion_pixel_effect(n, s, camera):.2g} px at the corner)")
         elif n in ROTATION and math.degrees(s) > ROT_MAX_DEG:
             poor.append(f"{n} (±{math.degrees(s):.3g}°)")
         elif n in TRANSLATION and s > TRANS_MAX_M:

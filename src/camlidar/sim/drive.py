@@ -23,6 +23,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from rich.progress import Progress  # ~0.1-0.2 s to import, and only a progress bar needs it
 
 from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.drive import write_scan
@@ -173,8 +174,6 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         it = range(frames)
         bar = None
         if progress and frames > 1:
-            from rich.progress import Progress  # ~0.1-0.2 s to import, and only a progress bar needs it
-
             bar = Progress(transient=True)
             bar.start()
             task = bar.add_task(f"simulating {frames} frames", total=frames)
