@@ -18,7 +18,7 @@ import argparse
 
 import numpy as np
 
-from camlidar.optimize.observability import grid_rays, refit_lens, rotation_pp_coupling
+from camlidar.geometry.lens import grid_rays, refit_lens, rotation_pp_coupling
 from camlidar.sim.drive import CAMERA_PRESETS
 
 

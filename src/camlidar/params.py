@@ -41,13 +41,7 @@ GROUPS: dict[str, tuple[str, ...]] = {
     "translation": TRANSLATION,
 }
 
-# Internal units (metres and radians inside; degrees only in reports).
-UNITS: dict[str, str] = {
-    **{n: "px" for n in PINHOLE},
-    **{n: "" for n in DISTORTION},
-    **{n: "rad" for n in ROTATION},
-    **{n: "m" for n in TRANSLATION},
-}
+# Internal units (metres and radians inside; degrees only in reports, see report.model.REPORT_UNITS).
 UNITS_NOTE = "fx..cy px; k1..k3 unitless; rx, ry, rz rad (left perturbation); tx, ty, tz m"
 
 

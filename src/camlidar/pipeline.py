@@ -80,6 +80,7 @@ class CalibrationPipeline:
         self.progress = progress
         self.times: dict[str, float] = {}
         self.warnings: list[str] = []
+        self.image_size: tuple[int, int] = (0, 0)  # (width, height), set by load_drive
 
     def run(self) -> CalibrateOutcome:
         t_start = time.perf_counter()
@@ -106,7 +107,7 @@ class CalibrationPipeline:
         drive = open_dataset(self.dataset, camera=self.config.camera)
         if len(drive) < 3:
             raise CamlidarError(f"{drive.root}: only {len(drive)} frames; calibration needs at least 3")
-        width, height = drive.image_size()
+        self.image_size = width, height = drive.image_size()  # reads the first image: once
         cam = self.user_init.camera if self.user_init is not None else None
         if cam is not None and (cam.width, cam.height) != (width, height):
             raise CamlidarError(f"--init camera is {cam.width}x{cam.height} but the images of {drive.root} are "
@@ -124,7 +125,7 @@ class CalibrationPipeline:
         return initial
 
     def load_frames(self, drive: Drive, frames: list[int]) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        width, height = drive.image_size()
+        width, height = self.image_size
         images, scans = [], []
         with self.timed("load_frames"), Progress(console=self.console, transient=True) as bar:
             task = bar.add_task("loading frames", total=len(frames))
@@ -230,9 +231,7 @@ def initialize_job(dataset: str | Path, out: str | Path, config: InitConfig | No
                    progress: bool = True) -> tuple[InitResult, tuple[Path, Path]]:
     """``camlidar initialize``: the initialization alone, written to initial.yaml and initialize.json."""
     out = Path(out)
-    for name in ("initial.yaml", "initialize.json"):
-        if (out / name).exists() and not force:
-            raise CamlidarError(f"{out / name}: exists already (use --force to overwrite)")
+    check_output_dir(out, ("initial.yaml", "initialize.json"), force)  # fail before any heavy work
     drive = open_dataset(dataset)
     camera = Calibration.load(camera_guess).camera if camera_guess is not None else None
     result = initialize(drive, config, progress=progress, camera=camera)

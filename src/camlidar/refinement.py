@@ -204,9 +204,9 @@ class Refinement:
         last_stage = self.stage == self.predictor.n_stages - 1
         converged = (accept and it >= cfg.n_intr and last_stage and judged.d_rot < cfg.converge_rot_deg
                      and judged.d_trans < cfg.converge_trans_m)
-        if converged or (self.rejected_in_row >= 2 and last_stage) or it + 1 >= cfg.n_total:
-            self.converged_early = (converged or self.rejected_in_row >= 2 and last_stage) and it + 1 < cfg.n_total
-            self.done = True
+        stuck = self.rejected_in_row >= 2 and last_stage
+        self.converged_early = (converged or stuck) and it + 1 < cfg.n_total
+        self.done = converged or stuck or it + 1 >= cfg.n_total
         return record
 
     def result(self) -> RefineResult:

@@ -16,16 +16,6 @@ from typing import Any
 import numpy as np
 
 from camlidar.geometry.camera import Camera
-
-# The lens' rotation/principal-point coupling lives in camlidar.geometry.lens (the
-# initialization uses it too); re-exported here for benchmarks/pp_rotation_coupling.py.
-from camlidar.geometry.lens import (  # noqa: F401
-    COUPLING_WEAK_PX_PER_DEG,
-    coupling_warning,
-    grid_rays,
-    refit_lens,
-    rotation_pp_coupling,
-)
 from camlidar.params import ALL, DISTORTION, FOCAL, INTRINSICS, PRINCIPAL_POINT, ROTATION, TRANSLATION
 
 # Thresholds of "poorly determined", in the units a user judges a calibration by.
