@@ -64,13 +64,15 @@ CAMERA = typer.Option(None, "--camera", help="KITTI raw camera folder (default: 
 MATCHER = typer.Option(None, "--matcher", help="Correspondences: 'network' (learned cascade) or 'edges' (LiDAR "
                        "contours matched to image edges, no weights) (default: network).")
 VERBOSE = typer.Option(False, "--verbose", "-v", help="Show COLMAP's and the other libraries' own logs.")
+NO_MOTION_COMP = typer.Option(False, "--no-motion-compensation", help="Use the scans as recorded: do not bring "
+                              "each scan to its image's time along the LiDAR odometry (for comparison).")
 
 
 def build_config(config: Path | None = None, *, frames: str | None = None, n_frames: int | None = None,
                  seed: int | None = None, device: str | None = None, no_pp_prior: bool = False,
                  iterations: int | None = None, intrinsic_iterations: int | None = None,
                  weights: Path | None = None, camera: str | None = None, matcher: str | None = None,
-                 verbose: bool = False) -> CalibrateConfig:
+                 verbose: bool = False, no_motion_compensation: bool = False) -> CalibrateConfig:
     """The settings tree: the --config file (or the defaults) with the options given on top."""
     cfg = CalibrateConfig.load(config) if config is not None else CalibrateConfig()
     if frames is not None:
@@ -87,6 +89,8 @@ def build_config(config: Path | None = None, *, frames: str | None = None, n_fra
         cfg.refine.pp_prior_sigma_px = None
     if verbose:
         cfg.init.verbose = True
+    if no_motion_compensation:
+        cfg.init.motion_compensation = False
     cfg.validate("the command line" if config is None else str(config))
     return cfg
 
@@ -105,6 +109,7 @@ def initialize(
     out: Path = typer.Option(..., "--out", help="Output folder for initial.yaml and initialize.json."),
     n_frames: int = typer.Option(20, "--n-frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
     camera_guess: Path = typer.Option(None, "--camera", help="Optional calibration.yaml whose camera seeds SfM."),
+    no_motion_compensation: bool = NO_MOTION_COMP,
     verbose: bool = VERBOSE,
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
 ) -> None:
@@ -112,7 +117,8 @@ def initialize(
     from camlidar.pipeline import initialize_job
 
     _quiet_warnings(verbose)
-    result, (yaml_p, json_p) = initialize_job(dataset, out, InitConfig(n_frames=n_frames, verbose=verbose),
+    init_cfg = InitConfig(n_frames=n_frames, verbose=verbose, motion_compensation=not no_motion_compensation)
+    result, (yaml_p, json_p) = initialize_job(dataset, out, init_cfg,
                                               camera_guess=camera_guess, force=force)
     c = result.calibration.camera
     sfm = result.report["sfm"]
@@ -160,6 +166,13 @@ def simulate(
                                    help="straight, turns, scurve, stop-and-go or random."),
     depth: bool = typer.Option(False, "--depth", help="Also write depth/NNNNNN.npy (camera Z per pixel)."),
     moving: int = typer.Option(0, "--moving", min=0, help="Cars in traffic: one ahead in the lane, the rest oncoming."),
+    sweep: str = typer.Option("rolling", "--sweep",
+                              help="rolling: each firing measured at its own time as the car moves, scans with a "
+                                   "time column and a lidar.yaml; instant: every scan from one pose."),
+    speed: float | None = typer.Option(None, "--speed", metavar="M_PER_S",
+                                       help="Mean speed while moving, m/s (default: the trajectory's own, 5-10)."),
+    time_offset: float = typer.Option(0.0, "--time-offset", metavar="S",
+                                      help="Camera clock offset: seconds added to the recorded image times."),
     fx: float | None = typer.Option(None, "--fx"),
     fy: float | None = typer.Option(None, "--fy"),
     cx: float | None = typer.Option(None, "--cx"),
@@ -180,7 +193,8 @@ def simulate(
     cam = build_camera(camera, camera_yaml, dict(fx=fx, fy=fy, cx=cx, cy=cy, k1=k1, k2=k2, p1=p1, p2=p2, k3=k3,
                                                  width=width, height=height))
     path = simulate_drive(out, frames=frames, seed=seed, camera=cam, lidar=lidar, trajectory=trajectory,
-                          depth=depth, progress=progress, force=force, moving=moving)
+                          depth=depth, progress=progress, force=force, moving=moving, sweep=sweep, speed=speed,
+                          time_offset=time_offset)
     typer.echo(f"wrote {frames} frames to {path} (ground truth: {path / 'ground_truth.yaml'})")
 
 
@@ -243,6 +257,7 @@ def calibrate(
     intrinsic_iterations: int | None = INTR_ITERATIONS,
     weights: Path | None = WEIGHTS,
     matcher: str | None = MATCHER,
+    no_motion_compensation: bool = NO_MOTION_COMP,
     verbose: bool = VERBOSE,
     force: bool = typer.Option(False, "--force", help="Overwrite an earlier result in --out."),
 ) -> None:
@@ -252,7 +267,8 @@ def calibrate(
     _quiet_warnings(verbose)
     cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
                        iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
-                       camera=camera, matcher=matcher, verbose=verbose)
+                       camera=camera, matcher=matcher, verbose=verbose,
+                       no_motion_compensation=no_motion_compensation)
     init_calib = Calibration.load(init) if init is not None else None
     res = run_calibrate(dataset, out, cfg, init=init_calib, force=force,
                         command="camlidar " + " ".join(sys.argv[1:]))
@@ -355,6 +371,7 @@ def evaluate_protocol_cmd(
     iterations: int | None = ITERATIONS,
     intrinsic_iterations: int | None = INTR_ITERATIONS,
     weights: Path | None = WEIGHTS,
+    no_motion_compensation: bool = NO_MOTION_COMP,
     force: bool = typer.Option(False, "--force", help="Discard earlier runs in --out made with other settings."),
 ) -> None:
     """Repeated calibrations from noisy initializations (the paper's Table I protocol), resumable."""
@@ -362,7 +379,7 @@ def evaluate_protocol_cmd(
 
     cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
                        iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
-                       camera=camera)
+                       camera=camera, no_motion_compensation=no_motion_compensation)
     if config is None:
         cfg.init.n_frames = PROTOCOL_SFM_FRAMES
     res = run_protocol(dataset, ground_truth, out, cfg, runs=runs, intr_noise=intr_noise, init=init,

@@ -34,6 +34,9 @@ class InitConfig:
     dense_tracks: bool = True
     max_image_size: int = 1600
     max_range: float = 100.0  # m, LiDAR points farther away are dropped for the odometry
+    # Bring every scan to its image's time along the LiDAR odometry (camlidar.init.motion),
+    # where the points' times are known; False: use the scans as recorded (for comparison).
+    motion_compensation: bool = True
     verbose: bool = False  # COLMAP's own log on the terminal
 
 

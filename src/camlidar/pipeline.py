@@ -28,6 +28,7 @@ from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import choose_frames
 from camlidar.init.initialize import InitResult, initialize, write_outputs
+from camlidar.init.motion import MotionResult, compensate
 from camlidar.metrics import calibration_errors
 from camlidar.optimize.correspondence_file import load_correspondences
 from camlidar.optimize.joint import JointResult, joint_optimize
@@ -86,9 +87,10 @@ class CalibrationPipeline:
         t_start = time.perf_counter()
         check_output_dir(self.out, PRODUCTS, self.force)  # fail before any heavy work
         drive = self.load_drive()
-        initial = self.initialize(drive)
+        motion = self.compensate_motion(drive)
+        initial = self.initialize(motion)
         frames = choose_frames(self.config.frames, len(drive), self.config.n_frames)
-        images, scans = self.load_frames(drive, frames)
+        images, scans = self.load_frames(motion.drive, frames)
         predictor = self.matcher(images, scans)
         refined = self.refine(images, scans, initial, predictor)
         final = self.finalize(refined, frames)
@@ -114,10 +116,24 @@ class CalibrationPipeline:
                                 f"{width}x{height}")
         return drive
 
-    def initialize(self, drive: Drive) -> _Initial:
+    def compensate_motion(self, drive: Drive) -> MotionResult:
+        """The LiDAR odometry, and every scan brought to its image's time (camlidar.init.motion)."""
+        enabled = self.config.init.motion_compensation
+        if self._user_complete() and not enabled:
+            return MotionResult(drive, None, {"motion_compensation": False, "reason": "turned off, --init complete"})
+        passes = 2 if enabled and drive[0].point_times_from != "none" else 1
+        with self.timed("motion_compensation"), Progress(console=self.console, transient=True) as bar:
+            task = bar.add_task("LiDAR odometry", total=passes * len(drive))
+            motion = compensate(drive, enabled=enabled, max_range=self.config.init.max_range,
+                                on_frame=lambda _: bar.advance(task))
+        if not motion.report["motion_compensation"] and "reason" in motion.report:
+            self.console.print(f"motion compensation: {motion.report['reason']}")
+        return motion
+
+    def initialize(self, motion: MotionResult) -> _Initial:
         """The user's sections where given, SfM + motion alignment (camlidar.init) for the rest."""
         with self.timed("initialization"):
-            initial = self._initial(drive)
+            initial = self._initial(motion)
         problems = initial.calibration.camera.plausibility()
         if problems:
             initial.warnings.append("the initial lens is implausible: " + "; ".join(problems))
@@ -196,13 +212,18 @@ class CalibrationPipeline:
         return log
 
     # --------------------------------------------------------------------------------- helpers
-    def _initial(self, drive: Drive) -> _Initial:
+    def _user_complete(self) -> bool:
         user = self.user_init
-        if user is not None and user.camera is not None and user.T_cam_lidar is not None:
-            return _Initial(Calibration(user.camera, user.T_cam_lidar.copy()), {"source": "--init (complete)"})
-        res = initialize(drive, self.config.init, progress=self.progress,
+        return user is not None and user.camera is not None and user.T_cam_lidar is not None
+
+    def _initial(self, motion: MotionResult) -> _Initial:
+        user = self.user_init
+        if self._user_complete():
+            return _Initial(Calibration(user.camera, user.T_cam_lidar.copy()),
+                            {"source": "--init (complete)", "lidar_odometry": motion.report})
+        res = initialize(motion.drive, self.config.init, progress=self.progress,
                          camera=None if user is None else user.camera,
-                         T_init=None if user is None else user.T_cam_lidar)
+                         T_init=None if user is None else user.T_cam_lidar, motion=motion)
         cam = res.calibration.camera if user is None or user.camera is None else user.camera
         t = res.calibration.T_cam_lidar if user is None or user.T_cam_lidar is None else user.T_cam_lidar
         report = dict(res.report)

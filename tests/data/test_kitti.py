@@ -256,3 +256,20 @@ def test_synthetic_drive_and_timestamp_errors(tmp_path):
         open_kitti_raw(drive, "image_02")
     with pytest.raises(InputError, match="no image/scan pairs"):
         open_kitti_raw(drive, "image_00")  # present, but its data/ is empty
+
+
+def test_drive_0009_times_its_points_between_sweep_start_and_end(kitti_day):
+    drive_dir = kitti_day / "2011_09_26_drive_0009_sync"
+    if not drive_dir.is_dir():
+        pytest.skip("drive 0009 is not in ../shared")
+    drive = open_kitti_raw(drive_dir)
+    f = drive[5]
+    start, end = f.sweep_span
+    assert 0.100 < end - start < 0.106 and start < f.scan_time < end
+    # The camera is triggered by the Velodyne facing forward: exposure at the scan's timestamp.
+    assert f.image_time == f.scan_time
+    pts, t = f.load_raw()
+    assert t.min() == pytest.approx(start - f.scan_time, abs=2e-3)
+    assert t.max() == pytest.approx(end - f.scan_time, abs=2e-3)
+    ahead = (pts[:, 0] > 5) & (np.abs(pts[:, 1]) < 0.2)
+    assert np.abs(t[ahead]).max() < 0.002  # facing forward at the timestamp

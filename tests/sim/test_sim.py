@@ -33,8 +33,10 @@ from camlidar.sim.textures import Material
 @pytest.fixture(scope="module")
 def drive_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("sim") / "drive"
+    # Instantaneous scans: these tests judge the points as measured at the image's instant (a
+    # rolling sweep's raw points are off by the motion; test_rolling_sweep covers those).
     simulate_drive(out, frames=3, seed=5, camera="kitti", lidar="hdl64", trajectory="turns", depth=True,
-                   progress=False)
+                   progress=False, sweep="instant")
     return out
 
 

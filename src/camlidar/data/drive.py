@@ -6,6 +6,20 @@ reader from the folder's layout. The generic folder format is::
     DATASET/images/000000.png …      camera images (png or jpg)
     DATASET/scans/000000.bin …       float32 x, y, z, intensity (KITTI layout), LiDAR frame
     DATASET/timestamps.txt           optional: "image_time scan_time" per frame, seconds
+    DATASET/lidar.yaml               optional: the scans' columns and the LiDAR's sweep
+
+``lidar.yaml`` declares scans with per-point times (what ``camlidar simulate`` writes for a
+rolling sweep)::
+
+    fields: [x, y, z, intensity, time]   # float32 columns of scans/*.bin, in this order
+    # time: seconds relative to the scan's timestamp (timestamps.txt, 2nd column)
+    sweep: {period_s: 0.1, spin: -1, start_azimuth_deg: 180.0, stamp_fraction: 0.5}
+
+``fields`` must start with x, y, z; ``intensity`` and a time (``time``, ``t`` or
+``timestamp``, seconds) are optional, other columns are read and ignored. ``sweep`` (optional)
+is the azimuth model that gives scans without a time column their points' times
+(:class:`camlidar.geometry.sweep.SweepModel`). Without either, the scans are taken as
+motion-compensated already (each one at a single instant).
 """
 
 from __future__ import annotations
@@ -16,8 +30,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import yaml
 
 from camlidar.errors import InputError
+from camlidar.geometry.sweep import SweepModel, deskew
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 
@@ -39,8 +55,13 @@ def read_image(path: str | os.PathLike) -> np.ndarray:
     return img
 
 
+TIME_FIELDS = ("time", "t", "timestamp")
+KITTI_FIELDS = ("x", "y", "z", "intensity")
+
+
 def read_scan(path: str | os.PathLike, columns: int = 4) -> np.ndarray:
-    """A KITTI-layout scan as (N, columns) float32; at least x, y, z."""
+    """A KITTI-layout scan as (N, columns) float32; at least x, y, z. Rows with a non-finite
+    coordinate are dropped."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "scan file not found")
@@ -61,28 +82,94 @@ def write_scan(path: str | os.PathLike, points: np.ndarray) -> None:
     np.ascontiguousarray(points, dtype=np.float32).tofile(path)
 
 
+@dataclass(frozen=True)
+class Compensation:
+    """What motion-compensates one scan: the drive's LiDAR odometry and the target instant.
+
+    ``times``/``poses``: every scan's timestamp (M,) and LiDAR world pose (M,4,4) (shared by all
+    frames of a drive); ``k``: this scan; ``t_ref``: the absolute time the points are brought
+    to (the image's exposure).
+    """
+
+    times: np.ndarray
+    poses: np.ndarray
+    k: int
+    t_ref: float
+
+
 @dataclass
 class Frame:
-    """One image with its scan. Times are seconds; None when the drive has none."""
+    """One image with its scan. Times are seconds; None when the drive has none.
+
+    ``scan_fields``: the float32 columns of the scan file. ``sweep``: the azimuth model that
+    times the points of scans without a time column (``sweep_span``: the sweep's measured
+    start and end, absolute seconds, where the data has them). ``compensation``: set by
+    :func:`camlidar.init.motion.compensate`; :meth:`load_scan` then returns the points in the
+    LiDAR frame at the image's time, and ``scan_time`` is that time.
+    """
 
     index: int
     image_path: Path
     scan_path: Path
     image_time: float | None = None
     scan_time: float | None = None
-    scan_columns: int = 4
+    scan_fields: tuple[str, ...] = KITTI_FIELDS
+    sweep: SweepModel | None = None
+    sweep_span: tuple[float, float] | None = None
+    compensation: Compensation | None = None
 
     def load_image(self) -> np.ndarray:
         return read_image(self.image_path)
 
+    @property
+    def point_times_from(self) -> str:
+        """Where the points' own times come from: 'time column', 'azimuth model' or 'none' (also
+        once compensated: the points are then all at ``scan_time``)."""
+        if self.compensation is not None:
+            return "none"
+        if _time_column(self.scan_fields) is not None:
+            return "time column"
+        return "azimuth model" if self.sweep is not None else "none"
+
+    def load_raw(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """(N,4) float32 x, y, z, intensity as recorded, and per-point times relative to
+        ``scan_time`` in seconds (None: not known)."""
+        pts = read_scan(self.scan_path, len(self.scan_fields))
+        xyz = pts[:, :3]
+        if "intensity" in self.scan_fields:
+            inten = pts[:, self.scan_fields.index("intensity")][:, None]
+        else:
+            inten = np.zeros((len(pts), 1), np.float32)
+        col = _time_column(self.scan_fields)
+        if col is not None:
+            times = pts[:, col].astype(np.float64)
+        elif self.sweep is not None:
+            start, end = self.sweep_span if self.sweep_span is not None else (None, None)
+            times = self.sweep.point_times(xyz, start, end, self.scan_time)
+        else:
+            times = None
+        return np.concatenate([xyz, inten], axis=1), times
+
     def load_scan(self) -> np.ndarray:
-        """(N,4) float32: x, y, z, intensity in the LiDAR frame."""
-        pts = read_scan(self.scan_path, self.scan_columns)
-        return pts[:, :4] if pts.shape[1] >= 4 else np.concatenate([pts, np.zeros((len(pts), 1), np.float32)], 1)
+        """(N,4) float32: x, y, z, intensity in the LiDAR frame (at the image's time once
+        motion-compensated)."""
+        pts, times = self.load_raw()
+        c = self.compensation
+        if c is None or times is None:
+            return pts
+        xyz = deskew(pts[:, :3], times, c.times, c.poses, c.k, c.t_ref)
+        return np.concatenate([xyz.astype(np.float32), pts[:, 3:]], axis=1)
 
     def load_points(self) -> np.ndarray:
         """(N,3) float64 x, y, z in the LiDAR frame: what every geometric step works on."""
         return self.load_scan()[:, :3].astype(np.float64)
+
+
+def _time_column(fields: tuple[str, ...]) -> int | None:
+    for name in TIME_FIELDS:
+        if name in fields:
+            return fields.index(name)
+    return None
 
 
 @dataclass
@@ -155,7 +242,42 @@ def open_folder(root: str | os.PathLike) -> Drive:
     ts = root / "timestamps.txt"
     if ts.is_file():
         times = read_timestamps(ts, len(images))
+    fields, sweep = read_lidar_yaml(root / "lidar.yaml")
     frames = [
-        Frame(i, img, scan, t[0], t[1]) for i, (img, scan, t) in enumerate(zip(images, scans, times))
+        Frame(i, img, scan, t[0], t[1], fields, sweep) for i, (img, scan, t) in enumerate(zip(images, scans, times))
     ]
     return Drive(root.name, root, frames, "folder")
+
+
+def read_lidar_yaml(path: Path) -> tuple[tuple[str, ...], SweepModel | None]:
+    """``lidar.yaml`` (see the module docstring): the scans' fields and the sweep model, or the
+    KITTI layout and None when the file is absent."""
+    if not path.is_file():
+        return KITTI_FIELDS, None
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise InputError(path, f"not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(data, dict):
+        raise InputError(path, "expected a mapping with 'fields' and optionally 'sweep'")
+    unknown = set(data) - {"fields", "sweep"}
+    if unknown:
+        raise InputError(path, f"unknown key(s) {', '.join(sorted(map(str, unknown)))}: expected 'fields' and 'sweep'")
+    fields = data.get("fields", list(KITTI_FIELDS))
+    if (not isinstance(fields, list) or not all(isinstance(f, str) for f in fields)
+            or [f.lower() for f in fields[:3]] != ["x", "y", "z"] or len(set(fields)) != len(fields)):
+        raise InputError(path, "'fields' must list distinct column names starting with x, y, z")
+    fields = tuple(f.lower() for f in fields)
+    sweep = None
+    if data.get("sweep") is not None:
+        spec = data["sweep"]
+        names = {"period_s", "spin", "start_azimuth_deg", "stamp_fraction"}
+        if not isinstance(spec, dict) or set(spec) - names:
+            raise InputError(path, f"'sweep' must be a mapping of {', '.join(sorted(names))}")
+        try:
+            sweep = SweepModel(**{k: float(v) if k != "spin" else int(v) for k, v in spec.items()})
+        except (TypeError, ValueError):
+            raise InputError(path, "'sweep' values must be numbers") from None
+        if sweep.period_s <= 0 or sweep.spin not in (-1, 1) or not 0.0 <= sweep.stamp_fraction <= 1.0:
+            raise InputError(path, "'sweep' needs period_s > 0, spin -1 or 1 and stamp_fraction in [0, 1]")
+    return fields, sweep

@@ -34,6 +34,7 @@ from camlidar.data.calibration import Calibration
 from camlidar.data.drive import Drive, Frame, list_files
 from camlidar.errors import InputError
 from camlidar.geometry.camera import Camera
+from camlidar.geometry.sweep import SWEEPS
 from camlidar.geometry.transforms import make_pose, orthonormalize
 
 CAM_TO_CAM = "calib_cam_to_cam.txt"
@@ -287,7 +288,21 @@ def open_kitti_raw(drive_dir: str | os.PathLike, camera: str = "image_02") -> Dr
     """A KITTI raw drive ``DAY/DAY_drive_NNNN_sync``: image_0X/data/*.png + velodyne_points/data/*.bin.
 
     Frames pair images and scans by file name; times come from each folder's timestamps.txt
-    (None when absent).
+    (None when absent). The raw Velodyne scans are not motion-compensated and carry no
+    per-point time: the HDL-64's sweep model times the points from their azimuth, between the
+    sweep's start and end (``velodyne_points/timestamps_start.txt``/``_end.txt``) where given
+    (KITTI raw's readme: "untwist the points linearly with respect to the velodyne scanner
+    location at the beginning and end of the scan").
+
+    KITTI's cameras are triggered by the Velodyne when it faces forward (Geiger et al., IJRR
+    2013), so each image's exposure is taken at its scan's timestamp (the "camera-facing"
+    time of ``velodyne_points/timestamps.txt``), not at the image's own timestamp, which on
+    drive 0009 comes 10.5 ms later (11.5 cm of travel at 11 m/s). Measured at the day's
+    ground truth over drive 0009's 51 frames (``benchmarks/bench_sweep_kitti.py``), the edge
+    agreement of compensated scans is 0.3678 at the trigger time and 0.3515 at the image
+    timestamps (0.3562 for the scans as recorded); the edge score's yaw optimum is -0.1° off
+    the ground truth at the trigger time and +0.1° at the image timestamps. The image
+    timestamps are used where the scans have none.
     """
     root = Path(drive_dir)
     if not root.is_dir():
@@ -311,8 +326,12 @@ def open_kitti_raw(drive_dir: str | os.PathLike, camera: str = "image_02") -> Dr
     all_scan = sorted(scans)
     times_img = _times_for(root / name / "timestamps.txt", all_img)
     times_scan = _times_for(root / "velodyne_points" / "timestamps.txt", all_scan)
+    starts = _times_for(root / "velodyne_points" / "timestamps_start.txt", all_scan)
+    ends = _times_for(root / "velodyne_points" / "timestamps_end.txt", all_scan)
     frames = [
-        Frame(i, images[s], scans[s], times_img.get(s), times_scan.get(s)) for i, s in enumerate(stems)
+        Frame(i, images[s], scans[s], times_scan.get(s, times_img.get(s)), times_scan.get(s), sweep=SWEEPS["hdl64"],
+              sweep_span=(starts[s], ends[s]) if s in starts and s in ends else None)
+        for i, s in enumerate(stems)
     ]
     return Drive(root.name, root, frames, "kitti_raw")
 

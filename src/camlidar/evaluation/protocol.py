@@ -36,7 +36,7 @@ import numpy as np
 from rich.console import Console
 from rich.progress import Progress
 
-from camlidar.config import CalibrateConfig, MatcherConfig, RefineConfig
+from camlidar.config import CalibrateConfig, InitConfig, MatcherConfig, RefineConfig
 from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.dataset import open_dataset
 from camlidar.data.kitti import load_ground_truth
@@ -44,6 +44,7 @@ from camlidar.errors import CamlidarError
 from camlidar.evaluation.results import error_summary, finished_runs, load_records, run_name, write_summaries
 from camlidar.frames import choose_frames
 from camlidar.init.initialize import initialize, write_outputs
+from camlidar.init.motion import compensate
 from camlidar.matching.samples import perturb_intrinsics, random_extrinsic_error
 from camlidar.metrics import calibration_errors
 from camlidar.outputs import jsonable
@@ -184,13 +185,18 @@ class _Job:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(dataset: str, camera: str, frames: list[int], matcher: MatcherConfig, threads: int | None) -> None:
-    """Load the frames and the matcher once per worker process."""
+def _worker_init(dataset: str, camera: str, frames: list[int], matcher: MatcherConfig, threads: int | None,
+                 init: InitConfig | None = None) -> None:
+    """Load the frames (motion-compensated as ``calibrate`` does) and the matcher once per worker
+    process."""
     if threads:
         import torch  # deferred: ~1-8 s to import, and only a thread count is set here
 
         torch.set_num_threads(threads)
+    init = init or InitConfig()
     drive = open_dataset(dataset, camera=camera)
+    if drive[0].point_times_from != "none" and init.motion_compensation:
+        drive = compensate(drive, max_range=init.max_range).drive
     images = [drive[i].load_image() for i in frames]
     scans = [drive[i].load_points() for i in frames]
     _WORKER.update(predictor=get_predictor(matcher, images, scans), images=images, scans=scans)
@@ -348,7 +354,7 @@ def run_protocol(
     jobs = [_Job(r, base.seed + r, initial_guess(r, base.seed + r, settings, gt, cached), gt, uncertainty,
                  replace(refine, seed=base.seed + r), str(runs_dir))
             for r in range(1, runs + 1) if r not in done]
-    init_args = (str(dataset), config.camera, settings.frames, config.matcher, threads)
+    init_args = (str(dataset), config.camera, settings.frames, config.matcher, threads, config.init)
     new = _run_jobs(jobs, init_args, workers, progress, len(done))
     records = [r for r in load_records(runs_dir, gt) if r["run"] <= runs]
     write_summaries(out, records, settings)

@@ -33,7 +33,8 @@ from camlidar.init.handeye import (
     consistent_frames,
     hand_eye,
 )
-from camlidar.init.odometry import lidar_odometry, poses_at_image_times, refine_poses
+from camlidar.init.motion import MotionResult, compensate
+from camlidar.init.odometry import poses_at_image_times, refine_poses
 from camlidar.init.progress import Stages
 from camlidar.init.sfm import SfMError, SfMResult, run_sfm
 from camlidar.init.structure import align_structure, build_local_maps
@@ -259,13 +260,16 @@ def initialize(
     camera: Camera | None = None,
     T_init: np.ndarray | None = None,  # noqa: N803
     progress: bool = True,
+    motion: MotionResult | None = None,
 ) -> InitResult:
     """Initial intrinsics and extrinsic for ``drive`` without any user guess.
 
     ``config``: the frame count, dense tracks, image size, LiDAR range and COLMAP's log
     (:class:`camlidar.config.InitConfig`; None: its defaults). ``camera`` (optional) seeds
     SfM; ``T_init`` (optional) is a known extrinsic: it is kept as the output and the motion
-    alignment is reported beside it.
+    alignment is reported beside it. ``motion`` (optional): the drive's LiDAR odometry and
+    motion-compensated scans from :func:`camlidar.init.motion.compensate`, when the caller
+    has them already; otherwise they are computed here.
     """
     config = InitConfig() if config is None else config
     if len(drive) < 3:
@@ -273,7 +277,8 @@ def initialize(
     report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": config.n_frames}
     with Stages(progress) as st:
         run = _Run(drive, config, st, report)
-        _lidar_motion(run)
+        _lidar_motion(run, motion)
+        drive = run.drive  # motion-compensated from here on
         hint = _focal_hint(run) if camera is None else None
         att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config))
         sfm, reg, first = att.sfm, att.reg, att.first
@@ -309,15 +314,19 @@ def initialize(
     return InitResult(calib, report, run.warnings, run.lidar_at_images, sfm, g_lidar, g_cam)
 
 
-def _lidar_motion(run: _Run) -> None:
-    """The LiDAR odometry, the SfM frames chosen on its motion, its refinement around them and the
-    LiDAR poses at the image times."""
-    drive, report, st = run.drive, run.report, run.st
+def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
+    """The LiDAR odometry with the motion-compensated scans, the SfM frames chosen on its motion,
+    its refinement around them and the LiDAR poses at the image times."""
+    report, st = run.report, run.st
     max_range = run.config.max_range
-    with st.stage("LiDAR odometry", total=len(drive)) as adv:
-        run.raw_poses = lidar_odometry(drive, max_range=max_range, on_frame=adv)
-    path_len = float(np.sum(np.linalg.norm(np.diff(run.raw_poses[:, :3, 3], axis=0), axis=1)))
-    report["lidar_odometry"] = {"path_length_m": path_len, "deskew": False, "max_range_m": max_range}
+    if motion is None:
+        passes = 2 if run.config.motion_compensation and run.drive[0].point_times_from != "none" else 1
+        with st.stage("LiDAR odometry", total=passes * len(run.drive)) as adv:
+            motion = compensate(run.drive, enabled=run.config.motion_compensation, max_range=max_range,
+                                on_frame=adv)
+    run.drive = drive = motion.drive
+    run.raw_poses = motion.poses
+    report["lidar_odometry"] = {**motion.report, "max_range_m": max_range}
 
     with st.stage("frame selection") as adv:
         run.sel = select_motion_frames(run.raw_poses, run.config.n_frames)

@@ -10,11 +10,12 @@ from scipy.spatial import cKDTree
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
 from camlidar.geometry.pointcloud import estimate_normals, point_to_plane_icp, voxel_downsample
-from camlidar.geometry.transforms import interpolate_poses, invert
+from camlidar.geometry.sweep import poses_at
+from camlidar.geometry.transforms import invert
 
 
 def kiss_icp_config(max_range: float = 100.0, min_range: float = 1.0, voxel_size: float | None = None):
-    """KISS-ICP settings: deskewing off (scans carry no per-point times here)."""
+    """KISS-ICP settings: its deskewing off (see :func:`lidar_odometry`)."""
     from kiss_icp.config import load_config
 
     cfg = load_config(None)
@@ -39,16 +40,21 @@ def lidar_odometry(
     voxel_size: float | None = None,
     on_frame: Callable[[int], None] | None = None,
 ) -> np.ndarray:
-    """World poses of the LiDAR for every frame, (N,4,4), with the first pose the identity.
+    """World poses of the LiDAR at every scan's timestamp, (N,4,4), with the first the identity.
 
-    ``X_world = T_k · X_lidar,k``. Raises CamlidarError when a scan is too sparse to register.
+    ``X_world = T_k · X_lidar,k``; the scans are registered as ``Frame.load_scan`` gives them
+    (motion-compensated ones by :func:`camlidar.init.motion.compensate`). KISS-ICP's own
+    deskewing stays off: it starts from no motion, so its map mixes raw and compensated
+    scans over the first frames (KITTI drive 0009: steps of 1.09, 1.77, 1.52, 0.99, 0.87 m
+    for a steady 1.1 m, settling after ~8 frames). Raises CamlidarError when a scan is too
+    sparse to register.
     """
     from kiss_icp.kiss_icp import KissICP
 
     icp = KissICP(kiss_icp_config(max_range, min_range, voxel_size))
     poses = np.empty((len(drive), 4, 4))
     for k, frame in enumerate(drive):
-        pts = frame.load_scan()[:, :3].astype(np.float64)
+        pts = frame.load_points()
         if len(pts) < 100:
             raise CamlidarError(f"{frame.scan_path}: only {len(pts)} points, too few for LiDAR odometry")
         icp.register_frame(pts, np.zeros(len(pts)))
@@ -132,16 +138,26 @@ def refine_poses(
                  "max_step_change_m": float(np.max(change)) if change else 0.0}
 
 
+def scan_times(drive: Drive, period: float = 0.1) -> np.ndarray:
+    """Every scan's timestamp, seconds; a nominal ``period`` apart when the drive has none."""
+    t = [f.scan_time for f in drive]
+    if any(v is None for v in t):
+        return np.arange(len(drive)) * period
+    st = np.asarray(t, dtype=np.float64)
+    if np.any(np.diff(st) <= 0):
+        raise CamlidarError(f"{drive.root}: scan timestamps are not strictly increasing")
+    return st
+
+
 def poses_at_image_times(drive: Drive, lidar_poses: np.ndarray) -> tuple[np.ndarray, float]:
     """LiDAR poses at each frame's image time (slerp/lerp between scans), and the largest shift.
 
+    Past the first or last scan the neighbouring segment's velocity is extrapolated (a clamped
+    pose would put the last image of KITTI drive 0009, 10.5 ms after its scan, 11 cm behind).
     Frames without timestamps are taken as synchronised (the scan's pose is used as is).
     """
-    scan_t = [f.scan_time for f in drive]
     img_t = [f.image_time for f in drive]
-    if any(t is None for t in scan_t) or any(t is None for t in img_t):
+    if any(f.scan_time is None for f in drive) or any(t is None for t in img_t):
         return np.asarray(lidar_poses).copy(), 0.0
-    st, it = np.asarray(scan_t, float), np.asarray(img_t, float)
-    if np.any(np.diff(st) <= 0):
-        raise CamlidarError(f"{drive.root}: scan timestamps are not strictly increasing")
-    return interpolate_poses(st, lidar_poses, it), float(np.max(np.abs(it - st)))
+    st, it = scan_times(drive), np.asarray(img_t, float)
+    return poses_at(st, np.asarray(lidar_poses), it), float(np.max(np.abs(it - st)))

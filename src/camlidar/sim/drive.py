@@ -3,11 +3,21 @@
 Output layout (the generic folder format plus evaluation-only ground truth)::
 
     OUT/images/000000.png …       rendered camera images (RGB)
-    OUT/scans/000000.bin …        float32 x, y, z, intensity in the LiDAR frame
+    OUT/scans/000000.bin …        float32 x, y, z, intensity[, time] in the LiDAR frame
+    OUT/lidar.yaml                rolling sweeps only: the scans' columns and the sweep model
     OUT/timestamps.txt            "image_time scan_time" per frame, seconds
     OUT/ground_truth.yaml         the camera and T_cam_lidar (calibration.yaml schema)
     OUT/poses.txt                 LiDAR pose in the world per frame, [R|t] row-major (12 numbers)
     OUT/depth/000000.npy …        with depth=True: float32 camera-frame Z per pixel, 0 = nothing hit
+
+A rolling sweep (the default) measures each firing at its own time from the pose the car has
+then (the trajectory's continuous pose), writes its points in the LiDAR frame of that instant
+and their times as a fifth column, seconds relative to the scan's timestamp. The timestamp is
+the instant the LiDAR faces forward, half-way through its sweep, when KITTI triggers the
+camera: the image is rendered there, and poses.txt holds the LiDAR pose at that instant. An
+instantaneous sweep casts every ray from that one pose (4 columns, no lidar.yaml), as after a
+perfect motion compensation. ``time_offset`` shifts only the recorded image timestamps (a
+camera clock running ahead of the LiDAR's), never what the image shows.
 
 Each seed is a different world, rig offset, lighting and trajectory; the same arguments give
 the same bytes (one thread of Embree per query, seeded generators everywhere).
@@ -18,6 +28,7 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +40,7 @@ from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.drive import write_scan
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
+from camlidar.geometry.sweep import SweepModel
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
 from camlidar.sim.cars import Mover, make_movers, world_with_movers
 from camlidar.sim.lidar import LidarModel, lidar_preset, simulate_scan
@@ -48,6 +60,8 @@ CAMERA_PRESETS: dict[str, Camera] = {
     # KITTI's rectified camera 02: no distortion.
     "pinhole": Camera(721.5377, 721.5377, 609.5593, 172.854, width=1242, height=375),
 }
+
+SWEEP_MODES = ("rolling", "instant")
 
 # LiDAR (x forward, y left, z up) to camera (x right, y down, z forward): an axis permutation.
 R_CAM_LIDAR_NOMINAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -81,7 +95,7 @@ def default_mounting(seed: int) -> tuple[np.ndarray, np.ndarray]:
 @dataclass
 class SimFrame:
     image: np.ndarray  # (H,W,3) uint8 RGB
-    scan: np.ndarray  # (N,4) float32 x, y, z, intensity (LiDAR frame)
+    scan: np.ndarray  # (N,4) float32 x, y, z, intensity (LiDAR frame); (N,5) with time for a rolling sweep
     depth: np.ndarray  # (H,W) float32 camera Z, 0 where nothing is hit
 
 
@@ -100,6 +114,15 @@ class Scene:
     def lidar_pose(self, i: int) -> np.ndarray:
         return self.trajectory.poses[i] @ self.T_vehicle_lidar
 
+    def lidar_pose_at(self, times: np.ndarray) -> np.ndarray:
+        """T_world_lidar (N,4,4) at any absolute ``times`` (N,): the continuous trajectory's pose."""
+        return self.trajectory.pose_at(times) @ self.T_vehicle_lidar
+
+    def lidar_motion(self, i: int) -> Callable[[np.ndarray], np.ndarray]:
+        """Frame ``i``'s LiDAR poses as a function of times relative to its timestamp (a rolling sweep's input)."""
+        t_i = float(self.trajectory.times[i])
+        return lambda dt: self.lidar_pose_at(t_i + np.asarray(dt, dtype=np.float64))
+
     def at_frame(self, i: int) -> tuple[World, RayCaster]:
         """The world and its ray caster at frame ``i`` (the static ones when nothing moves)."""
         if not self.movers:
@@ -108,9 +131,11 @@ class Scene:
         return w, RayCaster(w.triangles)
 
 
-def make_scene(seed: int, frames: int, trajectory: str = "turns", moving: int = 0) -> Scene:
-    """Trajectory, world and rig for a seed (deterministic); ``moving`` cars in traffic."""
-    traj = make_trajectory(trajectory, frames, np.random.default_rng([seed, 0]))
+def make_scene(seed: int, frames: int, trajectory: str = "turns", moving: int = 0,
+               speed: float | None = None) -> Scene:
+    """Trajectory, world and rig for a seed (deterministic); ``moving`` cars in traffic; ``speed``
+    the mean speed in m/s (None: the trajectory kind's own)."""
+    traj = make_trajectory(trajectory, frames, np.random.default_rng([seed, 0]), speed)
     world = build_world(traj, seed)
     t_cl, t_vl = default_mounting(seed)
     return Scene(world, RayCaster(world.triangles), traj, t_cl, t_vl, make_movers(world, moving, seed))
@@ -119,15 +144,23 @@ def make_scene(seed: int, frames: int, trajectory: str = "turns", moving: int = 
 def render_frame(world: World, T_world_lidar: np.ndarray, camera: Camera, lidar: LidarModel,  # noqa: N803
                  T_cam_lidar: np.ndarray, rng: np.random.Generator | int = 0,  # noqa: N803
                  settings: RenderSettings | None = None, caster: RayCaster | None = None,
-                 exposure: float = 1.0, lidar_noise: bool = True) -> SimFrame:
-    """One synchronised camera image, LiDAR scan and depth image, in memory."""
+                 exposure: float = 1.0, lidar_noise: bool = True,
+                 lidar_motion: Callable[[np.ndarray], np.ndarray] | None = None) -> SimFrame:
+    """One synchronised camera image, LiDAR scan and depth image, in memory.
+
+    The camera sees the world from ``T_world_lidar``. ``lidar_motion`` (times relative to the
+    frame's (K,) -> LiDAR world poses (K,4,4), equal to ``T_world_lidar`` at 0, e.g.
+    :meth:`Scene.lidar_motion`) makes the scan a rolling sweep (5 columns); None, an
+    instantaneous scan from ``T_world_lidar``.
+    """
     if not isinstance(rng, np.random.Generator):
         rng = np.random.default_rng(rng)
     settings = settings or RenderSettings()
     caster = caster or RayCaster(world.triangles)
     T_world_cam = T_world_lidar @ invert(T_cam_lidar)  # noqa: N806
     image, depth = render_image(world, caster, T_world_cam, camera, settings, rng, exposure * world.lighting.exposure)
-    scan = simulate_scan(world, caster, T_world_lidar, lidar, rng, noise=lidar_noise)
+    scan = simulate_scan(world, caster, T_world_lidar if lidar_motion is None else lidar_motion, lidar, rng,
+                         noise=lidar_noise)
     return SimFrame(image, scan, depth)
 
 
@@ -143,11 +176,31 @@ def _pose_line(t: np.ndarray) -> str:
     return " ".join(f"{v:.9e}" for v in t[:3, :4].ravel())
 
 
+POSES_NOTE = ("the LiDAR pose in the world at each scan's timestamp (the instant it faces forward, "
+              "half-way through its sweep), which is the true image exposure")
+
+
+def lidar_yaml_text(sweep: SweepModel) -> str:
+    """lidar.yaml of a rolling drive: the five float32 columns of its scans and the sweep model."""
+    return ("# written by camlidar simulate\n"
+            "fields: [x, y, z, intensity, time]   # float32 columns of scans/*.bin, in this order\n"
+            "# time: seconds relative to the scan's timestamp (timestamps.txt, 2nd column); negative = before\n"
+            f"sweep: {{period_s: {float(sweep.period_s)!r}, spin: {int(sweep.spin)}, "
+            f"start_azimuth_deg: {float(sweep.start_azimuth_deg)!r}, "
+            f"stamp_fraction: {float(sweep.stamp_fraction)!r}}}\n")
+
+
 def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, camera: str | Camera = "kitti",
                    lidar: str | LidarModel = "hdl64", trajectory: str = "turns", depth: bool = False,
                    progress: bool = True, force: bool = False, settings: RenderSettings | None = None,
-                   moving: int = 0) -> Path:
-    """Simulate one drive and write it to ``out`` (see the module docstring). Returns the folder."""
+                   moving: int = 0, sweep: str = "rolling", speed: float | None = None,
+                   time_offset: float = 0.0) -> Path:
+    """Simulate one drive and write it to ``out`` (see the module docstring). Returns the folder.
+
+    ``sweep``: "rolling" (the default) or "instant" (the scans of earlier versions, byte for
+    byte). ``speed``: the mean speed over the moving frames, m/s (None: the trajectory kind's
+    own, 5-10 m/s). ``time_offset``: seconds added to the recorded image timestamps.
+    """
     out = Path(out)
     if frames < 1:
         raise CamlidarError(f"--frames must be at least 1, got {frames}")
@@ -160,7 +213,14 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
             raise CamlidarError(f"{out}: output folder exists and is not empty (use --force to overwrite)")
     if moving < 0:
         raise CamlidarError(f"--moving must be 0 or more, got {moving}")
-    scene = make_scene(seed, frames, trajectory, moving)
+    if sweep not in SWEEP_MODES:
+        raise CamlidarError(f"unknown sweep '{sweep}': choose one of {', '.join(SWEEP_MODES)}")
+    if speed is not None and not (np.isfinite(speed) and speed >= 0.0):
+        raise CamlidarError(f"--speed must be 0 or more m/s, got {speed}")
+    if not np.isfinite(time_offset):
+        raise CamlidarError(f"--time-offset must be a finite number of seconds, got {time_offset}")
+    scene = make_scene(seed, frames, trajectory, moving, speed)
+    rolling = sweep == "rolling"
     # Write into a temporary sibling folder and rename at the end: never a half-written drive.
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
@@ -183,7 +243,8 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
                 world_i, caster_i = scene.at_frame(i)
                 fr = render_frame(world_i, t_wl, cam, model, scene.T_cam_lidar,
                                   np.random.default_rng([seed, 100, i]), settings, caster_i,
-                                  exposure=float(exposure_drift[i]))
+                                  exposure=float(exposure_drift[i]),
+                                  lidar_motion=scene.lidar_motion(i) if rolling else None)
                 name = f"{i:06d}"
                 ok, buf = cv2.imencode(".png", cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR))
                 if not ok:  # pragma: no cover
@@ -194,17 +255,22 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
                     np.save(tmp / "depth" / f"{name}.npy", fr.depth)
                 pose_lines.append(_pose_line(t_wl))
                 ti = float(scene.trajectory.times[i])
-                time_lines.append(f"{ti:.6f} {ti:.6f}")
+                time_lines.append(f"{ti + time_offset:.6f} {ti:.6f}")
                 if bar is not None:
                     bar.advance(task)
         finally:
             if bar is not None:
                 bar.stop()
-        atomic_write_text(tmp / "poses.txt", "\n".join(pose_lines) + "\n")
+        atomic_write_text(tmp / "poses.txt", f"# {POSES_NOTE}\n" + "\n".join(pose_lines) + "\n")
         atomic_write_text(tmp / "timestamps.txt", "\n".join(time_lines) + "\n")
+        if rolling:
+            atomic_write_text(tmp / "lidar.yaml", lidar_yaml_text(model.sweep))
         gt = Calibration(cam, scene.T_cam_lidar, extras={
             "simulation": {"seed": int(seed), "frames": int(frames), "trajectory": trajectory, "lidar": model.name,
-                           "moving": int(moving), "note": "ground truth for evaluation only"}})
+                           "moving": int(moving), "sweep": sweep,
+                           "speed_mps": round(scene.trajectory.mean_speed, 3),
+                           "time_offset_s": float(time_offset), "poses": f"poses.txt: {POSES_NOTE}",
+                           "note": "ground truth for evaluation only"}})
         gt.save(tmp / "ground_truth.yaml")
         if out.exists():
             shutil.rmtree(out)

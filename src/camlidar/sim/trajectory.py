@@ -13,17 +13,21 @@ origin on the ground.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation, RotationSpline
 
 from camlidar.errors import CamlidarError
 from camlidar.geometry.transforms import make_pose
 
 KINDS = ("straight", "turns", "scurve", "stop-and-go", "random")
 DT = 0.1  # 10 Hz, like KITTI
+MOVING = 0.5  # m/s: slower frames count as standing when a speed is averaged
 PRE_ROAD = 40.0  # metres of road behind the first frame
 POST_ROAD = 140.0  # metres of road ahead of the last frame (what the camera can see)
 
@@ -106,6 +110,64 @@ class Trajectory:
     ego_s: np.ndarray  # (n,) arc length of each frame along the road
     lane_offset: float  # lateral position of the lane centre (negative: right of the centre line)
     parking: bool = True  # parking lanes along both kerbs
+    speeds: np.ndarray | None = None  # (n,) the speed profile along the road, m/s
+
+    @property
+    def mean_speed(self) -> float:
+        """Mean speed over the moving frames (v > 0.5 m/s; any v > 0 for a crawl below that), m/s.
+
+        What ``make_trajectory``'s ``speed`` sets; 0 for a drive that never moves.
+        """
+        v = _grad(self.ego_s, DT) if self.speeds is None else self.speeds
+        moving = v > MOVING
+        if not moving.any():
+            moving = v > 0.0
+        return float(v[moving].mean()) if moving.any() else 0.0
+
+    @functools.cached_property
+    def _splines(self) -> tuple[CubicSpline, RotationSpline] | None:
+        if len(self.times) < 2:
+            return None
+        return CubicSpline(self.times, self.poses[:, :3, 3]), RotationSpline(
+            self.times, Rotation.from_matrix(self.poses[:, :3, :3]))
+
+    def pose_at(self, times: np.ndarray) -> np.ndarray:
+        """T_world_vehicle (N,4,4) at any ``times`` (N,) seconds.
+
+        A C2 cubic spline of the positions and a C2 rotation spline (scipy's RotationSpline)
+        through the 10 Hz poses; exactly ``poses[i]`` at ``times[i]``. Outside the frames' span
+        (a rolling sweep starts 50 ms before the first frame's timestamp and ends 50 ms after the
+        last's) the end's velocity and angular rate continue unchanged. One frame only: it
+        moves straight along its x axis at its speed, without turning.
+
+        Measured: on "turns" at 12 m/s, a scan deskewed by linear interpolation between the
+        poses (camlidar.geometry.sweep) is off this spline by 8 mm median, 2.7 cm at most. At
+        stop-and-go's halts (the speed reaches 0 with a kink) the spline rings: up to 7 cm/s,
+        creeping back by under 3 cm/s (< 7 mm over a sweep; 3 seeds of 200 frames).
+        """
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        out = np.tile(np.eye(4), (len(t), 1, 1))
+        splines = self._splines
+        if splines is None:
+            v = 0.0 if self.speeds is None else float(self.speeds[0])
+            out[:, :3, :3] = self.poses[0, :3, :3]
+            out[:, :3, 3] = self.poses[0, :3, 3] + (t - self.times[0])[:, None] * v * self.poses[0, :3, 0]
+            return out
+        pos, rot = splines
+        t0, t1 = float(self.times[0]), float(self.times[-1])
+        inside = np.clip(t, t0, t1)
+        beyond = t - inside  # 0 inside the span, signed distance past its end outside
+        out[:, :3, 3] = pos(inside) + beyond[:, None] * pos(inside, 1)
+        # RotationSpline's angular rate is in the body frame: R(t + h) = R(t) exp(h w).
+        r = rot(inside) * Rotation.from_rotvec(beyond[:, None] * rot(inside, 1))
+        out[:, :3, :3] = r.as_matrix()
+        # At the frames' own times the spline is the pose up to rounding; make it exact, so
+        # that the image rendered at a frame's time and poses.txt agree bit for bit.
+        k = np.clip(np.searchsorted(self.times, t), 0, len(self.times) - 1)
+        for cand in (k, np.maximum(k - 1, 0)):
+            at_knot = np.abs(self.times[cand] - t) <= 1e-12
+            out[at_knot] = self.poses[cand[at_knot]]
+        return out
 
 
 def _smooth_noise(n: int, corr: float, rng: np.random.Generator) -> np.ndarray:
@@ -177,12 +239,44 @@ def _curvature_profile(kind: str, s: np.ndarray, start: float, rng: np.random.Ge
     return k
 
 
-def make_trajectory(kind: str, n_frames: int, rng: np.random.Generator) -> Trajectory:
-    """The road and the car's poses for ``n_frames`` frames at 10 Hz."""
+def _scale_speed(v: np.ndarray, speed: float) -> np.ndarray:
+    """``v`` scaled so that its mean over the moving frames (v > 0.5 m/s) is ``speed``.
+
+    Scaling moves frames across the 0.5 m/s line (stop-and-go's slow ends), which changes the
+    set averaged over: a few fixed-point steps settle it (one or two in practice). A profile
+    that never moves stays still.
+    """
+    if speed == 0.0:
+        return np.zeros_like(v)
+    scale = 1.0
+    for _ in range(10):
+        moving = v * scale > MOVING
+        if not moving.any():
+            moving = v > 0.0
+            if not moving.any():
+                return v
+        new = speed / float(v[moving].mean())
+        if new == scale:
+            break
+        scale = new
+    return v * scale
+
+
+def make_trajectory(kind: str, n_frames: int, rng: np.random.Generator, speed: float | None = None) -> Trajectory:
+    """The road and the car's poses for ``n_frames`` frames at 10 Hz.
+
+    ``speed`` (m/s): the kind's speed profile scaled to this mean over its moving frames
+    (v > 0.5 m/s; stop-and-go keeps its stops); None keeps the kind's own city speed (5-10
+    m/s), and the very bytes of earlier versions. The road is as long as the travel needs.
+    """
     if kind not in KINDS:
         raise CamlidarError(f"unknown trajectory '{kind}': choose one of {', '.join(KINDS)}")
+    if speed is not None and not (np.isfinite(speed) and speed >= 0.0):
+        raise CamlidarError(f"--speed must be 0 or more m/s, got {speed}")
     n = max(int(n_frames), 1)
     v = _speed_profile(kind, n, rng)
+    if speed is not None:
+        v = _scale_speed(v, float(speed))
     travel = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * DT)])
     ds = 0.5
     s = np.arange(0.0, PRE_ROAD + travel[-1] + POST_ROAD + ds, ds)
@@ -229,4 +323,4 @@ def make_trajectory(kind: str, n_frames: int, rng: np.random.Generator) -> Traje
         ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
         rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
         poses[i] = make_pose(rz @ ry @ rx, np.array([pos[i, 0], pos[i, 1], bounce[i]]))
-    return Trajectory(kind, np.arange(n) * DT, poses, road, ego_s, lane_offset, parking)
+    return Trajectory(kind, np.arange(n) * DT, poses, road, ego_s, lane_offset, parking, v)
