@@ -121,13 +121,11 @@ class CalibrationPipeline:
         enabled = self.config.init.motion_compensation
         if self._user_complete() and not enabled:
             return MotionResult(drive, None, {"motion_compensation": False, "reason": "turned off, --init complete"})
-        passes = 2 if enabled and drive[0].point_times_from != "none" else 1
         with self.timed("motion_compensation"), Progress(console=self.console, transient=True) as bar:
-            task = bar.add_task("LiDAR odometry", total=passes * len(drive))
+            task = bar.add_task("LiDAR odometry", total=2 * len(drive))
             motion = compensate(drive, enabled=enabled, max_range=self.config.init.max_range,
                                 on_frame=lambda _: bar.advance(task))
-        if not motion.report["motion_compensation"] and "reason" in motion.report:
-            self.console.print(f"motion compensation: {motion.report['reason']}")
+        self.warnings.extend(motion.warnings)
         return motion
 
     def initialize(self, motion: MotionResult) -> _Initial:

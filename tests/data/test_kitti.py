@@ -250,7 +250,7 @@ def test_synthetic_drive_and_timestamp_errors(tmp_path):
         cv2.imwrite(str(drive / "image_02" / "data" / f"{i:010d}.png"), np.zeros((4, 6, 3), np.uint8))
         write_scan(drive / "velodyne_points" / "data" / f"{i:010d}.bin", np.ones((5, 4), np.float32))
     drv = open_kitti_raw(drive, "image_02")
-    assert len(drv) == 3 and drv[0].image_time is None
+    assert len(drv) == 3 and [f.image_time for f in drv] == [0.0, 0.1, 0.2]  # nominal 10 Hz from the names
     (drive / "image_02" / "timestamps.txt").write_text("2011-01-01 10:00:00.5\n2011-01-01 10:00:00.6\nbad\n")
     with pytest.raises(InputError, match="timestamps.txt: line 3"):
         open_kitti_raw(drive, "image_02")

@@ -328,6 +328,10 @@ def open_kitti_raw(drive_dir: str | os.PathLike, camera: str = "image_02") -> Dr
     times_scan = _times_for(root / "velodyne_points" / "timestamps.txt", all_scan)
     starts = _times_for(root / "velodyne_points" / "timestamps_start.txt", all_scan)
     ends = _times_for(root / "velodyne_points" / "timestamps_end.txt", all_scan)
+    if not times_scan and not times_img and all(s.isdigit() for s in stems):
+        # No timestamps: KITTI raw runs at 10 Hz and its file names are frame indices, so the
+        # nominal times keep the gaps of an excerpt (kitti_raw_0928: frames 1, 6, 19, ...).
+        times_scan = {s: 0.1 * int(s) for s in stems}
     frames = [
         Frame(i, images[s], scans[s], times_scan.get(s, times_img.get(s)), times_scan.get(s), sweep=SWEEPS["hdl64"],
               sweep_span=(starts[s], ends[s]) if s in starts and s in ends else None)

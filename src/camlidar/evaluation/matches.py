@@ -36,6 +36,7 @@ from camlidar.frames import choose_frames
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.remap import remap_image
 from camlidar.geometry.transforms import transform_points
+from camlidar.init.motion import compensated
 from camlidar.matching.samples import lens_problems, perturb_intrinsics, random_extrinsic_error
 from camlidar.metrics import rotation_error_deg, translation_error
 from camlidar.optimize.joint import joint_optimize
@@ -300,7 +301,7 @@ def evaluate_matches(
             raise CamlidarError(f"{name} must be a non-negative number, got {v}")
     gt = ground_truth if isinstance(ground_truth, Calibration) else load_ground_truth(ground_truth)
     gt = gt.require_complete(str(ground_truth) if not isinstance(ground_truth, Calibration) else "<ground truth>")
-    drive = open_dataset(dataset, camera=camera)
+    drive = compensated(open_dataset(dataset, camera=camera))  # the scans calibrate would see
     width, height = drive.image_size()
     if (gt.camera.width, gt.camera.height) != (width, height):
         raise CamlidarError(f"ground truth camera is {gt.camera.width}x{gt.camera.height} but the images of "

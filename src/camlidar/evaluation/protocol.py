@@ -44,7 +44,7 @@ from camlidar.errors import CamlidarError
 from camlidar.evaluation.results import error_summary, finished_runs, load_records, run_name, write_summaries
 from camlidar.frames import choose_frames
 from camlidar.init.initialize import initialize, write_outputs
-from camlidar.init.motion import compensate
+from camlidar.init.motion import compensated
 from camlidar.matching.samples import perturb_intrinsics, random_extrinsic_error
 from camlidar.metrics import calibration_errors
 from camlidar.outputs import jsonable
@@ -195,8 +195,7 @@ def _worker_init(dataset: str, camera: str, frames: list[int], matcher: MatcherC
         torch.set_num_threads(threads)
     init = init or InitConfig()
     drive = open_dataset(dataset, camera=camera)
-    if drive[0].point_times_from != "none" and init.motion_compensation:
-        drive = compensate(drive, max_range=init.max_range).drive
+    drive = compensated(drive, init.motion_compensation, init.max_range)
     images = [drive[i].load_image() for i in frames]
     scans = [drive[i].load_points() for i in frames]
     _WORKER.update(predictor=get_predictor(matcher, images, scans), images=images, scans=scans)

@@ -320,10 +320,10 @@ def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
     report, st = run.report, run.st
     max_range = run.config.max_range
     if motion is None:
-        passes = 2 if run.config.motion_compensation and run.drive[0].point_times_from != "none" else 1
-        with st.stage("LiDAR odometry", total=passes * len(run.drive)) as adv:
+        with st.stage("LiDAR odometry", total=2 * len(run.drive)) as adv:
             motion = compensate(run.drive, enabled=run.config.motion_compensation, max_range=max_range,
                                 on_frame=adv)
+        run.warnings += motion.warnings
     run.drive = drive = motion.drive
     run.raw_poses = motion.poses
     report["lidar_odometry"] = {**motion.report, "max_range_m": max_range}

@@ -3,10 +3,10 @@
 A spinning LiDAR's scan is not a snapshot (:mod:`camlidar.geometry.sweep`): at 11 m/s the
 points in front of the camera were measured up to ±14 cm apart, and a camera triggered
 10 ms after the scan's timestamp (KITTI drive 0009) sees the world from 11 cm further on.
-:func:`compensate` runs the LiDAR odometry (KISS-ICP) twice: on the scans as recorded,
-then on the scans deskewed to their own timestamps with the first pass's trajectory
-(interpolated linearly between neighbouring scans' poses); each point is then moved along the
-second pass's trajectory from the instant it was measured to the image's. The first pass is
+:func:`compensate` runs the LiDAR odometry (KISS-ICP) on the scans as recorded, then again
+on the scans deskewed to their own timestamps with the previous pass's trajectory
+(interpolated linearly between neighbouring scans' poses; see ``MAX_PASSES``); each point is
+then moved along the last pass's trajectory from the instant it was measured to the image's. The first pass is
 biased little, because consecutive scans at a steady speed are distorted alike (KITTI drive
 0009: steps of 1.09-1.16 m against 1.1 m). Everything after (SfM's LiDAR checks, the hand-eye, the surface
 adjustment, the refinement) sees scans and images of the same instant.
@@ -21,7 +21,20 @@ import numpy as np
 
 from camlidar.data.drive import Compensation, Drive
 from camlidar.geometry.sweep import relative_motion
+from camlidar.geometry.transforms import invert
 from camlidar.init.odometry import lidar_odometry, scan_times
+
+# Odometry passes at most. Every pass after the first starts KISS-ICP at the previous pass's
+# typical step (its first steps from a standstill guess fall short at speed: see
+# odometry.lidar_odometry) and registers the scans deskewed with the previous pass's motion,
+# until no step changes by more than PASS_TOLERANCE_M; without per-point times, two passes.
+MAX_PASSES = 3
+PASS_TOLERANCE_M = 0.05
+
+
+# A scan interval's travel above which scans without times are worth a warning: 0.3 m is 3 m/s,
+# ±4 cm across a 90° camera view (KITTI drive 0009, 1.1 m: ±14 cm).
+FAST_M_PER_SWEEP = 0.3
 
 
 @dataclass
@@ -33,6 +46,7 @@ class MotionResult:
     drive: Drive
     poses: np.ndarray | None
     report: dict = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
 
 
 def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
@@ -43,20 +57,32 @@ def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
     active = enabled and source != "none"
     times = scan_times(drive)
     raw = lidar_odometry(drive, max_range=max_range, on_frame=on_frame)
-    report: dict = {"motion_compensation": active, "point_times": source,
-                    "path_length_m": float(np.sum(np.linalg.norm(np.diff(raw[:, :3, 3], axis=0), axis=1)))}
+    report: dict = {"motion_compensation": active, "point_times": source}
     if not enabled:
         report["reason"] = "turned off (--no-motion-compensation)"
     elif source == "none":
         report["reason"] = "the scans carry no per-point times and no sweep model: taken as compensated"
+    changes = []
+    for _ in range(MAX_PASSES - 1 if active else 1):
+        scans = drive if not active else Drive(drive.name, drive.root, [
+            replace(f, compensation=Compensation(times, raw, k, float(times[k]))) for k, f in enumerate(drive)],
+            drive.layout)
+        before = raw
+        raw = lidar_odometry(scans, max_range=max_range, on_frame=on_frame, initial_motion=typical_step(before))
+        changes.append(float(np.abs(_steps(raw) - _steps(before)).max()) if len(raw) > 1 else 0.0)
+        if changes[-1] < PASS_TOLERANCE_M:
+            break
+    report["passes"] = 1 + len(changes)
+    report["step_change_per_pass_m"] = changes
+    report["path_length_m"] = _path_length(raw)
     if not active:
-        return MotionResult(drive, raw, report)
-    first = raw
-    at_scans = Drive(drive.name, drive.root, [replace(f, compensation=Compensation(times, first, k, float(times[k])))
-                                              for k, f in enumerate(drive)], drive.layout)
-    raw = lidar_odometry(at_scans, max_range=max_range, on_frame=on_frame)
-    report["second_pass_change_m"] = _span(list(np.linalg.norm(
-        np.diff(raw[:, :3, 3], axis=0), axis=1) - np.linalg.norm(np.diff(first[:, :3, 3], axis=0), axis=1)))
+        warnings = []
+        per_sweep = float(np.median(_steps(raw))) if len(raw) > 1 else 0.0
+        if source == "none" and per_sweep > FAST_M_PER_SWEEP:
+            warnings.append(f"the scans carry no per-point times, so they are used as recorded, but the LiDAR moved "
+                            f"{per_sweep:.2f} m per scan: if they are not motion-compensated, declare their times "
+                            "(a time column or a sweep in lidar.yaml; README: Drive formats)")
+        return MotionResult(drive, raw, report, warnings)
     frames, poses, sweep_motion = [], np.empty_like(raw), []
     for k, f in enumerate(drive):
         t_ref = f.image_time if f.image_time is not None and f.scan_time is not None else float(times[k])
@@ -71,6 +97,31 @@ def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
                                                if f.image_time is not None and f.scan_time is not None])
     report["motion_per_sweep_m"] = _span(sweep_motion)
     return MotionResult(Drive(drive.name, drive.root, frames, drive.layout), poses, report)
+
+
+def compensated(drive: Drive, enabled: bool = True, max_range: float = 100.0) -> Drive:
+    """``drive`` with its scans at their images' times where the points' times are known (the
+    drive itself otherwise, without running the odometry): for the jobs that only read frames
+    (evaluation, training caches), so that they see what ``calibrate`` sees."""
+    if not enabled or drive[0].point_times_from == "none":
+        return drive
+    return compensate(drive, max_range=max_range).drive
+
+
+def typical_step(poses: np.ndarray) -> np.ndarray | None:
+    """The relative pose of the median-length step of a drive (None for a single scan)."""
+    if len(poses) < 2:
+        return None
+    k = int(np.argsort(_steps(poses))[(len(poses) - 1) // 2])
+    return invert(poses[k]) @ poses[k + 1]
+
+
+def _steps(poses: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1)
+
+
+def _path_length(poses: np.ndarray) -> float:
+    return float(np.sum(_steps(poses)))
 
 
 def _span(values: list[float]) -> dict | None:

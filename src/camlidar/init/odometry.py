@@ -39,8 +39,15 @@ def lidar_odometry(
     min_range: float = 1.0,
     voxel_size: float | None = None,
     on_frame: Callable[[int], None] | None = None,
+    initial_motion: np.ndarray | None = None,
 ) -> np.ndarray:
     """World poses of the LiDAR at every scan's timestamp, (N,4,4), with the first the identity.
+
+    ``initial_motion`` (4,4): the relative pose KISS-ICP's constant-velocity model starts from
+    at the second scan (default: none). From a standstill guess the first steps of a fast
+    drive can fall short: a simulated 32-beam straight street at 12 m/s gave steps of 0.03,
+    0.23, 1.27, 1.22 … m for 1.2 m each; started at a previous pass's typical step, 1.23,
+    1.26, 1.25 ….
 
     ``X_world = T_k · X_lidar,k``; the scans are registered as ``Frame.load_scan`` gives them
     (motion-compensated ones by :func:`camlidar.init.motion.compensate`). KISS-ICP's own
@@ -59,6 +66,8 @@ def lidar_odometry(
             raise CamlidarError(f"{frame.scan_path}: only {len(pts)} points, too few for LiDAR odometry")
         icp.register_frame(pts, np.zeros(len(pts)))
         poses[k] = icp.last_pose
+        if k == 0 and initial_motion is not None:
+            icp.last_delta = np.asarray(initial_motion, dtype=np.float64).copy()
         if on_frame is not None:
             on_frame(k)
     return poses

@@ -21,13 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from camlidar.data.calibration import Calibration
-from camlidar.data.drive import Drive, Frame, list_files, open_folder, read_image, read_scan
+from camlidar.data.drive import Drive, Frame, list_files, open_folder, read_image
 from camlidar.data.kitti import load_ground_truth, open_kitti_raw
 from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import SYNTAX as FRAME_SYNTAX
 from camlidar.frames import parse_frame_spec
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import transform_points
+from camlidar.init.motion import compensated
 
 
 @dataclass
@@ -121,11 +122,12 @@ def load_source(src: dict, progress=None) -> list[CachedFrame]:
     drive, calib = _drive_and_calib(src)
     if calib.camera is None or calib.T_cam_lidar is None:
         raise CamlidarError(f"{src['path']}: the ground truth needs both a camera and lidar_to_camera")
+    drive = compensated(drive)  # rolling sweeps at the image's time, as calibrate sees them
     out = []
     for i in source_frames(src, len(drive)):
         f = drive[i]
         image = read_image(f.image_path)
-        scan = read_scan(f.scan_path)
+        scan = f.load_scan()
         out.append(cache_frame(f"{drive.name}/{f.image_path.stem}", image, scan, calib))
         if progress is not None:
             progress()

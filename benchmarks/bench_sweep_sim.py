@@ -1,0 +1,107 @@
+"""Rolling sweeps on simulated drives at 12 m/s: calibrate with and without motion compensation,
+and the same seeds with instant sweeps (issue #20).
+
+For each drive spec, ``camlidar simulate`` writes the rolling and the instant drive (same seed,
+world, trajectory and rig; only the scans differ), then ``camlidar calibrate`` runs with no
+guess on: the rolling drive (compensated, the default), the rolling drive with
+``--no-motion-compensation``, and the instant drive. Errors against ``ground_truth.yaml``
+(read here only), wall time and peak memory (the child's ru_maxrss) go to
+``benchmarks/results_sweep_sim.md``, one row per run, written after every run so that an
+interrupted benchmark keeps what it measured (rows of drives not run again are kept).
+
+Run (nothing else heavy at the same time; ~10 min per run on 2 cores):
+
+    .venv/bin/python benchmarks/bench_sweep_sim.py --work /tmp/sweep_sim [--frames 30] [--only r31]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from camlidar.data.calibration import Calibration
+from camlidar.metrics import calibration_errors
+
+ROOT = Path(__file__).resolve().parents[1]
+CAMLIDAR = str(Path(sys.executable).with_name("camlidar"))
+# name: (camera preset, trajectory, seed); all hdl64 at 12 m/s
+DRIVES = {"r31": ("kitti", "scurve", 31), "r32": ("wide", "scurve", 32), "r33": ("kitti", "turns", 33)}
+VARIANTS = (("rolling", "rolling", []), ("rolling, --no-motion-compensation", "rolling", ["--no-motion-compensation"]),
+            ("instant", "instant", []))
+
+
+def simulate(work: Path, name: str, sweep: str, frames: int) -> Path:
+    cam, traj, seed = DRIVES[name]
+    out = work / "drives" / f"{name}_{sweep}"
+    if not (out / "ground_truth.yaml").is_file():
+        subprocess.run([CAMLIDAR, "simulate", str(out), "--frames", str(frames), "--seed", str(seed), "--camera", cam,
+                        "--trajectory", traj, "--speed", "12", "--sweep", sweep, "--force"], check=True)
+    return out
+
+
+def calibrate(drive: Path, out: Path, extra: list[str]) -> tuple[dict, float, float]:
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t0 = time.perf_counter()
+    proc = subprocess.run([CAMLIDAR, "calibrate", str(drive), "--out", str(out), "--force", *extra],
+                          capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    rss = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024**2
+    if proc.returncode != 0:
+        raise RuntimeError(f"calibrate {drive} failed ({proc.returncode}): {proc.stderr[-2000:]}")
+    gt = Calibration.load(drive / "ground_truth.yaml")
+    errors = calibration_errors(gt, Calibration.load(out / "calibration.yaml"))
+    log = json.loads((out / "log.json").read_text())
+    errors["odometry"] = log["initialization"].get("lidar_odometry", {})
+    return errors, wall, rss
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--work", type=Path, required=True)
+    ap.add_argument("--frames", type=int, default=30)
+    ap.add_argument("--only", nargs="*", default=list(DRIVES))
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results_sweep_sim.md")
+    args = ap.parse_args()
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
+    # Rows of earlier invocations (other drives) are kept; a drive run again replaces its rows.
+    rows = [r for r in (args.out.read_text().splitlines() if args.out.is_file() else [])
+            if r.startswith("| r") and r.split()[1] not in args.only]
+    for name in args.only:
+        for label, sweep, extra in VARIANTS:
+            drive = simulate(args.work, name, sweep, args.frames)
+            out = args.work / "runs" / f"{name}_{label.split(',')[0]}{'_nomc' if extra else ''}"
+            err, wall, rss = calibrate(drive, out, extra)
+            odo = err["odometry"]
+            rows.append(f"| {name} ({DRIVES[name][0]}, {DRIVES[name][1]}, seed {DRIVES[name][2]}) | {label} | "
+                        f"{err['translation_cm']:.2f} | {err['rotation_deg']:.3f} | {err['reprojection_px']:.2f} | "
+                        f"{odo.get('path_length_m', float('nan')):.1f} m, {odo.get('passes', 1)} passes | "
+                        f"{wall:.0f} | {rss:.0f} |")
+            write(args, rows, commit.strip())
+            print(rows[-1], flush=True)
+
+
+def write(args, rows: list[str], commit: str) -> None:
+    cams = ", ".join(f"{k}: `--camera {c} --trajectory {t} --seed {s}`" for k, (c, t, s) in DRIVES.items())
+    lines = [
+        "# Rolling LiDAR sweeps at 12 m/s: calibrate with and without motion compensation",
+        "",
+        f"{datetime.date.today()}, commit {commit}, 2-core CPU box. Command: "
+        f"`.venv/bin/python benchmarks/bench_sweep_sim.py --work DIR --frames {args.frames}`.",
+        f"Drives: `camlidar simulate D --frames {args.frames} --speed 12 --sweep rolling|instant` with {cams} "
+        "(hdl64). `camlidar calibrate D --out OUT` with no guess; errors vs ground_truth.yaml.",
+        "",
+        "| drive | scans | translation [cm] | rotation [°] | lens [px] | LiDAR odometry | wall [s] | peak RSS [MB] |",
+        "|---|---|---|---|---|---|---|---|",
+        *rows,
+    ]
+    args.out.write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()
