@@ -51,7 +51,7 @@ def calibrate(drive: Path, out: Path, extra: list[str]) -> tuple[dict, float, fl
     proc = subprocess.run([CAMLIDAR, "calibrate", str(drive), "--out", str(out), "--force", *extra],
                           capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    rss = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024**2
+    rss = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024  # KiB on Linux
     if proc.returncode != 0:
         raise RuntimeError(f"calibrate {drive} failed ({proc.returncode}): {proc.stderr[-2000:]}")
     gt = Calibration.load(drive / "ground_truth.yaml")

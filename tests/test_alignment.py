@@ -56,7 +56,7 @@ def test_edge_alignment_peaks_at_ground_truth_kitti(kitti_day: Path):
 
 @pytest.mark.slow
 def test_edge_alignment_peaks_at_ground_truth_sim(tmp_path: Path):
-    out = simulate_drive(tmp_path / "d", frames=2, seed=11, progress=False)
+    out = simulate_drive(tmp_path / "d", frames=2, seed=11, progress=False, sweep="instant")
     drive = open_folder(out)
     gt = Calibration.load(out / "ground_truth.yaml")
     frames = prepare_frames([f.load_image() for f in drive], [f.load_scan() for f in drive])

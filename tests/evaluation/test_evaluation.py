@@ -37,7 +37,8 @@ def shipped_weights() -> list[Path]:
 def tiny_drive(tmp_path_factory) -> Path:
     """2 frames at half the KITTI resolution (fast to render and to run the network on)."""
     cam = camera_preset("kitti").scaled(0.5)
-    return simulate_drive(tmp_path_factory.mktemp("eval") / "drive", frames=2, seed=4242, camera=cam, progress=False)
+    return simulate_drive(tmp_path_factory.mktemp("eval") / "drive", frames=2, seed=4242, camera=cam, progress=False,
+                          sweep="instant")
 
 
 def test_zero_noise_gives_zero_input_flow(tiny_drive: Path):

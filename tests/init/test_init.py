@@ -135,7 +135,7 @@ def test_pose_refinement_onto_previous_scans_keeps_a_32_beam_lidar_level(tmp_pat
     from camlidar.sim.drive import camera_preset, read_poses, simulate_drive  # deferred: trimesh, ~1-3 s
 
     path = simulate_drive(tmp_path / "sim", frames=24, seed=20, camera=camera_preset("pinhole").scaled(0.25),
-                          lidar="vlp32", trajectory="scurve", progress=False)
+                          lidar="vlp32", trajectory="scurve", progress=False, sweep="instant")
     drive = open_dataset(path)
     truth = read_poses(path / "poses.txt")
     raw = lidar_odometry(drive)

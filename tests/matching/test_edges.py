@@ -63,7 +63,7 @@ def test_patch_shift_refuses_a_shift_beyond_its_window_and_an_empty_patch():
 @pytest.fixture(scope="module")
 def sim_drive(tmp_path_factory):
     root = tmp_path_factory.mktemp("edges") / "drive"
-    simulate_drive(root, frames=6, seed=3, trajectory="turns", progress=False)
+    simulate_drive(root, frames=6, seed=3, trajectory="turns", progress=False, sweep="instant")
     return open_dataset(root)
 
 
