@@ -66,6 +66,7 @@ def report_data(dataset: str, initial: Calibration, final: Calibration, refined:
             "seed": log["config"]["refine"]["seed"],
             "command": log["command"],
             "edge alignment (initial → final)": f"{before:.4f} → {after:.4f}",
+            "LiDAR motion": log.get("initialization", {}).get("lidar_odometry", {}),
         },
         ground_truth=ground_truth,
         **fields,

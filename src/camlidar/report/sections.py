@@ -88,6 +88,13 @@ def _quality_cards(data: ReportData, gt_err: dict[str, dict[str, float]]) -> lis
                 f"{100.0 * (1.0 - data.inliers.mean()):.0f} % outliers",
             )
         )
+    motion = data.metadata.get("LiDAR motion") or {}
+    if "motion_compensation" in motion:
+        per_sweep = (motion.get("motion_per_sweep_m") or {}).get("median")
+        cards.append(_card("Scans brought to the image time",
+                           "yes" if motion["motion_compensation"] else "no",
+                           f"{motion.get('point_times', '')}, {per_sweep:.2f} m per sweep" if per_sweep is not None
+                           else str(motion.get("reason", ""))))
     total_s = total_seconds(data)
     if total_s is not None:
         cards.append(_card("Run time", duration(total_s)))
