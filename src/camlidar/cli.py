@@ -171,6 +171,11 @@ def simulate(
                                    "time column and a lidar.yaml; instant: every scan from one pose."),
     speed: float | None = typer.Option(None, "--speed", metavar="M_PER_S",
                                        help="Mean speed while moving, m/s (default: the trajectory's own, 5-10)."),
+    rig: str = typer.Option("kitti", "--rig", help="Where the LiDAR sits: kitti (0.27 m behind the camera), "
+                            "roof (1.0 m behind and above) or van (1.48 m)."),
+    lever_arm: str | None = typer.Option(None, "--lever-arm", metavar="X,Y,Z",
+                                         help="The LiDAR's position in the camera frame, metres (x right, y down, "
+                                              "z forward; e.g. 0,-0.5,-1.2), instead of --rig."),
     time_offset: float = typer.Option(0.0, "--time-offset", metavar="S",
                                       help="Camera clock offset: seconds added to the recorded image times."),
     fx: float | None = typer.Option(None, "--fx"),
@@ -188,13 +193,14 @@ def simulate(
     progress: bool = typer.Option(True, "--progress/--no-progress"),
 ) -> None:
     """Simulate a drive with exact ground truth (ground_truth.yaml, poses.txt; optional depth)."""
-    from camlidar.sim.drive import build_camera, simulate_drive
+    from camlidar.sim.drive import build_camera, parse_lever_arm, simulate_drive
 
+    arm = parse_lever_arm(lever_arm) if lever_arm is not None else None
     cam = build_camera(camera, camera_yaml, dict(fx=fx, fy=fy, cx=cx, cy=cy, k1=k1, k2=k2, p1=p1, p2=p2, k3=k3,
                                                  width=width, height=height))
     path = simulate_drive(out, frames=frames, seed=seed, camera=cam, lidar=lidar, trajectory=trajectory,
                           depth=depth, progress=progress, force=force, moving=moving, sweep=sweep, speed=speed,
-                          time_offset=time_offset)
+                          time_offset=time_offset, rig=rig, lever_arm=arm)
     typer.echo(f"wrote {frames} frames to {path} (ground truth: {path / 'ground_truth.yaml'})")
 
 

@@ -283,3 +283,31 @@ def test_cli_sweep_speed_and_time_offset(tmp_path):
     assert main(["simulate", str(tmp_path / "a"), "--sweep", "sideways", *args]) == 2
     assert main(["simulate", str(tmp_path / "b"), "--speed", "-3", *args]) == 2
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_rig_presets_and_lever_arms_place_the_lidar(tmp_path):
+    from camlidar.sim.drive import RIGS, default_mounting, parse_lever_arm
+
+    kitti = default_mounting(5)
+    assert np.allclose(default_mounting(5, "kitti")[0], kitti[0])
+    for rig in RIGS:
+        t_cl, t_vl = default_mounting(5, rig)
+        assert np.allclose(t_cl[:3, :3], kitti[0][:3, :3])  # the same rotation for every rig
+        assert np.linalg.norm(t_cl[:3, 3] - np.asarray(RIGS[rig])) < 0.1
+    t_cl, _ = default_mounting(5, lever_arm=(0.1, -0.5, -1.2))
+    np.testing.assert_allclose(t_cl[:3, 3], [0.1, -0.5, -1.2])
+    assert parse_lever_arm("0,-0.5,-1.2") == (0.0, -0.5, -1.2)
+    for bad in ("1,2", "a,b,c", "0,0,5"):
+        with pytest.raises(CamlidarError, match="--lever-arm"):
+            parse_lever_arm(bad)
+    with pytest.raises(CamlidarError, match="unknown rig"):
+        default_mounting(5, "bus")
+    out = tmp_path / "d"
+    assert main(["simulate", str(out), "--frames", "1", "--camera-yaml", "none", "--no-progress"]) == 2
+    rc = main(["simulate", str(out), "--frames", "1", "--camera", "pinhole", "--lidar", "vlp32", "--rig", "van",
+               "--no-progress", "--width", "160", "--height", "60", "--fx", "100", "--fy", "100", "--cx", "79.5",
+               "--cy", "29.5"])
+    assert rc == 0
+    gt = Calibration.load(out / "ground_truth.yaml")
+    assert 1.35 < np.linalg.norm(gt.T_cam_lidar[:3, 3]) < 1.6
+    assert gt.extras["simulation"]["rig"] == "van"

@@ -75,17 +75,46 @@ def camera_preset(name: str) -> Camera:
         raise CamlidarError(f"unknown camera preset '{name}': choose one of {', '.join(CAMERA_PRESETS)}") from None
 
 
-def default_mounting(seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(T_cam_lidar, T_vehicle_lidar) for a seed: KITTI-like, with seed-dependent offsets.
+# Where the LiDAR sits in the camera frame (x right, y down, z forward), metres: the rig
+# presets of ``camlidar simulate --rig``. Real cars put the LiDAR on the roof, behind and
+# above a camera at the windscreen: lever arms of 0.3-1.5 m (KITTI's is 0.27 m).
+RIGS: dict[str, tuple[float, float, float]] = {
+    "kitti": (0.0, -0.076, -0.272),  # KITTI: t = (-0.004, -0.076, -0.272)
+    "roof": (0.0, -0.45, -0.9),  # LiDAR on the roof's centre, camera behind the windscreen
+    "van": (0.25, -0.55, -1.35),  # a tall vehicle: 1.48 m, off the centre line
+}
 
-    The camera sits ~0.27 m in front of and ~0.08 m below the LiDAR (KITTI: t = (-0.004,
-    -0.076, -0.272) in the camera frame); the rotation is the nominal axis permutation
-    followed by offsets of about a degree per axis, as on a real rig.
+
+def parse_lever_arm(text: str) -> tuple[float, float, float]:
+    """``X,Y,Z`` (metres, the LiDAR's position in the camera frame) -> a tuple; one clear error otherwise."""
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3 or not all(np.isfinite(v)):
+        raise CamlidarError(f"--lever-arm '{text}': expected X,Y,Z in metres (the LiDAR in the camera frame)")
+    if float(np.linalg.norm(v)) > 3.0:
+        raise CamlidarError(f"--lever-arm '{text}': {np.linalg.norm(v):.2f} m is not a car's rig (at most 3 m)")
+    return v  # type: ignore[return-value]
+
+
+def default_mounting(seed: int, rig: str = "kitti",
+                     lever_arm: tuple[float, float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(T_cam_lidar, T_vehicle_lidar) for a seed: a rig preset, with seed-dependent offsets.
+
+    ``rig`` (:data:`RIGS`) places the LiDAR relative to the camera, moved by a few cm per seed
+    (``kitti``: the camera ~0.27 m in front of and ~0.08 m below the LiDAR); ``lever_arm``
+    gives that position exactly instead. The rotation is the nominal axis permutation
+    followed by offsets of about a degree per axis, as on a real rig. The same random draws
+    for every rig: a seed keeps its rotation whatever the rig.
     """
+    if rig not in RIGS:
+        raise CamlidarError(f"unknown rig '{rig}': choose one of {', '.join(RIGS)}")
     rng = np.random.default_rng([seed, 7])
     offsets = np.radians(rng.normal(0.0, 0.7, 3)) + np.radians([0.85, 0.0, 0.0]) * rng.uniform(0.5, 1.5)
     r = rotvec_to_matrix(offsets) @ R_CAM_LIDAR_NOMINAL
-    t_lidar_in_cam = np.array([rng.normal(0.0, 0.03), -0.076 + rng.normal(0.0, 0.02), -0.272 + rng.normal(0.0, 0.03)])
+    jitter = np.array([rng.normal(0.0, 0.03), rng.normal(0.0, 0.02), rng.normal(0.0, 0.03)])
+    t_lidar_in_cam = np.asarray(RIGS[rig]) + jitter if lever_arm is None else np.asarray(lever_arm, dtype=np.float64)
     T_cam_lidar = make_pose(r, t_lidar_in_cam)  # noqa: N806 - X_cam = R X_lidar + t: t is the LiDAR origin
     tilt = rotvec_to_matrix(np.radians(rng.normal(0.0, 0.3, 3)) * np.array([1, 1, 0]))
     T_vehicle_lidar = make_pose(tilt, np.array([0.0, 0.0, LIDAR_HEIGHT]))  # noqa: N806
@@ -132,12 +161,13 @@ class Scene:
 
 
 def make_scene(seed: int, frames: int, trajectory: str = "turns", moving: int = 0,
-               speed: float | None = None) -> Scene:
+               speed: float | None = None, rig: str = "kitti",
+               lever_arm: tuple[float, float, float] | None = None) -> Scene:
     """Trajectory, world and rig for a seed (deterministic); ``moving`` cars in traffic; ``speed``
     the mean speed in m/s (None: the trajectory kind's own)."""
     traj = make_trajectory(trajectory, frames, np.random.default_rng([seed, 0]), speed)
     world = build_world(traj, seed)
-    t_cl, t_vl = default_mounting(seed)
+    t_cl, t_vl = default_mounting(seed, rig, lever_arm)
     return Scene(world, RayCaster(world.triangles), traj, t_cl, t_vl, make_movers(world, moving, seed))
 
 
@@ -194,12 +224,14 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
                    lidar: str | LidarModel = "hdl64", trajectory: str = "turns", depth: bool = False,
                    progress: bool = True, force: bool = False, settings: RenderSettings | None = None,
                    moving: int = 0, sweep: str = "rolling", speed: float | None = None,
-                   time_offset: float = 0.0) -> Path:
+                   time_offset: float = 0.0, rig: str = "kitti",
+                   lever_arm: tuple[float, float, float] | None = None) -> Path:
     """Simulate one drive and write it to ``out`` (see the module docstring). Returns the folder.
 
     ``sweep``: "rolling" (the default) or "instant" (the scans of earlier versions, byte for
     byte). ``speed``: the mean speed over the moving frames, m/s (None: the trajectory kind's
-    own, 5-10 m/s). ``time_offset``: seconds added to the recorded image timestamps.
+    own, 5-10 m/s). ``time_offset``: seconds added to the recorded image timestamps. ``rig``
+    / ``lever_arm``: where the LiDAR sits relative to the camera (:func:`default_mounting`).
     """
     out = Path(out)
     if frames < 1:
@@ -219,7 +251,7 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         raise CamlidarError(f"--speed must be 0 or more m/s, got {speed}")
     if not np.isfinite(time_offset):
         raise CamlidarError(f"--time-offset must be a finite number of seconds, got {time_offset}")
-    scene = make_scene(seed, frames, trajectory, moving, speed)
+    scene = make_scene(seed, frames, trajectory, moving, speed, rig, lever_arm)
     rolling = sweep == "rolling"
     # Write into a temporary sibling folder and rename at the end: never a half-written drive.
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -268,6 +300,8 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         gt = Calibration(cam, scene.T_cam_lidar, extras={
             "simulation": {"seed": int(seed), "frames": int(frames), "trajectory": trajectory, "lidar": model.name,
                            "moving": int(moving), "sweep": sweep,
+                           "rig": rig if lever_arm is None else "lever-arm",
+                           "lever_arm_m": float(np.linalg.norm(scene.T_cam_lidar[:3, 3])),
                            "speed_mps": round(scene.trajectory.mean_speed, 3),
                            "time_offset_s": float(time_offset), "poses": f"poses.txt: {POSES_NOTE}",
                            "note": "ground truth for evaluation only"}})
