@@ -100,7 +100,10 @@ def write(args, rows: list[str], commit: str) -> None:
         "|---|---|---|---|---|---|---|---|",
         *rows,
     ]
-    args.out.write_text("\n".join(lines) + "\n")
+    # What was written by hand below "## Notes" stays.
+    old = args.out.read_text() if args.out.is_file() else ""
+    notes = old[old.index("\n## Notes"):] if "\n## Notes" in old else ""
+    args.out.write_text("\n".join(lines) + "\n" + notes)
 
 
 if __name__ == "__main__":

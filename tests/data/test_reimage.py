@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import open_folder, read_image
@@ -57,3 +58,20 @@ def test_reimaged_kitti_frame_matches_its_new_ground_truth(kitti_day: Path, tmp_
     uv_wrong, _ = wrong.project(pts[ok])
     diff_wrong = np.abs(_bilinear(original, uv_old[ok]) - _bilinear(warped, uv_wrong))
     assert np.median(diff_wrong) > 1.5 * np.median(diff)
+
+
+def test_reimaged_drive_keeps_the_points_times(kitti_day: Path, tmp_path: Path):
+    from camlidar.data.kitti import load_ground_truth, open_kitti_raw
+
+    drive_dir = next(kitti_day.glob("*_sync"))
+    gt = load_ground_truth(f"kitti:{kitti_day}:image_02")
+    lens = filling_lens(gt.camera, (-0.3, 0.1, 0.001, -0.0005, -0.02))
+    out = reimage_drive(drive_dir, gt, lens, tmp_path / "lens", frames=[0, 1], progress=False)
+    new, source = open_folder(out), open_kitti_raw(drive_dir)
+    assert (out / "lidar.yaml").is_file() and new[1].point_times_from == "time column"
+    pts, t = new[1].load_raw()
+    pts0, t0 = source[1].load_raw()
+    np.testing.assert_array_equal(pts, pts0)
+    np.testing.assert_allclose(t, t0, atol=1e-6)  # float32 seconds relative to the scan's timestamp
+    assert new[1].image_time - new[0].image_time == pytest.approx(source[1].image_time - source[0].image_time,
+                                                                  abs=1e-5)

@@ -18,6 +18,7 @@ from rich.progress import Progress
 
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
+from camlidar.data.drive import write_scan
 from camlidar.data.kitti import load_ground_truth
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
@@ -71,7 +72,8 @@ def reimage_drive(
     force: bool = False,
     progress: bool = True,
 ) -> Path:
-    """Write ``out`` (images/, scans/, timestamps.txt, ground_truth.yaml with ``lens``)."""
+    """Write ``out`` (images/, scans/, timestamps.txt, ground_truth.yaml with ``lens``; scans whose
+    points have times are written with a time column and ``lidar.yaml``)."""
     src = ground_truth.camera
     if src is None or ground_truth.T_cam_lidar is None:
         raise CamlidarError("re-imaging needs a complete ground truth (camera and lidar_to_camera)")
@@ -84,10 +86,11 @@ def reimage_drive(
     idx = list(range(len(drive))) if frames is None else frames
     mx, my, valid = remap_maps(src, lens)
     out = Path(out)
-    with staged_output(out, force=force, products=("images", "scans", "ground_truth.yaml")) as stage:
+    with staged_output(out, force=force, products=("images", "scans", "ground_truth.yaml", "lidar.yaml",
+                                                   "timestamps.txt")) as stage:
         (stage / "images").mkdir()
         (stage / "scans").mkdir()
-        times = []
+        times, timed = [], False
         with Progress(transient=True, disable=not progress) as bar:
             task = bar.add_task("re-imaging", total=len(idx))
             for k, i in enumerate(idx):
@@ -96,13 +99,24 @@ def reimage_drive(
                 warped = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
                 warped[~valid] = 0
                 cv2.imwrite(str(stage / "images" / f"{k:06d}.png"), cv2.cvtColor(warped, cv2.COLOR_RGB2BGR))
-                shutil.copyfile(f.scan_path, stage / "scans" / f"{k:06d}.bin")
+                pts, point_times = f.load_raw()
+                if point_times is None:
+                    shutil.copyfile(f.scan_path, stage / "scans" / f"{k:06d}.bin")
+                else:  # the points' times go along (KITTI raw's come from the sweep's azimuth model)
+                    write_scan(stage / "scans" / f"{k:06d}.bin", np.column_stack([pts, point_times]))
+                    timed = True
                 times.append((f.image_time, f.scan_time))
                 bar.advance(task)
         if all(t[0] is not None for t in times):
             t0 = float(times[0][0])
             lines = [f"{a - t0:.6f} {(b if b is not None else a) - t0:.6f}" for a, b in times]
             (stage / "timestamps.txt").write_text("\n".join(lines) + "\n")
+        if not timed and (out / "lidar.yaml").is_file():
+            (out / "lidar.yaml").unlink()  # an earlier result's (with --force): these scans have no times
+        if timed:
+            (stage / "lidar.yaml").write_text(
+                "# written by camlidar reimage: the source's per-point times\n"
+                "fields: [x, y, z, intensity, time]   # time: seconds relative to the scan's timestamp\n")
         gt = Calibration(lens, np.asarray(ground_truth.T_cam_lidar).copy(),
                          {"reimaged": {"source": str(dataset), "frames": idx,
                                        "note": "ground truth for evaluation only"}})
