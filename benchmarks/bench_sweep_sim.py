@@ -5,7 +5,7 @@ For each drive spec, ``camlidar simulate`` writes the rolling and the instant dr
 world, trajectory and rig; only the scans differ), then ``camlidar calibrate`` runs with no
 guess on: the rolling drive (compensated, the default), the rolling drive with
 ``--no-motion-compensation``, and the instant drive. Errors against ``ground_truth.yaml``
-(read here only), wall time and peak memory (the child's ru_maxrss) go to
+(read here only), wall time and peak memory (the run's own ru_maxrss) go to
 ``benchmarks/results_sweep_sim.md``, one row per run, written after every run so that an
 interrupted benchmark keeps what it measured (rows of drives not run again are kept).
 
@@ -18,18 +18,14 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
-import resource
 import subprocess
-import sys
-import time
 from pathlib import Path
 
+from _runs import CAMLIDAR, notes, run_calibrate
+
 from camlidar.data.calibration import Calibration
-from camlidar.metrics import calibration_errors
 
 ROOT = Path(__file__).resolve().parents[1]
-CAMLIDAR = str(Path(sys.executable).with_name("camlidar"))
 # name: (camera preset, trajectory, seed); all hdl64 at 12 m/s
 DRIVES = {"r31": ("kitti", "scurve", 31), "r32": ("wide", "scurve", 32), "r33": ("kitti", "turns", 33)}
 VARIANTS = (("rolling", "rolling", []), ("rolling, --no-motion-compensation", "rolling", ["--no-motion-compensation"]),
@@ -43,22 +39,6 @@ def simulate(work: Path, name: str, sweep: str, frames: int) -> Path:
         subprocess.run([CAMLIDAR, "simulate", str(out), "--frames", str(frames), "--seed", str(seed), "--camera", cam,
                         "--trajectory", traj, "--speed", "12", "--sweep", sweep, "--force"], check=True)
     return out
-
-
-def calibrate(drive: Path, out: Path, extra: list[str]) -> tuple[dict, float, float]:
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    t0 = time.perf_counter()
-    proc = subprocess.run([CAMLIDAR, "calibrate", str(drive), "--out", str(out), "--force", *extra],
-                          capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    rss = max(before, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024  # KiB on Linux
-    if proc.returncode != 0:
-        raise RuntimeError(f"calibrate {drive} failed ({proc.returncode}): {proc.stderr[-2000:]}")
-    gt = Calibration.load(drive / "ground_truth.yaml")
-    errors = calibration_errors(gt, Calibration.load(out / "calibration.yaml"))
-    log = json.loads((out / "log.json").read_text())
-    errors["odometry"] = log["initialization"].get("lidar_odometry", {})
-    return errors, wall, rss
 
 
 def main() -> None:
@@ -76,8 +56,9 @@ def main() -> None:
         for label, sweep, extra in VARIANTS:
             drive = simulate(args.work, name, sweep, args.frames)
             out = args.work / "runs" / f"{name}_{label.split(',')[0]}{'_nomc' if extra else ''}"
-            err, wall, rss = calibrate(drive, out, extra)
-            odo = err["odometry"]
+            r = run_calibrate(drive, out, Calibration.load(drive / "ground_truth.yaml"), extra)
+            err, wall, rss = r, r["wall_s"], r["peak_mb"]
+            odo = r["log"]["initialization"].get("lidar_odometry", {})
             rows.append(f"| {name} ({DRIVES[name][0]}, {DRIVES[name][1]}, seed {DRIVES[name][2]}) | {label} | "
                         f"{err['translation_cm']:.2f} | {err['rotation_deg']:.3f} | {err['reprojection_px']:.2f} | "
                         f"{odo.get('path_length_m', float('nan')):.1f} m, {odo.get('passes', 1)} passes | "
@@ -100,10 +81,7 @@ def write(args, rows: list[str], commit: str) -> None:
         "|---|---|---|---|---|---|---|---|",
         *rows,
     ]
-    # What was written by hand below "## Notes" stays.
-    old = args.out.read_text() if args.out.is_file() else ""
-    notes = old[old.index("\n## Notes"):] if "\n## Notes" in old else ""
-    args.out.write_text("\n".join(lines) + "\n" + notes)
+    args.out.write_text("\n".join(lines) + "\n" + notes(args.out))
 
 
 if __name__ == "__main__":
