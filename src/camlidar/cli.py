@@ -64,6 +64,8 @@ CAMERA = typer.Option(None, "--camera", help="KITTI raw camera folder (default: 
 MATCHER = typer.Option(None, "--matcher", help="Correspondences: 'network' (learned cascade) or 'edges' (LiDAR "
                        "contours matched to image edges, no weights) (default: network).")
 VERBOSE = typer.Option(False, "--verbose", "-v", help="Show COLMAP's and the other libraries' own logs.")
+FEATURES = typer.Option(None, "--features", help="SfM image features: 'xfeat' (XFeat + LighterGlue), 'sift' "
+                        "(COLMAP's), or 'auto': xfeat when installed, else sift (default: auto).")
 NO_MOTION_COMP = typer.Option(False, "--no-motion-compensation", help="Use the scans as recorded: do not bring "
                               "each scan to its image's time along the LiDAR odometry (for comparison).")
 
@@ -72,7 +74,8 @@ def build_config(config: Path | None = None, *, frames: str | None = None, n_fra
                  seed: int | None = None, device: str | None = None, no_pp_prior: bool = False,
                  iterations: int | None = None, intrinsic_iterations: int | None = None,
                  weights: Path | None = None, camera: str | None = None, matcher: str | None = None,
-                 verbose: bool = False, no_motion_compensation: bool = False) -> CalibrateConfig:
+                 verbose: bool = False, no_motion_compensation: bool = False,
+                 features: str | None = None) -> CalibrateConfig:
     """The settings tree: the --config file (or the defaults) with the options given on top."""
     cfg = CalibrateConfig.load(config) if config is not None else CalibrateConfig()
     if frames is not None:
@@ -80,7 +83,8 @@ def build_config(config: Path | None = None, *, frames: str | None = None, n_fra
         cfg.frames = frames
     for obj, key, value in ((cfg, "n_frames", n_frames), (cfg, "camera", camera), (cfg.refine, "seed", seed),
                             (cfg.refine, "n_total", iterations), (cfg.refine, "n_intr", intrinsic_iterations),
-                            (cfg.matcher, "device", device), (cfg.matcher, "kind", matcher)):
+                            (cfg.matcher, "device", device), (cfg.matcher, "kind", matcher),
+                            (cfg.init, "features", features)):
         if value is not None:
             setattr(obj, key, value)
     if weights is not None:
@@ -109,6 +113,7 @@ def initialize(
     out: Path = typer.Option(..., "--out", help="Output folder for initial.yaml and initialize.json."),
     n_frames: int = typer.Option(20, "--n-frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
     camera_guess: Path = typer.Option(None, "--camera", help="Optional calibration.yaml whose camera seeds SfM."),
+    features: str | None = FEATURES,
     no_motion_compensation: bool = NO_MOTION_COMP,
     verbose: bool = VERBOSE,
     force: bool = typer.Option(False, "--force", help="Overwrite existing outputs."),
@@ -117,7 +122,9 @@ def initialize(
     from camlidar.pipeline import initialize_job
 
     _quiet_warnings(verbose)
-    init_cfg = InitConfig(n_frames=n_frames, verbose=verbose, motion_compensation=not no_motion_compensation)
+    init_cfg = InitConfig(n_frames=n_frames, verbose=verbose, motion_compensation=not no_motion_compensation,
+                          features=features or "auto")
+    init_cfg.validate("the command line")
     result, (yaml_p, json_p) = initialize_job(dataset, out, init_cfg,
                                               camera_guess=camera_guess, force=force)
     c = result.calibration.camera
@@ -263,6 +270,7 @@ def calibrate(
     intrinsic_iterations: int | None = INTR_ITERATIONS,
     weights: Path | None = WEIGHTS,
     matcher: str | None = MATCHER,
+    features: str | None = FEATURES,
     no_motion_compensation: bool = NO_MOTION_COMP,
     verbose: bool = VERBOSE,
     force: bool = typer.Option(False, "--force", help="Overwrite an earlier result in --out."),
@@ -274,7 +282,7 @@ def calibrate(
     cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
                        iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
                        camera=camera, matcher=matcher, verbose=verbose,
-                       no_motion_compensation=no_motion_compensation)
+                       no_motion_compensation=no_motion_compensation, features=features)
     init_calib = Calibration.load(init) if init is not None else None
     res = run_calibrate(dataset, out, cfg, init=init_calib, force=force,
                         command="camlidar " + " ".join(sys.argv[1:]))

@@ -18,6 +18,7 @@ import yaml
 from camlidar.errors import InputError
 
 MATCHERS = ("network", "edges")
+FEATURES = ("auto", "xfeat", "sift")  # InitConfig.features (camlidar.init.learned.FEATURES)
 
 
 @dataclass
@@ -38,6 +39,18 @@ class InitConfig:
     # where the points' times are known; False: use the scans as recorded (for comparison).
     motion_compensation: bool = True
     verbose: bool = False  # COLMAP's own log on the terminal
+    # The SfM's image features: "xfeat" (XFeat + LighterGlue, camlidar.init.learned), "sift"
+    # (COLMAP's), or "auto": XFeat when its package is installed, else SIFT. On the real
+    # KITTI drives XFeat registered as many frames and found the focal length closer
+    # (benchmarks/results_sfm_features.md); a learned run that fails is redone with SIFT.
+    features: str = "auto"
+
+    def validate(self, source: str = "config") -> None:
+        if self.features not in FEATURES:
+            raise InputError(source, f"init.features (--features) must be one of {', '.join(FEATURES)}, "
+                             f"got '{self.features}'")
+        if self.n_frames < 3:
+            raise InputError(source, "init.n_frames must be >= 3")
 
 
 @dataclass
@@ -125,6 +138,7 @@ class CalibrateConfig:
             raise InputError(source, f"matcher.device (--device) must be cpu or cuda, got '{self.matcher.device}'")
         if self.refine.n_total < 1 or self.refine.n_intr < 0:
             raise InputError(source, "refine.n_total must be at least 1 and refine.n_intr at least 0")
+        self.init.validate(source)
         if self.n_frames < 1 or self.init.n_frames < 3:
             raise InputError(source, "n_frames must be >= 1 and init.n_frames >= 3")
 

@@ -73,3 +73,19 @@ def test_compensation_off_or_without_times_keeps_the_scans(drives):
         motion = compensate(drive, enabled=enabled)
         assert not motion.report["motion_compensation"] and motion.drive is drive
         np.testing.assert_array_equal(motion.drive[K].load_scan(), drive[K].load_scan())
+
+
+def test_a_drive_that_does_not_move_is_refused_after_the_odometry(drives, tmp_path):
+    import shutil
+
+    from camlidar.errors import CamlidarError
+    from camlidar.init.initialize import initialize
+
+    src = drives["instant"]
+    (tmp_path / "images").mkdir()
+    (tmp_path / "scans").mkdir()
+    for i in range(5):  # every image and scan a copy of the first
+        shutil.copyfile(src[0].image_path, tmp_path / "images" / f"{i:06d}.png")
+        shutil.copyfile(src[0].scan_path, tmp_path / "scans" / f"{i:06d}.bin")
+    with pytest.raises(CamlidarError, match=r"measured 0\.\d\d m of travel over 5 frames"):
+        initialize(open_folder(tmp_path), progress=False)

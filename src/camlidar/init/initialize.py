@@ -44,6 +44,7 @@ from camlidar.init.tracks import triangulate_tracks
 from camlidar.metrics import rotation_error_deg, translation_error
 from camlidar.outputs import jsonable as _jsonable
 
+MIN_TRAVEL_M = 0.5  # below this the drive is taken as standing still: SfM has no baseline
 DENSE_MAX_POINTS = 20000  # all of a drive's dense tracks (~9 000): the point is more observations
 
 
@@ -187,7 +188,8 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
         try:
             sfm = run_sfm(drive, indices, max_image_size=config.max_image_size, camera=camera,
                           on_step=lambda s: adv(description=s), focal_hint=focal_hint,
-                          lidar_poses={k: lidar_at_images[k] for k in indices}, verbose=config.verbose)
+                          lidar_poses={k: lidar_at_images[k] for k in indices}, verbose=config.verbose,
+                          features=config.features)
         except SfMError as e:
             return _SfMAttempt(None, [], None, [], {"error": str(e)}, str(e), e)
     cam = sfm.camera
@@ -197,7 +199,10 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
               "mean_reprojection_px": sfm.mean_reprojection_px, "points": int(len(sfm.points)),
               "camera": _camera_dict(cam), "problems": sfm.problems,
               "timings_s": {k: round(v, 3) for k, v in sfm.timings.items()},
-              "strategy": sfm.strategy, "attempts": sfm.attempts}
+              "strategy": sfm.strategy, "attempts": sfm.attempts, "features": sfm.features,
+              "features_fallback": sfm.features_fallback, "match_stats": sfm.match_stats}
+    if sfm.features_fallback is not None:
+        warnings.append(f"SfM with XFeat + LighterGlue failed ({sfm.features_fallback}): it was run again with SIFT")
     if sfm.n_registered < sfm.n_input:
         warnings.append(f"SfM registered {sfm.n_registered} of {sfm.n_input} selected frames")
 
@@ -272,6 +277,7 @@ def initialize(
     has them already; otherwise they are computed here.
     """
     config = InitConfig() if config is None else config
+    config.validate()
     if len(drive) < 3:
         raise CamlidarError(f"{drive.root}: initialization needs at least 3 frames, the drive has {len(drive)}")
     report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": config.n_frames}
@@ -327,6 +333,11 @@ def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
     run.drive = drive = motion.drive
     run.raw_poses = motion.poses
     report["lidar_odometry"] = {**motion.report, "max_range_m": max_range}
+    travel = motion.report.get("path_length_m", 0.0)
+    if travel < MIN_TRAVEL_M:
+        # Said here, in words, not after SfM has failed on images that do not move (~35 s).
+        raise CamlidarError(f"{drive.root}: the LiDAR odometry measured {travel:.2f} m of travel over {len(drive)} "
+                            f"frames: the initialization needs a drive that moves (a few metres, ideally with turns)")
 
     with st.stage("frame selection") as adv:
         run.sel = select_motion_frames(run.raw_poses, run.config.n_frames)

@@ -5,6 +5,11 @@ FULL_OPENCV from scratch does not converge), principal point refined. COLMAP's d
 initial-pair rules reject forward motion, so they are relaxed for driving
 (``init_max_forward_motion = 1``, ``init_min_tri_angle = 4``). Runs in a temporary folder;
 images may be downscaled for speed and the camera scaled back to full resolution.
+
+Features and matches are COLMAP's SIFT (every pair matched) or XFeat + LighterGlue
+(:mod:`camlidar.init.learned`, pairs up to a window apart), chosen by ``features``. A learned
+run that registers too few frames (or whose model does not run) is done again once with
+SIFT on the same images; :attr:`SfMResult.features_fallback` says why.
 """
 
 from __future__ import annotations
@@ -29,6 +34,13 @@ from camlidar.init.colmap_io import (
     model_poses,
     model_tracks,
     write_images,
+)
+from camlidar.init.learned import (
+    DEFAULT_TOP_K,
+    DEFAULT_WINDOW,
+    LearnedFeaturesError,
+    learned_features_and_matches,
+    resolve_features,
 )
 from camlidar.init.mapping import INTRINSIC_STAGES, MappingRun, final_ba, map_best_model
 from camlidar.init.sfm_checks import MAX_ROTATION_DISAGREEMENT_DEG, plausibility_problems, rotation_disagreement_deg
@@ -55,6 +67,9 @@ class SfMResult:
     # frame index -> (indices into ``points`` (K,), their observed pixels (K,2) at full resolution)
     observations: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
     point_errors: np.ndarray | None = None  # (M,) mean re-projection error of each point, full-res pixels
+    features: str = "sift"  # the features the model was built on: "xfeat" or "sift"
+    features_fallback: str | None = None  # why the learned features were given up for SIFT (None: they were not)
+    match_stats: dict = field(default_factory=dict)  # keypoints, pairs, matches of the learned matcher
 
     @property
     def n_registered(self) -> int:
@@ -98,6 +113,9 @@ def run_sfm(
     lidar_poses: dict[int, np.ndarray] | None = None,
     focal_hint: float | None = None,
     verbose: bool = False,
+    features: str = "auto",
+    xfeat_window: int = DEFAULT_WINDOW,
+    xfeat_keypoints: int = DEFAULT_TOP_K,
 ) -> SfMResult:
     """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
 
@@ -110,59 +128,124 @@ def run_sfm(
     ``focal_hint`` (a factor of the longer image side, e.g. from
     :func:`camlidar.init.focal.focal_from_turns`) is tried first, with the intrinsics held
     while mapping. ``verbose``: COLMAP's own log on stderr (else its errors only).
+    ``features``: "sift", "xfeat" or "auto" (XFeat when its package is installed; see the
+    module doc for the fallback). ``xfeat_window``: each frame is matched with that many
+    next ones (the learned matcher only: SIFT matches every pair); ``xfeat_keypoints``: XFeat's
+    top-k per image.
     """
     colmap_log_level(verbose)  # COLMAP's per-image log lines would drown the progress bars
     if len(indices) < 3:
         raise SfMError(f"structure-from-motion needs at least 3 frames, got {len(indices)}")
+    kind = resolve_features(features)
     width, height = drive.image_size()
     factor = min(1.0, max_image_size / max(width, height))
     min_registered = min_registered or max(3, int(np.ceil(0.5 * len(indices))))
     small = (round(width * factor), round(height * factor)) if factor < 1 else (width, height)
-    timings: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="camlidar_sfm_") as tmp:
         tmp_p = Path(tmp)
         img_dir = tmp_p / "images"
         img_dir.mkdir()
         t0 = time.perf_counter()
         names = write_images(drive, indices, img_dir, small if factor < 1.0 else None)
-        db = tmp_p / "database.db"
         start = None if camera is None else colmap_opencv_params(camera.scaled(small[0] / width) if factor < 1
                                                                  else camera)
-        _features_and_matches(db, img_dir, start, num_threads, seed, on_step, timings, t0)
+        sfm = _SfMRun(tmp_p, img_dir, names, indices, (width, height), small, camera, start, min_registered,
+                      num_threads, seed, focal_factors, retries, on_step, lidar_poses, focal_hint, verbose)
+        if kind == "sift":
+            return sfm.run("sift", t0)
+        try:
+            return sfm.run("xfeat", t0, xfeat_window, xfeat_keypoints)
+        except (SfMError, LearnedFeaturesError) as exc:
+            # SIFT needs its own database; the images are written already.
+            t_sift = time.perf_counter()
+            try:
+                res = sfm.run("sift", t_sift)
+            except SfMError as exc_sift:
+                raise SfMError(f"with XFeat + LighterGlue: {exc}; with SIFT: {exc_sift}") from exc_sift
+            res.features_fallback = str(exc)
+            res.timings["xfeat_s"] = t_sift - t0
+            return res
+
+
+@dataclass
+class _SfMRun:
+    """What the SfM on one set of images shares between its features (SIFT, or XFeat then SIFT)."""
+
+    work: Path
+    img_dir: Path
+    names: dict[str, int]
+    indices: list[int]
+    full: tuple[int, int]  # (w, h) of the drive's images
+    small: tuple[int, int]  # ... of those given to COLMAP
+    camera: Camera | None
+    start: str | None  # the start camera as COLMAP's parameter string
+    min_registered: int
+    num_threads: int
+    seed: int
+    focal_factors: tuple[float, ...]
+    retries: int
+    on_step: Callable[[str], None] | None
+    lidar_poses: dict[int, np.ndarray] | None
+    focal_hint: float | None
+    verbose: bool
+
+    def run(self, kind: str, t0: float, window: int = DEFAULT_WINDOW, top_k: int = DEFAULT_TOP_K) -> SfMResult:
+        """Features ``kind`` ("sift" or "xfeat"), matches and mapping in a folder of their own."""
+        work = self.work / kind
+        work.mkdir()
+        db = work / "database.db"
+        timings: dict[str, float] = {}
+        stats: dict = {}
+        if kind == "xfeat":
+            stats = self._learned(db, window, top_k, timings)
+        else:
+            self._sift(db, timings, t0)
         t2 = time.perf_counter()
         # COLMAP starts from a focal length of 1.2 x the image size when nothing is known; a
         # wide lens (KITTI: 0.58 x width) then fails to register. Try a few starting focal
         # lengths on the same matches; keep the model that registers most frames.
-        starts = [None] if camera is not None else list(focal_factors)
-        hint = focal_hint if camera is None else None
+        starts = [None] if self.camera is not None else list(self.focal_factors)
+        hint = self.focal_hint if self.camera is None else None
         if hint is not None:
             starts = [hint, *starts]  # for the incremental tries; its fixed try comes first
-        run = MappingRun(db, img_dir, tmp_p, small, names, len(indices), seed, lidar_poses, on_step, verbose)
-        best = map_best_model(run, starts, hint, retries, min_registered)
+        n = len(self.indices)
+        run = MappingRun(db, self.img_dir, work, self.small, self.names, n, self.seed, self.lidar_poses,
+                         self.on_step, self.verbose)
+        best = map_best_model(run, starts, hint, self.retries, self.min_registered)
         timings["mapping_s"] = time.perf_counter() - t2
-    if best is None:
-        raise SfMError(f"structure-from-motion built no model from {len(indices)} frames "
-                       f"(no image pair with enough parallax and matches): {_HINT}")
-    strategy, rec = best[1], best[2]
-    if strategy == "incremental":
-        rec = final_ba(rec, small[0], small[1], verbose)
-    _check_model(rec, len(indices), min_registered, run.attempts)
-    return _sfm_result(rec, strategy, names, (width, height), small, lidar_poses, len(indices), timings,
-                       run.attempts)
+        if best is None:
+            raise SfMError(f"structure-from-motion built no model from {n} frames "
+                           f"(no image pair with enough parallax and matches): {_HINT}")
+        strategy, rec = best[1], best[2]
+        if strategy == "incremental":
+            rec = final_ba(rec, self.small[0], self.small[1], self.verbose)
+        _check_model(rec, n, self.min_registered, run.attempts)
+        res = _sfm_result(rec, strategy, self.names, self.full, self.small, self.lidar_poses, n, timings,
+                          run.attempts)
+        res.features, res.match_stats = kind, stats
+        return res
 
+    def _sift(self, db: Path, timings: dict[str, float], t0: float) -> None:
+        """SIFT features of every image and exhaustive matching into ``db``, timed into ``timings``."""
+        if self.on_step:
+            self.on_step("features")
+        extract_features(db, self.img_dir, self.start, self.num_threads)
+        timings["features_s"] = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        if self.on_step:
+            self.on_step("matching")
+        match_exhaustive(db, self.num_threads, self.seed)
+        timings["matching_s"] = time.perf_counter() - t1
 
-def _features_and_matches(db: Path, img_dir: Path, camera_params: str | None, num_threads: int, seed: int,
-                          on_step: Callable[[str], None] | None, timings: dict[str, float], t0: float) -> None:
-    """Features of every image and exhaustive matching into ``db``, timed into ``timings``."""
-    if on_step:
-        on_step("features")
-    extract_features(db, img_dir, camera_params, num_threads)
-    timings["features_s"] = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    if on_step:
-        on_step("matching")
-    match_exhaustive(db, num_threads, seed)
-    timings["matching_s"] = time.perf_counter() - t1
+    def _learned(self, db: Path, window: int, top_k: int, timings: dict[str, float]) -> dict:
+        stats = learned_features_and_matches(db, self.img_dir, self.start, self.seed, self.num_threads, window,
+                                             top_k, self.on_step)
+        timings["features_s"] = stats.pop("features_s")
+        timings["matching_s"] = stats.pop("matching_s") + stats.pop("verification_s")
+        # Too few verified matches to map from: say so here, before the mapping tries (minutes).
+        if stats["verified_pairs"] == 0:
+            raise SfMError(f"XFeat + LighterGlue verified no image pair of {len(self.indices)} frames")
+        return stats
 
 
 def _check_model(rec, n_input: int, min_registered: int, attempts: list[dict]) -> None:
