@@ -109,7 +109,7 @@ class CalibrationPipeline:
         drive = open_dataset(self.dataset, camera=self.config.camera)
         if len(drive) < 3:
             raise CamlidarError(f"{drive.root}: only {len(drive)} frames; calibration needs at least 3")
-        self.image_size = width, height = drive.image_size()  # reads the first image: once
+        self.image_size = width, height = drive.check_image_sizes()  # PNG headers: ~1 ms for 50 frames
         cam = self.user_init.camera if self.user_init is not None else None
         if cam is not None and (cam.width, cam.height) != (width, height):
             raise CamlidarError(f"--init camera is {cam.width}x{cam.height} but the images of {drive.root} are "

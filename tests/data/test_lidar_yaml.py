@@ -62,3 +62,17 @@ def test_columns_must_match_the_declared_fields(tmp_path):
     d = open_folder(_folder(tmp_path, 4, "fields: [x, y, z, intensity, time]\n"))
     with pytest.raises(InputError, match="multiple of 5"):
         d[0].load_raw()
+
+
+def test_an_image_of_another_size_is_named_when_the_sizes_are_checked(tmp_path):
+    import cv2
+
+    d = _folder(tmp_path, 4)
+    assert d is not None
+    drive = open_folder(tmp_path)
+    assert drive.check_image_sizes() == (6, 4)
+    cv2.imwrite(str(tmp_path / "images" / "000001.png"), np.zeros((2, 3, 3), np.uint8))
+    with pytest.raises(InputError, match=r"000001.png.*3x2 but the drive's first image \(000000.png\) is 6x4"):
+        drive.check_image_sizes()
+    cv2.imwrite(str(tmp_path / "images" / "000001.png"), np.zeros((4, 6, 3), np.uint16))  # 16 bit, same size
+    assert drive.check_image_sizes() == (6, 4)

@@ -77,6 +77,23 @@ def read_scan(path: str | os.PathLike, columns: int = 4) -> np.ndarray:
     return pts[finite]
 
 
+def image_size(path: str | os.PathLike) -> tuple[int, int]:
+    """(width, height) of an image: from a PNG's header when it is one (~1000x faster than
+    decoding), otherwise by reading it."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(24)
+    except OSError:
+        raise InputError(path, "cannot read the image (missing or unreadable)") from None
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise InputError(path, "cannot read the image (missing, empty or not an image)")
+    return int(img.shape[1]), int(img.shape[0])
+
+
 def write_scan(path: str | os.PathLike, points: np.ndarray) -> None:
     """Write (N,4) x, y, z, intensity as float32 (KITTI layout)."""
     np.ascontiguousarray(points, dtype=np.float32).tofile(path)
@@ -192,10 +209,18 @@ class Drive:
 
     def image_size(self) -> tuple[int, int]:
         """(width, height) of the first image."""
-        img = cv2.imread(str(self.frames[0].image_path), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise InputError(self.frames[0].image_path, "cannot read the image")
-        return int(img.shape[1]), int(img.shape[0])
+        return image_size(self.frames[0].image_path)
+
+    def check_image_sizes(self) -> tuple[int, int]:
+        """(width, height) shared by every image; one clear error naming the first that differs
+        (a half-size frame once reached the surface adjustment as a KeyError)."""
+        size = self.image_size()
+        for f in self.frames[1:]:
+            other = image_size(f.image_path)
+            if other != size:
+                raise InputError(f.image_path, f"image is {other[0]}x{other[1]} but the drive's first image "
+                                               f"({self.frames[0].image_path.name}) is {size[0]}x{size[1]}")
+        return size
 
     def subset(self, indices) -> Drive:
         return Drive(self.name, self.root, [self.frames[i] for i in indices], self.layout)

@@ -280,6 +280,7 @@ def initialize(
     config.validate()
     if len(drive) < 3:
         raise CamlidarError(f"{drive.root}: initialization needs at least 3 frames, the drive has {len(drive)}")
+    drive.check_image_sizes()
     report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": config.n_frames}
     with Stages(progress) as st:
         run = _Run(drive, config, st, report)
