@@ -70,7 +70,7 @@ def evaluate(drive_id: str, inputs: dict, config: str) -> dict:
             "fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "k1": c.distortion[0],
             "reproj_px": res.mean_reprojection_px, "points": len(res.points), "strategy": res.strategy,
             "features": res.features, "fallback": res.features_fallback, "stats": res.match_stats,
-            "timings": res.timings, "wall_s": time.perf_counter() - t0}
+            "timings": res.timings, "attempts": res.attempts, "wall_s": time.perf_counter() - t0}
 
 
 def row(r: dict) -> str:

@@ -65,7 +65,7 @@ MATCHER = typer.Option(None, "--matcher", help="Correspondences: 'network' (lear
                        "contours matched to image edges, no weights) (default: network).")
 VERBOSE = typer.Option(False, "--verbose", "-v", help="Show COLMAP's and the other libraries' own logs.")
 FEATURES = typer.Option(None, "--features", help="SfM image features: 'xfeat' (XFeat + LighterGlue), 'sift' "
-                        "(COLMAP's), or 'auto': xfeat when installed, else sift (default: auto).")
+                        "(COLMAP's), or 'auto': xfeat when installed, else sift (default: sift).")
 NO_MOTION_COMP = typer.Option(False, "--no-motion-compensation", help="Use the scans as recorded: do not bring "
                               "each scan to its image's time along the LiDAR odometry (for comparison).")
 
@@ -122,8 +122,8 @@ def initialize(
     from camlidar.pipeline import initialize_job
 
     _quiet_warnings(verbose)
-    init_cfg = InitConfig(n_frames=n_frames, verbose=verbose, motion_compensation=not no_motion_compensation,
-                          features=features or "auto")
+    init_cfg = InitConfig(n_frames=n_frames, verbose=verbose, motion_compensation=not no_motion_compensation)
+    init_cfg.features = features or init_cfg.features
     init_cfg.validate("the command line")
     result, (yaml_p, json_p) = initialize_job(dataset, out, init_cfg,
                                               camera_guess=camera_guess, force=force)

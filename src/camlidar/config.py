@@ -39,11 +39,14 @@ class InitConfig:
     # where the points' times are known; False: use the scans as recorded (for comparison).
     motion_compensation: bool = True
     verbose: bool = False  # COLMAP's own log on the terminal
-    # The SfM's image features: "xfeat" (XFeat + LighterGlue, camlidar.init.learned), "sift"
-    # (COLMAP's), or "auto": XFeat when its package is installed, else SIFT. On the real
-    # KITTI drives XFeat registered as many frames and found the focal length closer
-    # (benchmarks/results_sfm_features.md); a learned run that fails is redone with SIFT.
-    features: str = "auto"
+    # The SfM's image features: "sift" (COLMAP's), "xfeat" (XFeat + LighterGlue,
+    # camlidar.init.learned; a learned run that registers too few frames is redone with SIFT)
+    # or "auto": XFeat when its package is installed, else SIFT. SIFT by default: on the real
+    # KITTI drives both register 20 of 20 frames and neither finds the intrinsics better on
+    # both (focal length +6 / -25 % with SIFT, +10 / +3 % with XFeat, drives 0009 / 0000:
+    # benchmarks/results_sfm_features.md), and XFeat's keypoints are 3x less precise (median
+    # epipolar residual 0.64 px vs 0.20 px).
+    features: str = "sift"
 
     def validate(self, source: str = "config") -> None:
         if self.features not in FEATURES:

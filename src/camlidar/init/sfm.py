@@ -113,7 +113,7 @@ def run_sfm(
     lidar_poses: dict[int, np.ndarray] | None = None,
     focal_hint: float | None = None,
     verbose: bool = False,
-    features: str = "auto",
+    features: str = "sift",
     xfeat_window: int = DEFAULT_WINDOW,
     xfeat_keypoints: int = DEFAULT_TOP_K,
 ) -> SfMResult:
