@@ -46,14 +46,15 @@ def main() -> None:
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--only", nargs="*", default=list(DRIVES))
+    ap.add_argument("--variants", nargs="*", default=[v[0] for v in VARIANTS], help="labels of VARIANTS to run")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results_sweep_sim.md")
     args = ap.parse_args()
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=ROOT).stdout
     # Rows of earlier invocations (other drives) are kept; a drive run again replaces its rows.
     rows = [r for r in (args.out.read_text().splitlines() if args.out.is_file() else [])
-            if r.startswith("| r") and r.split()[1] not in args.only]
+            if r.startswith("| r") and not (r.split()[1] in args.only and r.split("|")[2].strip() in args.variants)]
     for name in args.only:
-        for label, sweep, extra in VARIANTS:
+        for label, sweep, extra in [v for v in VARIANTS if v[0] in args.variants]:
             drive = simulate(args.work, name, sweep, args.frames)
             out = args.work / "runs" / f"{name}_{label.split(',')[0]}{'_nomc' if extra else ''}"
             r = run_calibrate(drive, out, Calibration.load(drive / "ground_truth.yaml"), extra)
@@ -63,6 +64,7 @@ def main() -> None:
                         f"{err['translation_cm']:.2f} | {err['rotation_deg']:.3f} | {err['reprojection_px']:.2f} | "
                         f"{odo.get('path_length_m', float('nan')):.1f} m, {odo.get('passes', 1)} passes | "
                         f"{wall:.0f} | {rss:.0f} |")
+            rows.sort(key=lambda x: (x.split()[1], [v[0] for v in VARIANTS].index(x.split("|")[2].strip())))
             write(args, rows, commit.strip())
             print(rows[-1], flush=True)
 
