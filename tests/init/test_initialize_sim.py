@@ -58,7 +58,11 @@ def test_real_drive_sfm_model_that_no_rig_fits_is_retried_on_fewer_frames(kitti_
     d = list(c.distortion)
     given = replace(c, fx=c.fx * 1.025, fy=c.fy * 1.079, cx=c.cx * 1.055, cy=c.cy * 0.945,
                     distortion=(d[0] * 0.96, d[1] * 1.07, *d[2:]))
-    res = initialize(open_dataset(path), InitConfig(n_frames=20), progress=False, camera=given)
+    # The scans as recorded: the path measured here (both SfM selections, their failure and
+    # retry) predates motion compensation; with this slow drive's scans compensated (0.1-0.28 m
+    # per sweep) SfM took another path, where the 15-frame retry failed as well.
+    res = initialize(open_dataset(path), InitConfig(n_frames=20, motion_compensation=False), progress=False,
+                     camera=given)
     retry = res.report["sfm_retry"]
     assert retry["first_failure"] is not None and retry["retry_n_init"] == 15
     assert retry["retry_failure"] is None
