@@ -2,7 +2,7 @@
 
 At the day's ground-truth calibration (evaluation only), the compensated scans must agree
 better with the image edges than the scans as recorded (benchmarks/results_sweep_kitti.md:
-+0.0114 per frame over all 51 frames, better on 47). A deskew with the wrong sign or the
++0.0121 per frame over all 51 frames, better on 45). A deskew with the wrong sign or the
 wrong reference time loses that gain.
 """
 

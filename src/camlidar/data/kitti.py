@@ -299,7 +299,7 @@ def open_kitti_raw(drive_dir: str | os.PathLike, camera: str = "image_02") -> Dr
     time of ``velodyne_points/timestamps.txt``), not at the image's own timestamp, which on
     drive 0009 comes 10.5 ms later (11.5 cm of travel at 11 m/s). Measured at the day's
     ground truth over drive 0009's 51 frames (``benchmarks/bench_sweep_kitti.py``), the edge
-    agreement of compensated scans is 0.3678 at the trigger time and 0.3515 at the image
+    agreement of compensated scans is 0.3684 at the trigger time and 0.3519 at the image
     timestamps (0.3562 for the scans as recorded); the edge score's yaw optimum is -0.1° off
     the ground truth at the trigger time and +0.1° at the image timestamps. The image
     timestamps are used where the scans have none.
