@@ -50,7 +50,7 @@ def test_sweep_model_times_scans_without_a_time_column(tmp_path):
     ("fields: [y, x, z]\n", "starting with x, y, z"),
     ("fields: [x, y, z, intensity, time]\ncolour: red\n", "unknown key"),
     ("sweep: {period_s: 0, spin: -1}\n", "period_s > 0"),
-    ("fields: [x, y, z\n", "not valid YAML"),
+    ("fields: [x, y, z\n", "malformed YAML at line"),
 ])
 def test_bad_lidar_yaml_names_the_file(tmp_path, text, words):
     with pytest.raises(InputError) as e:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from camlidar.data.yamlfile import read_yaml
 from camlidar.errors import InputError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose
@@ -198,17 +199,7 @@ class Calibration:
     @classmethod
     def load(cls, path: str | os.PathLike) -> Calibration:
         path = Path(path)
-        if not path.is_file():
-            raise InputError(path, "file not found")
-        try:
-            data = yaml.safe_load(path.read_text(encoding="utf-8"))
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, "problem_mark", None)
-            where = f" at line {mark.line + 1}" if mark is not None else ""
-            raise InputError(path, f"malformed YAML{where}") from None
-        except UnicodeDecodeError:
-            raise InputError(path, "not a text file") from None
-        return cls.from_dict(data, path)
+        return cls.from_dict(read_yaml(path), path)
 
     def require_complete(self, path: str = "<calibration>") -> Calibration:
         if self.camera is None:

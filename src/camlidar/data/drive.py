@@ -30,8 +30,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
+from camlidar.data.yamlfile import read_yaml_mapping
 from camlidar.errors import InputError
 from camlidar.geometry.sweep import SweepModel, deskew
 
@@ -279,12 +279,7 @@ def read_lidar_yaml(path: Path) -> tuple[tuple[str, ...], SweepModel | None]:
     KITTI layout and None when the file is absent."""
     if not path.is_file():
         return KITTI_FIELDS, None
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise InputError(path, f"not valid YAML ({str(e).splitlines()[0]})") from None
-    if not isinstance(data, dict):
-        raise InputError(path, "expected a mapping with 'fields' and optionally 'sweep'")
+    data = read_yaml_mapping(path, "a lidar.yaml with 'fields' and optionally 'sweep'")
     unknown = set(data) - {"fields", "sweep"}
     if unknown:
         raise InputError(path, f"unknown key(s) {', '.join(sorted(map(str, unknown)))}: expected 'fields' and 'sweep'")

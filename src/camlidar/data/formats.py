@@ -26,6 +26,7 @@ import yaml
 
 from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.kitti import CAM_TO_CAM, VELO_TO_CAM, camera_index
+from camlidar.data.yamlfile import read_yaml_mapping
 from camlidar.errors import CamlidarError, InputError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import matrix_to_quat
@@ -135,14 +136,7 @@ def to_ros_camera_info(calib: Calibration, camera_name: str = "camera") -> str:
 def read_ros_camera_info(path: str | os.PathLike) -> Calibration:
     """The camera of a ROS camera_info YAML (plumb_bob); no extrinsic."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError):
-        raise InputError(path, "malformed YAML") from None
-    if not isinstance(data, dict):
-        raise InputError(path, "not a camera_info file (expected a YAML mapping)")
+    data = read_yaml_mapping(path, "a camera_info file")
     for key in ("image_width", "image_height", "camera_matrix"):
         if key not in data:
             raise InputError(path, f"missing field '{key}'")

@@ -17,8 +17,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
-import yaml
-
+from camlidar.data.yamlfile import read_yaml_mapping
 from camlidar.errors import InputError
 from camlidar.matching.model import ModelConfig
 from camlidar.matching.samples import Augment, Perturbation
@@ -87,14 +86,7 @@ class TrainConfig:
     @classmethod
     def load(cls, path: str | Path) -> TrainConfig:
         path = Path(path)
-        if not path.is_file():
-            raise InputError(path, "training config not found")
-        try:
-            d = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise InputError(path, f"not valid YAML ({exc.__class__.__name__})") from None
-        if not isinstance(d, dict):
-            raise InputError(path, "a training config must be a mapping")
+        d = read_yaml_mapping(path, "a training config", missing="training config not found")
         cfg = cls.from_dict(d, where=str(path))
         # Relative data paths are relative to the config file, so configs travel with their data.
         for src in cfg.train_sources + cfg.val_sources:
