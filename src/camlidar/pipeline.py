@@ -59,6 +59,7 @@ class _Initial:
     calibration: Calibration
     report: dict
     warnings: list[str] = field(default_factory=list)
+    drive: Drive | None = None  # the scans the initialization used (deskewed along its refined poses)
 
 
 class CalibrationPipeline:
@@ -90,7 +91,7 @@ class CalibrationPipeline:
         motion = self.compensate_motion(drive)
         initial = self.initialize(motion)
         frames = choose_frames(self.config.frames, len(drive), self.config.n_frames)
-        images, scans = self.load_frames(motion.drive, frames)
+        images, scans = self.load_frames(initial.drive or motion.drive, frames)
         predictor = self.matcher(images, scans)
         refined = self.refine(images, scans, initial, predictor)
         final = self.finalize(refined, frames)
@@ -226,7 +227,7 @@ class CalibrationPipeline:
         t = res.calibration.T_cam_lidar if user is None or user.T_cam_lidar is None else user.T_cam_lidar
         report = dict(res.report)
         report["source"] = "initialize" if user is None else "initialize + --init sections"
-        return _Initial(Calibration(cam, np.asarray(t, dtype=np.float64).copy()), report, list(res.warnings))
+        return _Initial(Calibration(cam, np.asarray(t, dtype=np.float64).copy()), report, list(res.warnings), res.drive)
 
     @contextmanager
     def timed(self, name: str):

@@ -58,6 +58,7 @@ class InitResult:
     sfm: SfMResult | None = None
     ground_lidar: GroundPlane | None = None
     ground_camera: GroundPlane | None = None
+    drive: Drive | None = None  # the drive whose scans it used (motion-compensated where they could be)
 
 
 def _travel_dirs(poses: np.ndarray) -> np.ndarray:
@@ -318,7 +319,7 @@ def initialize(
     report["stage_times_s"] = st.times
     report["warnings"] = run.warnings
     calib = Calibration(cam, T, extras={"source": "camlidar initialize"})
-    return InitResult(calib, report, run.warnings, run.lidar_at_images, sfm, g_lidar, g_cam)
+    return InitResult(calib, report, run.warnings, run.lidar_at_images, sfm, g_lidar, g_cam, run.drive)
 
 
 def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
@@ -346,6 +347,10 @@ def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
     report["frame_selection"] = _selection_report(run.sel)
 
     run.refine("LiDAR pose refinement", min(run.sel.indices) - 2, max(run.sel.indices) + 2)
+    if motion.source is not None:
+        # Deskewed along the refined poses, then refined again (see MotionResult.redeskewed).
+        run.drive = drive = motion.redeskewed(run.lidar_poses).drive
+        run.refine("LiDAR pose refinement (deskewed again)", *run.window)
 
     with st.stage("time alignment") as adv:
         run.lidar_at_images, max_shift = poses_at_image_times(drive, run.lidar_poses)

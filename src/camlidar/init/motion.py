@@ -21,7 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from camlidar.data.drive import Compensation, Drive
-from camlidar.geometry.sweep import relative_motion
+from camlidar.geometry.sweep import poses_at, relative_motion
 from camlidar.geometry.transforms import invert
 from camlidar.init.odometry import lidar_odometry, scan_times
 
@@ -48,6 +48,27 @@ class MotionResult:
     poses: np.ndarray | None
     report: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    source: Drive | None = None  # the drive as recorded, when ``drive`` is compensated
+
+    def redeskewed(self, poses: np.ndarray) -> MotionResult:
+        """The recorded scans deskewed again, along better ``poses`` (N,4,4) at ``drive``'s
+        scan times (the image times): the refined ones of :func:`camlidar.init.odometry.refine_poses`.
+
+        The first deskew follows KISS-ICP, whose steps are off by 1-3 cm; LiDAR poses refined
+        on scans deskewed along the refined poses are as good as a deskew along the true ones
+        (simulated turns at 12 m/s, over 3 frames: 0.67 cm / 0.021 deg -> 0.33 cm / 0.016 deg;
+        with the true poses 0.29 cm / 0.012 deg; instant scans 0.12 cm / 0.002 deg).
+        """
+        if self.source is None:
+            return self
+        t_ref = np.array([f.scan_time for f in self.drive], dtype=np.float64)
+        times = scan_times(self.source)
+        at_scans = poses_at(t_ref, np.asarray(poses, dtype=np.float64), times)
+        frames = [replace(f, scan_time=float(t_ref[k]), compensation=Compensation(times, at_scans, k, float(t_ref[k])))
+                  for k, f in enumerate(self.source)]
+        src = self.source
+        return MotionResult(Drive(src.name, src.root, frames, src.layout), np.asarray(poses, dtype=np.float64).copy(),
+                            {**self.report, "redeskewed": True}, list(self.warnings), src)
 
 
 def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
@@ -97,7 +118,7 @@ def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
     report["image_minus_scan_time_s"] = _span([f.image_time - f.scan_time for f in drive
                                                if f.image_time is not None and f.scan_time is not None])
     report["motion_per_sweep_m"] = _span(sweep_motion)
-    return MotionResult(Drive(drive.name, drive.root, frames, drive.layout), poses, report)
+    return MotionResult(Drive(drive.name, drive.root, frames, drive.layout), poses, report, source=drive)
 
 
 def compensated(drive: Drive, enabled: bool = True, max_range: float = 100.0) -> Drive:
