@@ -105,14 +105,12 @@ def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
                             f"{per_sweep:.2f} m per scan: if they are not motion-compensated, declare their times "
                             "(a time column or a sweep in lidar.yaml; README: Drive formats)")
         return MotionResult(drive, raw, report, warnings)
-    frames, poses, sweep_motion = [], np.empty_like(raw), []
-    for k, f in enumerate(drive):
-        t_ref = f.image_time if f.image_time is not None and f.scan_time is not None else float(times[k])
+    t_refs = [f.image_time if f.image_time is not None and f.scan_time is not None else float(times[k])
+              for k, f in enumerate(drive)]
+    poses = poses_at(times, raw, np.asarray(t_refs, dtype=np.float64))
+    frames, sweep_motion = [], []
+    for k, (f, t_ref) in enumerate(zip(drive, t_refs)):
         frames.append(replace(f, scan_time=t_ref, compensation=Compensation(times, raw, k, t_ref)))
-        rot, trans = relative_motion(times, raw, k, np.array([t_ref - times[k]]))
-        poses[k] = raw[k]
-        poses[k][:3, :3] = raw[k][:3, :3] @ rot[0]
-        poses[k][:3, 3] = raw[k][:3, :3] @ trans[0] + raw[k][:3, 3]
         period = f.sweep.period_s if f.sweep is not None else 0.1
         sweep_motion.append(float(np.linalg.norm(relative_motion(times, raw, k, np.array([period]))[1][0])))
     report["image_minus_scan_time_s"] = _span([f.image_time - f.scan_time for f in drive

@@ -159,7 +159,8 @@ def scan_times(drive: Drive, period: float = 0.1) -> np.ndarray:
 
 
 def poses_at_image_times(drive: Drive, lidar_poses: np.ndarray) -> tuple[np.ndarray, float]:
-    """LiDAR poses at each frame's image time (slerp/lerp between scans), and the largest shift.
+    """LiDAR poses at each frame's image time (:func:`camlidar.geometry.sweep.poses_at`), and the
+    largest shift.
 
     Past the first or last scan the neighbouring segment's velocity is extrapolated (a clamped
     pose would put the last image of KITTI drive 0009, 10.5 ms after its scan, 11 cm behind).
