@@ -35,7 +35,7 @@ from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import SYNTAX, parse_frame_spec
 from camlidar.outputs import jsonable, write_json
 from camlidar.params import parse_distortion
-from camlidar.report.summary import inspect_lines, summary_table
+from camlidar.report.summary import inspect_lines, summary_table, verdict_line
 
 app = typer.Typer(
     name="camlidar",
@@ -287,13 +287,22 @@ def calibrate(
     res = run_calibrate(dataset, out, cfg, init=init_calib, force=force,
                         command="camlidar " + " ".join(sys.argv[1:]))
     _print_result(res)
+    _exit_on_verdict(res.assessment.verdict)
 
 
 def _print_result(res, errors: dict | None = None) -> None:
-    typer.echo(summary_table(res.calibration, res.refine.std, errors))
+    unc = {k: (float("nan") if v is None else v) for k, v in res.assessment.uncertainty.items()}
+    typer.echo(summary_table(res.calibration, unc, errors))
     for w in res.warnings:
         typer.echo(f"warning: {w}")
     typer.echo(f"report: {res.out_dir / 'report.html'}")
+    typer.echo(verdict_line(res.assessment.verdict, res.assessment.estimated_error))
+
+
+def _exit_on_verdict(verdict) -> None:
+    """Exit code 3 for a failed result (its files are written all the same)."""
+    if verdict.status == "failed":
+        raise typer.Exit(3)
 
 
 def _quiet_warnings(verbose: bool) -> None:
@@ -305,6 +314,36 @@ def _quiet_warnings(verbose: bool) -> None:
 
     if not verbose:
         warnings.showwarning = show
+
+
+@app.command()
+def check(
+    dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
+    calibration: Path = typer.Option(..., "--calibration", "-c", help="The calibration.yaml to check."),
+    out: Path | None = typer.Option(None, "--out", "-o", help="Folder for check.yaml and check.jpg (optional)."),
+    camera: str | None = CAMERA,
+    frames: str | None = typer.Option(None, "--frames", help=f"Frames to check on: {SYNTAX} (default: 20 spread "
+                                      "over the drive)."),
+    no_motion_compensation: bool = NO_MOTION_COMP,
+    verbose: bool = VERBOSE,
+    force: bool = typer.Option(False, "--force", help="Overwrite an earlier check in --out."),
+) -> None:
+    """Check an existing calibration on a drive: a verdict (good / uncertain / failed) and its estimated error."""
+    from camlidar.trust.check import check as run_check
+
+    _quiet_warnings(verbose)
+    res = run_check(dataset, calibration, out, camera=camera, frames=frames,
+                    motion_compensation=not no_motion_compensation, force=force)
+    a = res.assessment
+    p = a.probe
+    typer.echo(f"checked on {len(res.frames)} frames in {res.seconds['total']:.0f} s; edge agreement "
+               f"{p.score_given:.4f} as given, {p.score_best:.4f} at its best nearby")
+    for w in res.warnings:
+        typer.echo(f"warning: {w}")
+    if res.out_dir is not None:
+        typer.echo(f"check: {res.out_dir / 'check.yaml'}")
+    typer.echo(verdict_line(a.verdict, a.estimated_error))
+    _exit_on_verdict(a.verdict)
 
 
 @app.command()
@@ -426,7 +465,7 @@ def reimage(
 
 def main(argv: list[str] | None = None) -> int:
     try:
-        app(args=argv, standalone_mode=False)
+        rc = app(args=argv, standalone_mode=False)
     except CamlidarError as exc:
         typer.echo(f"camlidar: error: {exc}", err=True)
         return 2
@@ -442,7 +481,7 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, _abort_types()):
             return 1
         raise
-    return 0
+    return rc if isinstance(rc, int) else 0
 
 
 def _click_exception_types() -> tuple[type, ...]:

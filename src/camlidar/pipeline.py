@@ -42,6 +42,7 @@ from camlidar.refinement import (
     init_uncertainty,
     progress_line,
 )
+from camlidar.trust.assess import Assessment, assess, concerns_from, held_out_frames, unclaimed_translation
 
 
 @dataclass
@@ -52,6 +53,11 @@ class CalibrateOutcome:
     warnings: list[str]
     log: dict[str, Any]
     refine: RefineResult
+    assessment: Assessment
+
+    @property
+    def verdict(self) -> str:
+        return self.assessment.verdict.status
 
 
 @dataclass
@@ -95,15 +101,17 @@ class CalibrationPipeline:
         predictor = self.matcher(images, scans)
         refined = self.refine(images, scans, initial, predictor)
         final = self.finalize(refined, frames)
+        trust = self.assess(initial.drive or motion.drive, final, refined, initial, frames)
         self.times["total"] = time.perf_counter() - t_start
         log = self.log(initial, refined, final, frames, predictor)
+        log["assessment"] = trust.to_dict()
         with staged_output(self.out, force=True, products=PRODUCTS) as stage_dir:
             with self.timed("report"):
                 write_products(stage_dir, final, log, self.config.camera, report=self.config.report,
                                initial=initial.calibration, refined=refined, images=images, scans=scans,
                                frames=frames, dataset=str(drive.root), warnings=self.warnings,
-                               ground_truth=self.ground_truth)
-        return CalibrateOutcome(final, initial.calibration, self.out, self.warnings, log, refined)
+                               ground_truth=self.ground_truth, assessment=trust)
+        return CalibrateOutcome(final, initial.calibration, self.out, self.warnings, log, refined, trust)
 
     # ---------------------------------------------------------------------------------- stages
     def load_drive(self) -> Drive:
@@ -181,6 +189,26 @@ class CalibrationPipeline:
                          "iterations": len(refined.iterations)},
         }
         return final
+
+    def assess(self, drive: Drive, final: Calibration, refined: RefineResult, initial: _Initial,
+               frames: list[int]) -> Assessment:
+        """The verdict and the uncertainty from frames the refinement did not use (camlidar.trust)."""
+        held_frames = held_out_frames(len(drive), frames)
+        with self.timed("assessment"), Progress(console=self.console, transient=True) as bar:
+            task = bar.add_task("checking on held-out frames", total=len(held_frames) + 1)
+            images, scans = [], []
+            for i in held_frames:
+                images.append(drive[i].load_image())
+                scans.append(drive[i].load_points())
+                bar.advance(task)
+            held = [k for k in params.ALL if k in refined.std and refined.std[k] == 0.0]
+            trust = assess(images, scans, final, frames=held_frames, formal=refined.std,
+                           independent=bool(set(held_frames) - set(frames)),
+                           unclaimed_translation=unclaimed_translation(initial.report),
+                           concerns=concerns_from(self.warnings), held=held, seed=self.config.refine.seed)
+            bar.advance(task)
+        final.extras.update(trust.calibration_extras())
+        return trust
 
     def log(self, initial: _Initial, refined: RefineResult, final: Calibration, frames: list[int],
             predictor: Predictor) -> dict[str, Any]:

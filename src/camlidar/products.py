@@ -31,7 +31,7 @@ REPORT_FRAMES = 4  # overlays in the report, spread over the refinement frames
 def write_products(folder: Path, final: Calibration, log: dict[str, Any], camera: str, *, report: bool,
                    initial: Calibration, refined: RefineResult, images: Sequence[np.ndarray],
                    scans: Sequence[np.ndarray], frames: Sequence[int], dataset: str, warnings: Sequence[str],
-                   ground_truth: Calibration | None = None) -> None:
+                   ground_truth: Calibration | None = None, assessment=None) -> None:
     """Every product into ``folder`` (a staging folder: the caller moves it into place)."""
     final.save(folder / "calibration.yaml")
     atomic_write_text(folder / "calibration_opencv.yaml", to_opencv_yaml(final))
@@ -42,15 +42,23 @@ def write_products(folder: Path, final: Calibration, log: dict[str, Any], camera
     write_json(folder / "log.json", log)
     if report:
         write_report(folder / "report.html", report_data(dataset, initial, final, refined, images, scans, frames,
-                                                         warnings, log, ground_truth))
+                                                         warnings, log, ground_truth, assessment))
 
 
 def report_data(dataset: str, initial: Calibration, final: Calibration, refined: RefineResult,
                 images: Sequence[np.ndarray], scans: Sequence[np.ndarray], frames: Sequence[int],
-                warnings: Sequence[str], log: dict[str, Any], ground_truth: Calibration | None) -> ReportData:
+                warnings: Sequence[str], log: dict[str, Any], ground_truth: Calibration | None,
+                assessment=None) -> ReportData:
     """The report's inputs: the last accepted solve's statistics, a few overlays, the run's metadata."""
     fields = fields_from_joint_result(refined.joint)
     fields["warnings"] = list(warnings) + [w for w in fields["warnings"] if str(w.text) not in warnings]
+    verdict = None
+    if assessment is not None:
+        # The cards show the uncertainty from the held-out frames, not the solve's formal one.
+        fields["std"] = {k: (float("nan") if v is None else v) for k, v in assessment.uncertainty.items()}
+        fields["covariance"] = None
+        verdict = {**assessment.verdict.to_dict(), "estimated_error": assessment.estimated_error,
+                   "not_determined": assessment.not_determined, "frames": assessment.frames}
     picks = spread_frames(len(images), min(REPORT_FRAMES, len(images)))
     shown = [ReportFrame(f"frame {frames[i]}", images[i], scans[i]) for i in picks]
     before, after = refined.edge_alignment
@@ -69,5 +77,6 @@ def report_data(dataset: str, initial: Calibration, final: Calibration, refined:
             "LiDAR motion": log.get("initialization", {}).get("lidar_odometry", {}),
         },
         ground_truth=ground_truth,
+        verdict=verdict,
         **fields,
     )

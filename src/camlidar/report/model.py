@@ -101,6 +101,8 @@ class ReportData:
         parameter table, truth lines to the convergence plots and per-iteration errors.
     inlier_threshold_px: the inlier threshold, drawn on the residual histogram.
     auto_checks: add the report's own checks (see :func:`automatic_warnings`).
+    verdict: the trust assessment (:mod:`camlidar.trust.assess`): {status, reasons,
+        estimated_error, not_determined, frames}; shown as the banner when given.
     """
 
     dataset: str
@@ -120,6 +122,7 @@ class ReportData:
     title: str = "camlidar calibration report"
     auto_checks: bool = True
     max_depth: float = 60.0
+    verdict: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         for name, calib in (("initial", self.initial), ("final", self.final)):

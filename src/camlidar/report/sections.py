@@ -129,6 +129,8 @@ def header(data: ReportData, warns: list[ReportWarning], gt_err: dict[str, dict[
     if n_warn:
         counts.append(f"{n_warn} warning{'s' * (n_warn > 1)}")
     verdict_html = esc(verdict) + (f' <span class="count">({", ".join(counts)})</span>' if counts else "")
+    if data.verdict is not None:
+        cls, verdict_html = _trust_banner(data.verdict, counts)
     cards_html = (
         '<div class="cards-title">Final calibration (± 1σ)</div>'
         f'<div class="cards">{"".join(_result_cards(data))}</div>'
@@ -148,6 +150,29 @@ def header(data: ReportData, warns: list[ReportWarning], gt_err: dict[str, dict[
   {warnings_box(warns)}
   {cards_html}
 </header>"""
+
+
+_TRUST = {
+    "good": ("ok", "Verdict: good. On frames the fit did not use, the LiDAR contours meet the image edges where "
+                   "this calibration puts them"),
+    "uncertain": ("warn", "Verdict: uncertain. Check the reasons and the overlays before using this calibration"),
+    "failed": ("bad", "Verdict: failed. Do not use this calibration"),
+}
+
+
+def _trust_banner(v: dict, counts: list[str]) -> tuple[str, str]:
+    """The banner of a trust verdict: its status, the estimated error and the reasons."""
+    cls, text = _TRUST.get(v.get("status"), _TRUST["uncertain"])
+    e = v.get("estimated_error") or {}
+    est = ""
+    if e:
+        est = (f"estimated error {100 * e.get('translation_m', 0.0):.1f} cm, {e.get('rotation_deg', 0.0):.2f} deg, "
+               f"contours {e.get('reprojection_px', 0.0):.1f} px off (from {len(v.get('frames', []))} held-out frames)")
+    reasons = "".join(f"<li>{esc(r)}</li>" for r in v.get("reasons", []))
+    html = (esc(text) + (f' <span class="count">({", ".join(counts)})</span>' if counts else "")
+            + (f'<div class="count">{esc(est)}</div>' if est else "")
+            + (f'<ul class="count">{reasons}</ul>' if reasons else ""))
+    return cls, html
 
 
 def warnings_box(warns: list[ReportWarning]) -> str:

@@ -18,20 +18,36 @@ def summary_table(calib: Calibration, std: dict[str, float], errors: dict[str, d
     for name, value in zip(params.INTRINSICS, cam.params):
         s = std.get(name, 0.0)
         fmt = "{:10.3f}" if name in params.PINHOLE else "{:10.5f}"
-        sigma = f"± {fmt.format(s).strip()}" if s > 0 else "(held fixed in the final solve)"
+        sigma = ("(not determined)" if s is None or math.isnan(s) else
+                 f"± {fmt.format(s).strip()}" if s > 0 else "(held fixed in the final solve)")
         lines.append(f"  {name:>3} = {fmt.format(value)}  {sigma}")
     rv = np.degrees(matrix_to_rotvec(calib.T_cam_lidar[:3, :3]))
     t = calib.T_cam_lidar[:3, 3]
     lines.append(f"lidar_to_camera rotation vector [deg] = [{rv[0]:.3f}, {rv[1]:.3f}, {rv[2]:.3f}]  "
-                 f"(1σ {', '.join(f'{math.degrees(std.get(k, 0.0)):.3f}' for k in params.ROTATION)})")
+                 f"(1σ {', '.join(_sigma(std, k, math.degrees, '.3f') for k in params.ROTATION)})")
     lines.append(f"lidar_to_camera translation [m] = [{t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}]  "
-                 f"(1σ {', '.join(f'{std.get(k, 0.0):.4f}' for k in params.TRANSLATION)})")
+                 f"(1σ {', '.join(_sigma(std, k, float, '.4f') for k in params.TRANSLATION)})")
     if errors:
         lines.append("")
         lines.append(f"{'error vs ground truth':<24}{'translation [cm]':>18}{'rotation [deg]':>16}{'reproj. [px]':>14}")
         for key, e in errors.items():
             lines.append(f"{key:<24}{e['translation_cm']:>18.2f}{e['rotation_deg']:>16.3f}{e['reprojection_px']:>14.2f}")
     return "\n".join(lines)
+
+
+def _sigma(std: dict, key: str, unit, fmt: str) -> str:
+    s = std.get(key, 0.0)
+    return "not determined" if s is None or math.isnan(s) else format(unit(s), fmt)
+
+
+def verdict_line(verdict, estimated_error: dict[str, float] | None = None) -> str:
+    """The CLI's last line: the verdict, the estimated error and the first reasons."""
+    e = estimated_error or {}
+    est = (f" (estimated error {100 * e['translation_m']:.1f} cm, {e['rotation_deg']:.2f} deg, contours "
+           f"{e['reprojection_px']:.1f} px)" if e else "")
+    more = len(verdict.reasons) - 3
+    reasons = "; ".join(verdict.reasons[:3]) + (f"; +{more} more" if more > 0 else "")
+    return f"verdict: {verdict.status}{est}" + (f": {reasons}" if reasons else "")
 
 
 def inspect_lines(calib: Calibration) -> list[str]:

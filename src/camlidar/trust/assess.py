@@ -1,0 +1,254 @@
+"""How far a calibration can be trusted: uncertainty, what is not determined, and a verdict.
+
+The least-squares covariance of the final solve sees only the noise of its correspondences:
+on every drive measured it was 38-620x smaller than the error (issue #22). The evidence here
+is what the fit did not optimise: the edge probe (:mod:`camlidar.trust.edge_probe`) on
+frames the refinement did not use. Where the contours of those frames meet the image edges
+best tells, per direction, how far the calibration is off (the *offset*) and how well the
+frames agree on it (the bootstrap *spread*); a direction along which the agreement does not
+change is not determined by these frames.
+
+- **Uncertainty** (1 sigma, the units of ``uncertainty_1sigma``): per rotation and
+  translation component sqrt(formal^2 + spread^2 + offset^2): an offset the held-out frames
+  show is error the fit did not see. The focal lengths take the probe's common focal
+  direction; the principal point, which moves the image as a rotation does, takes the
+  rotation's pixel equivalent (f times its sigma) beside its own formal sigma. The
+  distortion keeps its formal sigma (the contours do not resolve it). A component neither
+  the fit nor the probe determines is ``None`` with a reason in ``not_determined``.
+- **Verdict**: ``failed`` when the held-out frames clearly prefer a calibration beyond the
+  limits (:data:`FAIL_LIMITS`), ``good`` when even the offset plus twice its spread is
+  within :data:`GOOD_LIMITS` with every direction seen and nothing in the run's own record
+  against it, ``uncertain`` otherwise. Limits follow the issue's line: no ``good`` for a
+  result worse than 5 cm, 0.5 deg or 5 px.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from camlidar import params
+from camlidar.data.calibration import Calibration
+from camlidar.frames import spread_frames
+from camlidar.trust.edge_probe import DIRECTIONS, ProbeResult, prepare, probe
+
+STATUSES = ("good", "uncertain", "failed")
+# (translation m, rotation deg, contour shift px)
+GOOD_LIMITS = (0.05, 0.5, 5.0)
+# Beyond these the held-out frames' preferred calibration is a different one. Wider than the
+# good limits: at the ground truth of KITTI drive 0009 the probe's maximum lies 4 cm / 0.1 deg /
+# 1.8 px away (the contours and edges of real scenes do not meet exactly), so a result must
+# be clearly beyond that to be called failed.
+FAIL_LIMITS = (0.10, 1.0, 8.0)
+# What the edges resolve on real scenes, per direction, in pixels of mean contour motion: at the
+# ground truth of KITTI drive 0009 the probe's maximum lies 0.25-1 px away along each direction,
+# the same on the drive's even and odd frames (so a bias, not noise: a scan's contours are wider
+# than its objects by about one beam, which reads as +0.3 % focal length and 4 cm forward). The
+# verdict counts only offsets beyond it; the uncertainty keeps them whole.
+RESOLUTION_PX = 1.0
+FAIL_MIN_T = 3.0  # the preferred calibration's per-frame gains must stand out (paired t)
+MAX_PROBE_FRAMES = 20  # held-out frames probed: ~10 s on one core with the bootstrap
+BOOTSTRAP = 20
+
+
+@dataclass
+class Verdict:
+    status: str
+    reasons: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"status": self.status, "reasons": list(self.reasons)}
+
+
+@dataclass
+class Assessment:
+    """What a calibration's trust rests on, as written beside it."""
+
+    verdict: Verdict
+    estimated_error: dict[str, float]  # translation_m, rotation_deg, reprojection_px (contour shift)
+    uncertainty: dict[str, float | None]  # params.ALL: 1 sigma, None where not determined
+    not_determined: dict[str, str]
+    held: list[str]
+    frames: list[int]  # the held-out frames probed
+    probe: ProbeResult
+
+    def calibration_extras(self) -> dict:
+        """The blocks of ``calibration.yaml`` / ``check.yaml``."""
+        return {
+            "uncertainty_1sigma": {"units": params.UNITS_NOTE, **self.uncertainty},
+            "not_determined": dict(self.not_determined),
+            "held": list(self.held),
+            "verdict": self.verdict.to_dict(),
+            "estimated_error": {k: float(v) for k, v in self.estimated_error.items()},
+        }
+
+    def to_dict(self) -> dict:
+        return {**self.calibration_extras(), "frames": self.frames, "probe": self.probe.to_dict()}
+
+
+def held_out_frames(n_available: int, used: Sequence[int], n: int = MAX_PROBE_FRAMES) -> list[int]:
+    """Up to ``n`` frames the refinement did not use, spread over the drive (all frames when
+    every frame was used: the probe then is not independent, which the verdict says)."""
+    rest = [i for i in range(n_available) if i not in set(used)]
+    pool = rest if len(rest) >= 3 else list(range(n_available))
+    return [pool[i] for i in spread_frames(len(pool), n)]
+
+
+def estimated_error(pr: ProbeResult) -> dict[str, float]:
+    o = pr.offset
+    return {
+        "translation_m": math.sqrt(sum(o[k] ** 2 for k in ("tx", "ty", "tz") if pr.seen[k])),
+        "rotation_deg": math.degrees(math.sqrt(sum(o[k] ** 2 for k in ("rx", "ry", "rz")))),
+        "reprojection_px": pr.shift_px,
+    }
+
+
+def _upper(pr: ProbeResult) -> tuple[float, float]:
+    """Translation (m) and rotation (deg): per component the offset beyond the resolution plus
+    twice its spread."""
+    def up(keys):
+        return math.sqrt(sum((max(0.0, abs(pr.offset[k]) - RESOLUTION_PX * pr.units[k])
+                              + 2 * _finite(pr.spread[k])) ** 2 for k in keys))
+    return up(("tx", "ty", "tz")), math.degrees(up(("rx", "ry", "rz")))
+
+
+def _finite(v: float) -> float:
+    return float(v) if v is not None and math.isfinite(v) else 0.0
+
+
+def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | None,
+                unclaimed_translation: Sequence[str] = ()) -> tuple[dict[str, float | None], dict[str, str]]:
+    """1 sigma per parameter and the map of those not determined (see the module's text)."""
+    formal = formal or {}
+    out: dict[str, float | None] = {}
+    nd: dict[str, str] = {}
+
+    def probe_part(k: str) -> float:
+        return math.hypot(pr.offset[k], _finite(pr.spread[k]))
+
+    for k in params.ROTATION + params.TRANSLATION:
+        if not pr.seen[k]:
+            if k in unclaimed_translation:
+                nd[k] = ("neither the drive's motion nor the edges of the held-out frames fix it (no turns, and "
+                         "moving it 3 px does not change how the LiDAR contours meet the image edges)")
+                out[k] = None
+                continue
+            if k in params.TRANSLATION and not math.isfinite(pr.profile_t[k]):
+                nd[k] = "no held-out frame shows LiDAR contours in the image"
+                out[k] = None
+                continue
+        out[k] = math.hypot(_finite(formal.get(k, 0.0)), probe_part(k))
+    cam = calib.camera
+    f_rel = probe_part("f")
+    for k, f in (("fx", cam.fx), ("fy", cam.fy)):
+        out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel)
+    # A principal-point error moves the image as a rotation about the other axis does.
+    for k, rot, f in (("cx", "ry", cam.fx), ("cy", "rx", cam.fy)):
+        rot_s = out.get(rot)
+        out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * rot_s) if rot_s is not None else None
+        if rot_s is None:
+            nd[k] = f"not told from the rotation {rot}, which is not determined"
+    for k in params.DISTORTION:
+        out[k] = _finite(formal.get(k, 0.0))
+    return out, nd
+
+
+def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[str, str] | None = None,
+            concerns: Sequence[str] = (), frames_are: str = "the fit did not use") -> Verdict:
+    """good / uncertain / failed from the probe and the run's own concerns (see the module's text)."""
+    est = estimated_error(pr)
+    t_up, r_up = _upper(pr)
+    reasons: list[str] = []
+    if pr.n_frames < 3:
+        return Verdict("uncertain", [*pr.notes, *concerns] or ["too few frames with LiDAR contours in the image"])
+    clear = math.isfinite(pr.gain_t) and pr.gain_t >= FAIL_MIN_T
+    measured = (("translation", est["translation_m"] * 100, FAIL_LIMITS[0] * 100, "cm", 1),
+                ("rotation", est["rotation_deg"], FAIL_LIMITS[1], "deg", 2),
+                ("contour shift", est["reprojection_px"], FAIL_LIMITS[2], "px", 1))
+    beyond = [f"{name} {val:.{nd}f} {unit} (limit {lim:g})" for name, val, lim, unit, nd in measured if val > lim]
+    if clear and beyond:
+        reasons.append(f"on {pr.n_frames} frames {frames_are}, the LiDAR contours meet the image edges clearly "
+                       f"better (paired t {pr.gain_t:.1f}) with a calibration off from this one by "
+                       + ", ".join(beyond))
+        return Verdict("failed", reasons + list(concerns))
+    if t_up > GOOD_LIMITS[0]:
+        reasons.append(f"the held-out frames put the translation within {100 * t_up:.1f} cm only (2 sigma)")
+    if r_up > GOOD_LIMITS[1]:
+        reasons.append(f"the held-out frames put the rotation within {r_up:.2f} deg only (2 sigma)")
+    if est["reprojection_px"] > GOOD_LIMITS[2]:
+        reasons.append(f"the LiDAR contours meet the image edges best {est['reprojection_px']:.1f} px away on the "
+                       "held-out frames")
+    unseen = [k for k in DIRECTIONS if not pr.seen[k]]
+    if unseen:
+        reasons.append("the held-out frames' edges do not determine " + ", ".join(unseen))
+    if not_determined:
+        reasons.append("not determined: " + ", ".join(sorted(not_determined)))
+    if not independent:
+        reasons.append("every frame of the drive was used by the fit: no held-out evidence")
+    reasons += list(concerns)
+    return Verdict("uncertain" if reasons else "good", reasons)
+
+
+def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Calibration, *,
+           frames: Sequence[int], formal: dict[str, float] | None = None, independent: bool = True,
+           unclaimed_translation: Sequence[str] = (), concerns: Sequence[str] = (),
+           held: Sequence[str] = (), seed: int = 0, frames_are: str = "the fit did not use") -> Assessment:
+    """The assessment of ``calib`` on these frames' images and (motion-compensated) scans."""
+    pr = probe(prepare(images, scans, seed=seed), calib, bootstrap=BOOTSTRAP, seed=seed)
+    unc, nd = uncertainty(calib, pr, formal, unclaimed_translation)
+    for k in held:
+        unc[k] = 0.0
+    v = verdict(pr, independent=independent, not_determined=nd, concerns=concerns, frames_are=frames_are)
+    return Assessment(v, estimated_error(pr), unc, nd, list(held), list(frames), pr)
+
+
+# Warnings of a run that put its result in doubt on their own (the verdict is then at best uncertain).
+CONCERNS = (
+    "agrees with the LiDAR's over fewer than 3 consecutive frames",
+    "the SfM points do not meet the LiDAR surfaces",
+    "structure alignment skipped",
+    "lens is implausible",
+)
+
+
+def concerns_from(warnings: Sequence[str]) -> list[str]:
+    return [w for w in warnings if any(c in w for c in CONCERNS)]
+
+
+def unclaimed_translation(init_report: dict) -> list[str]:
+    """Translation components (tx, ty, tz) neither the motion nor the surfaces claimed."""
+    st = init_report.get("structure") or {}
+    claimed = st.get("translation_claimed") if st.get("used") else None
+    if claimed is None:
+        claimed = (init_report.get("hand_eye") or {}).get("translation_claimed")
+    if claimed is None:  # a user's --init: nothing was estimated
+        return []
+    return [k for k, c in zip(params.TRANSLATION, claimed) if not c]
+
+
+def assess_result(dataset, out_dir, *, camera: str | None = None) -> Assessment:
+    """The assessment of a finished ``calibrate`` run in ``out_dir`` (its calibration.yaml and
+    log.json), on its drive's held-out frames: for runs made before calibrate wrote one."""
+    import json
+    from pathlib import Path
+
+    from camlidar.data.dataset import open_dataset
+    from camlidar.init.motion import compensated
+
+    out = Path(out_dir)
+    log = json.loads((out / "log.json").read_text())
+    calib = Calibration.load(out / "calibration.yaml")
+    cfg = log.get("config", {})
+    drive = open_dataset(dataset, camera=camera or cfg.get("camera", "image_02"))
+    drive = compensated(drive, enabled=cfg.get("init", {}).get("motion_compensation", True))
+    used = log.get("frames", [])
+    frames = held_out_frames(len(drive), used)
+    images = [drive[i].load_image() for i in frames]
+    scans = [drive[i].load_points() for i in frames]
+    return assess(images, scans, calib, frames=frames, formal=log.get("std"),
+                  independent=bool(set(frames) - set(used)),
+                  unclaimed_translation=unclaimed_translation(log.get("initialization", {})),
+                  concerns=concerns_from(log.get("warnings", [])))

@@ -1,0 +1,254 @@
+"""Where the image edges say a calibration should be: a search of the edge agreement around it.
+
+The evidence for trusting a calibration has to be something its fit did not optimise. Here it
+is the agreement of the scans' depth contours with the image edges (Levinson & Thrun's
+objective, :mod:`camlidar.alignment`) on frames the fit did not use: if a small change of
+the calibration makes the contours meet the edges clearly better on those frames, the
+calibration is off by about that change. The probe searches that change over seven
+directions, each scaled so that one unit moves the contour points by one pixel on average:
+
+- ``rx, ry, rz``: a rotation of the camera (rad, left perturbation of ``T_cam_lidar``; it
+  also stands for a principal-point error, which moves the points the same way),
+- ``tx, ty, tz``: a shift of the camera (m, camera axes),
+- ``f``: a common relative change of ``fx`` and ``fy``.
+
+The search is coarse to fine (edge maps blurred by 4, then 2 px: the score's basin grows
+with the blur; not 8 px: at the ground truth of KITTI drive 0009 the maximum of that blur
+lay 69 cm / 1 deg / 12 px away, where blurred dense texture gathers more edge strength) and
+its result is a :class:`ProbeResult`: the offset to the score's maximum,
+per direction; the spread of that maximum over resamplings of the frames (bootstrap); the
+paired t statistic of the per-frame gains at the maximum; and, per direction, whether the
+score changes at all within a few pixels (a direction it does not see is *not determined*,
+e.g. the translation along the optical axis when every contour is far away).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from camlidar.alignment import image_edge_map, lidar_edge_points
+from camlidar.data.calibration import Calibration
+from camlidar.geometry.camera import Camera
+from camlidar.geometry.transforms import make_pose, rotvec_to_matrix, transform_points
+
+DIRECTIONS: tuple[str, ...] = ("rx", "ry", "rz", "tx", "ty", "tz", "f")
+LEVELS_SIGMA_PX: tuple[float, ...] = (4.0, 2.0)
+# Per level: the first and the last step of the pattern search, in pixels of mean motion.
+LEVEL_STEPS_PX: tuple[tuple[float, float], ...] = ((4.0, 1.0), (2.0, 0.25))
+MAX_POINTS_PER_FRAME = 4000  # contour points a frame keeps (a random subset beyond: ~8 ms per frame and step)
+PROFILE_PX = 3.0  # a direction is seen when moving this far along it lowers the score clearly
+PROFILE_MIN_T = 3.0  # ... with a paired t over the frames of at least this
+MIN_FRAMES = 3
+
+
+@dataclass
+class ProbeFrame:
+    """One frame's contour points (LiDAR frame) and its edge map at every level's blur."""
+
+    points: np.ndarray
+    edge_maps: dict[float, np.ndarray]
+
+
+@dataclass
+class ProbeResult:
+    """The edge agreement's maximum near a calibration (offsets: the calibration minus the maximum)."""
+
+    offset: dict[str, float]  # the maximum's change from the calibration, per direction (rad, m, relative)
+    spread: dict[str, float]  # 1-sigma of that change over bootstrap resamplings of the frames
+    seen: dict[str, bool]  # whether the score changes along the direction within PROFILE_PX
+    profile_t: dict[str, float]  # paired t of the score's fall PROFILE_PX away from the maximum, per direction
+    units: dict[str, float]  # one pixel of mean contour motion, per direction
+    score_given: float
+    score_best: float
+    gain_t: float  # paired t over frames of the best's per-frame gains over the given calibration
+    shift_px: float  # mean motion of the contour points from the given calibration to the best one
+    n_frames: int
+    n_points: int
+    best: Calibration | None = None
+    evaluations: int = 0
+    notes: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {
+            "offset": self.offset, "spread": self.spread, "seen": self.seen, "profile_t": self.profile_t,
+            "units": self.units, "score_given": self.score_given, "score_best": self.score_best,
+            "gain_t": self.gain_t, "shift_px": self.shift_px, "n_frames": self.n_frames,
+            "n_points": self.n_points, "evaluations": self.evaluations, "notes": self.notes,
+        }
+
+
+def prepare(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], seed: int = 0) -> list[ProbeFrame]:
+    """Contour points (vertical contours too) and blurred edge maps of each frame."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for image, scan in zip(images, scans):
+        pts = lidar_edge_points(np.asarray(scan, dtype=np.float64)[:, :3], vertical=True)
+        if len(pts) > MAX_POINTS_PER_FRAME:
+            pts = pts[np.sort(rng.choice(len(pts), MAX_POINTS_PER_FRAME, replace=False))]
+        out.append(ProbeFrame(pts, {s: image_edge_map(image, sigma_px=s) for s in LEVELS_SIGMA_PX}))
+    return out
+
+
+def perturbed(calib: Calibration, delta: np.ndarray) -> Calibration:
+    """The calibration moved by ``delta`` = (rx, ry, rz, tx, ty, tz, f) in DIRECTIONS' units."""
+    d = np.asarray(delta, dtype=np.float64)
+    step = make_pose(rotvec_to_matrix(d[:3]), d[3:6])
+    cam = calib.camera
+    scaled = Camera(cam.fx * (1.0 + d[6]), cam.fy * (1.0 + d[6]), cam.cx, cam.cy, cam.distortion,
+                    width=cam.width, height=cam.height)
+    return Calibration(scaled, step @ calib.T_cam_lidar)
+
+
+class _Scorer:
+    """Per-frame edge sums at the contour points as projected by a perturbed calibration.
+
+    The points are those the given calibration sees in the image (a fixed set, so that the
+    score of two calibrations compares the same points); a point pushed out of the image
+    counts with strength 0.
+    """
+
+    def __init__(self, frames: Sequence[ProbeFrame], calib: Calibration):
+        self.calib, self.frames = calib, frames
+        self.cam_points: list[np.ndarray] = []
+        for f in frames:
+            pc = transform_points(calib.T_cam_lidar, f.points) if len(f.points) else np.zeros((0, 3))
+            _, ok = calib.camera.project(pc, in_image=True)
+            self.cam_points.append(pc[ok])
+        self.counts = np.array([len(p) for p in self.cam_points], dtype=np.float64)
+        self.evaluations = 0
+
+    def pixels(self, delta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        c = perturbed(Calibration(self.calib.camera, np.eye(4)), delta)
+        return [c.camera.project(transform_points(c.T_cam_lidar, p)) for p in self.cam_points]
+
+    def frame_sums(self, delta: np.ndarray, sigma: float) -> np.ndarray:
+        self.evaluations += 1
+        out = np.zeros(len(self.frames))
+        cam = self.calib.camera
+        for i, ((uv, ok), f) in enumerate(zip(self.pixels(delta), self.frames)):
+            ok = ok & cam.in_image(uv)
+            if not ok.any():
+                continue
+            q = uv[ok].astype(np.float32)
+            out[i] = float(cv2.remap(f.edge_maps[sigma], q[:, 0:1], q[:, 1:2], cv2.INTER_LINEAR).sum())
+        return out
+
+    def units(self) -> np.ndarray:
+        """Per direction: the change that moves the points by one pixel on average."""
+        eps = np.array([1e-4, 1e-4, 1e-4, 1e-3, 1e-3, 1e-3, 1e-4])
+        base = self.pixels(np.zeros(7))
+        out = np.zeros(7)
+        for k in range(7):
+            d = np.zeros(7)
+            d[k] = eps[k]
+            moved = self.pixels(d)
+            disp = np.concatenate([np.linalg.norm(m[0] - b[0], axis=1) for m, b in zip(moved, base)])
+            out[k] = eps[k] / max(float(np.mean(disp)), 1e-12) if len(disp) else eps[k]
+        return out
+
+    def shift_px(self, delta: np.ndarray) -> float:
+        base, moved = self.pixels(np.zeros(7)), self.pixels(delta)
+        disp = np.concatenate([np.linalg.norm(m[0] - b[0], axis=1) for m, b in zip(moved, base)])
+        return float(np.mean(disp)) if len(disp) else 0.0
+
+
+def _pattern_search(score, x0: np.ndarray, step: float, min_step: float, max_evals: int = 2000) -> np.ndarray:
+    """Maximise ``score`` (of a 7-vector in pixel units) by compass search from ``x0``."""
+    x, best = x0.copy(), score(x0)
+    n = 0
+    while step >= min_step and n < max_evals:
+        improved = False
+        for k in range(len(x)):
+            for sgn in (1.0, -1.0):
+                y = x.copy()
+                y[k] += sgn * step
+                s = score(y)
+                n += 1
+                if s > best:
+                    x, best, improved = y, s, True
+                    break
+        if not improved:
+            step *= 0.5
+    return x
+
+
+def _paired_t(a: np.ndarray, b: np.ndarray, counts: np.ndarray) -> float:
+    """Paired t of the per-frame mean strength ``b`` over ``a`` (frames with points only)."""
+    ok = counts > 0
+    if ok.sum() < MIN_FRAMES:
+        return float("nan")
+    d = (b[ok] - a[ok]) / counts[ok]
+    sd = float(d.std(ddof=1))
+    return float(d.mean() / (sd / np.sqrt(ok.sum()))) if sd > 0 else float("nan")
+
+
+def probe(frames: Sequence[ProbeFrame], calib: Calibration, *, bootstrap: int = 20, seed: int = 0,
+          directions: Sequence[str] = DIRECTIONS) -> ProbeResult:
+    """Search the edge agreement's maximum near ``calib`` on ``frames`` (see the module's text).
+
+    ``directions``: those searched (the others stay at the calibration); ``bootstrap``: the
+    frame resamplings the spread is measured on (each a fine-level search from the maximum).
+    """
+    sc = _Scorer(frames, calib)
+    n_frames = int((sc.counts > 0).sum())
+    free = np.array([d in directions for d in DIRECTIONS])
+    if n_frames < MIN_FRAMES:
+        zero = dict.fromkeys(DIRECTIONS, 0.0)
+        return ProbeResult(zero, dict.fromkeys(DIRECTIONS, float("nan")), dict.fromkeys(DIRECTIONS, False),
+                           dict.fromkeys(DIRECTIONS, float("nan")), zero, 0.0, 0.0, float("nan"), 0.0, n_frames,
+                           int(sc.counts.sum()), calib, 0,
+                           [f"only {n_frames} frames show LiDAR contours in the image: no edge evidence"])
+    units = sc.units()
+    total = sc.counts.sum()
+
+    def delta_of(x: np.ndarray) -> np.ndarray:
+        return np.where(free, x, 0.0) * units
+
+    def pooled(weights: np.ndarray, sigma: float):
+        wsum = float((weights * sc.counts).sum())
+        return lambda x: float((weights * sc.frame_sums(delta_of(x), sigma)).sum()) / wsum
+
+    ones = np.ones(len(frames))
+    x = np.zeros(7)
+    for sigma, steps in zip(LEVELS_SIGMA_PX, LEVEL_STEPS_PX):
+        x = _pattern_search(pooled(ones, sigma), x, *steps)
+    fine = LEVELS_SIGMA_PX[-1]
+
+    rng = np.random.default_rng(seed)
+    boots = []
+    for _ in range(bootstrap):
+        w = np.bincount(rng.integers(0, len(frames), len(frames)), minlength=len(frames)).astype(np.float64)
+        if (w * sc.counts).sum() == 0:
+            continue
+        boots.append(_pattern_search(pooled(w, fine), x, 1.0, 0.25, max_evals=400))
+    spread_px = np.std(np.array(boots), axis=0, ddof=1) if len(boots) >= 3 else np.full(7, np.nan)
+
+    best_sums = sc.frame_sums(delta_of(x), fine)
+    given_sums = sc.frame_sums(np.zeros(7), fine)
+    profile_t = {}
+    for k, name in enumerate(DIRECTIONS):
+        if not free[k]:
+            profile_t[name] = float("nan")
+            continue
+        falls = []
+        for sgn in (1.0, -1.0):
+            y = x.copy()
+            y[k] += sgn * PROFILE_PX
+            falls.append(_paired_t(sc.frame_sums(delta_of(y), fine), best_sums, sc.counts))
+        profile_t[name] = float(np.nanmin(falls)) if not np.all(np.isnan(falls)) else float("nan")
+    seen = {n: bool(free[k] and np.isfinite(profile_t[n]) and profile_t[n] >= PROFILE_MIN_T)
+            for k, n in enumerate(DIRECTIONS)}
+    d_best = delta_of(x)
+    return ProbeResult(
+        offset={n: float(-d_best[k]) for k, n in enumerate(DIRECTIONS)},
+        spread={n: float(spread_px[k] * units[k]) if free[k] else float("nan") for k, n in enumerate(DIRECTIONS)},
+        seen=seen, profile_t=profile_t,
+        units={n: float(units[k]) for k, n in enumerate(DIRECTIONS)},
+        score_given=float(given_sums.sum() / total), score_best=float(best_sums.sum() / total),
+        gain_t=_paired_t(given_sums, best_sums, sc.counts), shift_px=sc.shift_px(d_best),
+        n_frames=n_frames, n_points=int(total), best=perturbed(calib, d_best), evaluations=sc.evaluations,
+    )

@@ -1,0 +1,88 @@
+"""The trust assessment: the edge probe on a simulated drive, and the verdict's rules."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from camlidar.data.calibration import Calibration
+from camlidar.data.drive import open_folder
+from camlidar.sim.drive import simulate_drive
+from camlidar.trust.assess import FAIL_LIMITS, assess, held_out_frames, uncertainty, unclaimed_translation, verdict
+from camlidar.trust.edge_probe import DIRECTIONS, ProbeResult, perturbed
+from fixtures.synthetic import kitti_like_calibration
+
+
+@pytest.fixture(scope="module")
+def sim_frames(tmp_path_factory):
+    out = simulate_drive(tmp_path_factory.mktemp("trust") / "d", frames=6, seed=11, progress=False, sweep="instant")
+    drive = open_folder(out)
+    return ([f.load_image() for f in drive], [f.load_points() for f in drive],
+            Calibration.load(Path(out) / "ground_truth.yaml"))
+
+
+def _probe_result(offset_px: dict[str, float], *, gain_t: float = 10.0, shift: float = 0.0,
+                  seen: dict[str, bool] | None = None, n_frames: int = 12) -> ProbeResult:
+    units = {"rx": 1e-3, "ry": 1e-3, "rz": 3e-3, "tx": 0.02, "ty": 0.02, "tz": 0.05, "f": 3e-3}
+    return ProbeResult(
+        offset={k: offset_px.get(k, 0.0) * units[k] for k in DIRECTIONS},
+        spread={k: 0.2 * units[k] for k in DIRECTIONS}, seen=seen or dict.fromkeys(DIRECTIONS, True),
+        profile_t=dict.fromkeys(DIRECTIONS, 8.0), units=units, score_given=0.3, score_best=0.31, gain_t=gain_t,
+        shift_px=shift, n_frames=n_frames, n_points=10000)
+
+
+@pytest.mark.slow
+def test_probe_tells_the_ground_truth_from_a_calibration_half_a_degree_5_cm_and_3_percent_off(sim_frames):
+    images, scans, gt = sim_frames
+    frames = list(range(len(images)))
+    at_gt = assess(images, scans, gt, frames=frames)
+    assert at_gt.verdict.status == "good", at_gt.verdict.reasons
+    assert at_gt.estimated_error["reprojection_px"] < 3.0
+    delta = np.r_[np.deg2rad([0.3, -0.3, 0.24]), [0.03, -0.03, 0.03], 0.03]  # 0.49 deg, 5.2 cm, 3 %
+    off = assess(images, scans, perturbed(gt, delta), frames=frames)
+    assert off.verdict.status == "failed", off.verdict.reasons
+    assert off.estimated_error["reprojection_px"] > 8.0
+    # The probe's maximum is the ground truth's neighbourhood again: the focal length within 1 %.
+    assert abs(off.probe.offset["f"] - 0.03) < 0.01
+    assert off.probe.gain_t > 3.0
+
+
+def test_clear_gain_beyond_the_limits_fails_and_a_small_one_is_good():
+    bad = verdict(_probe_result({"ry": 12.0}, shift=FAIL_LIMITS[2] + 4))
+    assert bad.status == "failed" and "clearly better" in bad.reasons[0]
+    assert verdict(_probe_result({"ry": 0.5}, shift=1.0)).status == "good"
+    # Beyond the limits but not clearly better than the given one (t below 3): not failed.
+    assert verdict(_probe_result({"ry": 12.0}, shift=12.0, gain_t=1.0)).status == "uncertain"
+
+
+def test_a_direction_the_edges_do_not_see_makes_the_verdict_uncertain_never_good():
+    seen = dict.fromkeys(DIRECTIONS, True) | {"tz": False}
+    v = verdict(_probe_result({}, shift=0.5, seen=seen))
+    assert v.status == "uncertain" and any("tz" in r for r in v.reasons)
+    assert verdict(_probe_result({}, n_frames=2)).status == "uncertain"
+    assert verdict(_probe_result({}), concerns=["the SfM points do not meet the LiDAR surfaces"]).status == "uncertain"
+
+
+def test_an_unclaimed_translation_the_edges_do_not_see_is_not_determined_not_a_tiny_sigma():
+    seen = dict.fromkeys(DIRECTIONS, True) | {"tz": False}
+    pr = _probe_result({"tx": 2.0}, seen=seen)
+    calib = kitti_like_calibration()
+    formal = dict.fromkeys(["tx", "ty", "tz", "rx", "ry", "rz", "fx", "fy", "cx", "cy"], 1e-4)
+    unc, nd = uncertainty(calib, pr, formal, unclaimed_translation=["tz"])
+    assert unc["tz"] is None and "tz" in nd and "turns" in nd["tz"]
+    # The offset the held-out frames show is in the sigma: 2 px of 2 cm each, not the formal 0.1 mm.
+    assert math.isclose(unc["tx"], math.hypot(1e-4, math.hypot(0.04, 0.004)), rel_tol=1e-6)
+    assert unc["cx"] > calib.camera.fx * unc["ry"] * 0.99
+
+
+def test_held_out_frames_are_those_the_refinement_did_not_use():
+    used = [0, 10, 20, 30, 40]
+    held = held_out_frames(45, used, n=8)
+    assert len(held) == 8 and not set(held) & set(used)
+    assert held_out_frames(3, [0, 1, 2]) == [0, 1, 2]  # nothing left: all frames, and the verdict says so
+    report = {"structure": {"used": True, "translation_claimed": [True, False, False]}}
+    assert unclaimed_translation(report) == ["ty", "tz"]
+    assert unclaimed_translation({"hand_eye": {"translation_claimed": [True, True, True]}}) == []
