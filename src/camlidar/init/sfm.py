@@ -44,6 +44,7 @@ from camlidar.init.learned import (
 )
 from camlidar.init.mapping import INTRINSIC_STAGES, MappingRun, final_ba, map_best_model
 from camlidar.init.sfm_checks import MAX_ROTATION_DISAGREEMENT_DEG, plausibility_problems, rotation_disagreement_deg
+from camlidar.init.worker import call_in_worker
 
 _HINT = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "
          "fewer moving objects), or give an initial camera")
@@ -150,21 +151,32 @@ def run_sfm(
         start = None if camera is None else colmap_opencv_params(camera.scaled(small[0] / width) if factor < 1
                                                                  else camera)
         sfm = _SfMRun(tmp_p, img_dir, names, indices, (width, height), small, camera, start, min_registered,
-                      num_threads, seed, focal_factors, retries, on_step, lidar_poses, focal_hint, verbose)
-        if kind == "sift":
-            return sfm.run("sift", t0)
+                      num_threads, seed, focal_factors, retries, None, lidar_poses, focal_hint, verbose)
+        # COLMAP's calls run minutes each without returning to Python: in a worker process, so
+        # that Ctrl-C stops them and this folder is removed (camlidar.init.worker).
+        return call_in_worker(_features_and_mapping, sfm, kind, t0, xfeat_window, xfeat_keypoints,
+                              work_dir=tmp_p, on_step=on_step)
+
+
+def _features_and_mapping(sfm: _SfMRun, kind: str, t0: float, window: int, top_k: int,
+                          on_step: Callable[[str], None] | None = None) -> SfMResult:
+    """Features ``kind`` (XFeat falling back to SIFT), matches and mapping: run_sfm's worker."""
+    colmap_log_level(sfm.verbose)  # a fresh process: glog at its default
+    sfm.on_step = on_step
+    if kind == "sift":
+        return sfm.run("sift", t0)
+    try:
+        return sfm.run("xfeat", t0, window, top_k)
+    except (SfMError, LearnedFeaturesError) as exc:
+        # SIFT needs its own database; the images are written already.
+        t_sift = time.perf_counter()
         try:
-            return sfm.run("xfeat", t0, xfeat_window, xfeat_keypoints)
-        except (SfMError, LearnedFeaturesError) as exc:
-            # SIFT needs its own database; the images are written already.
-            t_sift = time.perf_counter()
-            try:
-                res = sfm.run("sift", t_sift)
-            except SfMError as exc_sift:
-                raise SfMError(f"with XFeat + LighterGlue: {exc}; with SIFT: {exc_sift}") from exc_sift
-            res.features_fallback = str(exc)
-            res.timings["xfeat_s"] = t_sift - t0
-            return res
+            res = sfm.run("sift", t_sift)
+        except SfMError as exc_sift:
+            raise SfMError(f"with XFeat + LighterGlue: {exc}; with SIFT: {exc_sift}") from exc_sift
+        res.features_fallback = str(exc)
+        res.timings["xfeat_s"] = t_sift - t0
+        return res
 
 
 @dataclass

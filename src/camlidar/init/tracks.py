@@ -26,6 +26,7 @@ from camlidar.init.colmap_io import (
     write_images,
 )
 from camlidar.init.sfm import SfMResult
+from camlidar.init.worker import call_in_worker
 
 
 def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_poses: dict[int, np.ndarray],
@@ -42,15 +43,28 @@ def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_pose
         img_dir = tmp_p / "images"
         img_dir.mkdir()
         names = write_images(drive, frames, img_dir, on_frame=on_step)
-        db = tmp_p / "database.db"
-        extract_features(db, img_dir, colmap_opencv_params(camera), num_threads)
-        match_sequential(db, num_threads, seed, overlap)
-        rec = _posed_model(db, names, cam_poses)
-        rec = _triangulate(rec, db, img_dir, tmp_p / "model", min_angle_deg)
-    points, errors, observations = model_tracks(rec, names)
-    reproj = float(rec.compute_mean_reprojection_error()) if len(points) else float("nan")
+        # COLMAP's calls do not return to Python for long: in a worker process, so that Ctrl-C
+        # stops them and this folder is removed (camlidar.init.worker).
+        points, errors, observations, reproj = call_in_worker(
+            _tracks, tmp_p, img_dir, names, camera, cam_poses, overlap, num_threads, seed, min_angle_deg, verbose,
+            work_dir=tmp_p)
     return SfMResult(camera, {k: cam_poses[k] for k in frames}, points, reproj, len(frames),
                      observations=observations, point_errors=errors)
+
+
+def _tracks(tmp_p: Path, img_dir: Path, names: dict[str, int], camera: Camera, cam_poses: dict[int, np.ndarray],
+            overlap: int, num_threads: int, seed: int, min_angle_deg: float, verbose: bool):
+    """Features, sequential matches and triangulation: triangulate_tracks' worker. Returns the
+    points, their errors, the observations and the mean re-projection error."""
+    colmap_log_level(verbose)  # a fresh process: glog at its default
+    db = tmp_p / "database.db"
+    extract_features(db, img_dir, colmap_opencv_params(camera), num_threads)
+    match_sequential(db, num_threads, seed, overlap)
+    rec = _posed_model(db, names, cam_poses)
+    rec = _triangulate(rec, db, img_dir, tmp_p / "model", min_angle_deg)
+    points, errors, observations = model_tracks(rec, names)
+    reproj = float(rec.compute_mean_reprojection_error()) if len(points) else float("nan")
+    return points, errors, observations, reproj
 
 
 def _posed_model(db: Path, names: dict[str, int], cam_poses: dict[int, np.ndarray]):
