@@ -10,6 +10,7 @@ logs are quiet unless ``--verbose``; Python warnings are shown once each, as one
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -464,14 +465,15 @@ def reimage(
 
 
 def main(argv: list[str] | None = None) -> int:
+    received: list[int] = []
+    previous = _install_signal_handlers(received)
     try:
         rc = app(args=argv, standalone_mode=False)
     except CamlidarError as exc:
         typer.echo(f"camlidar: error: {exc}", err=True)
         return 2
     except KeyboardInterrupt:
-        typer.echo("camlidar: interrupted", err=True)
-        return 130
+        return _interrupted(received)
     except typer.Exit as exc:
         return exc.exit_code
     except Exception as exc:  # click's usage errors
@@ -481,7 +483,40 @@ def main(argv: list[str] | None = None) -> int:
         if isinstance(exc, _abort_types()):
             return 1
         raise
+    finally:
+        _restore_signal_handlers(previous)
+    if received or rc == 130:
+        # typer turns KeyboardInterrupt into a silent Exit(130) on its way out
+        return _interrupted(received)
     return rc if isinstance(rc, int) else 0
+
+
+def _install_signal_handlers(received: list[int]) -> dict[int, object]:
+    """SIGINT and SIGTERM raise KeyboardInterrupt, noting which came: one path (the ``finally``
+    clauses that remove temporary and staging folders) for Ctrl-C and for a ``kill``."""
+
+    def handler(signum, frame):
+        received.append(signum)
+        raise KeyboardInterrupt
+
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread: leave signals alone
+            break
+    return previous
+
+
+def _restore_signal_handlers(previous: dict[int, object]) -> None:
+    for sig, old in previous.items():
+        signal.signal(sig, old)
+
+
+def _interrupted(received: list[int]) -> int:
+    """One line, and the shell's code for death by that signal: 130 for SIGINT, 143 for SIGTERM."""
+    typer.echo("camlidar: interrupted", err=True)
+    return 143 if received and received[0] == signal.SIGTERM else 130
 
 
 def _click_exception_types() -> tuple[type, ...]:
