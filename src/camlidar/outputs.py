@@ -7,12 +7,15 @@ and an earlier result is never overwritten unless the caller asks for it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import platform
 import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -42,17 +45,50 @@ def staged_output(out: Path, force: bool = False, products: Iterable[str] = ()) 
     out = Path(out)
     products = list(products)
     check_output_dir(out, products, force)
+    created = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=".camlidar-partial-", dir=out))
+    done = False
     try:
-        yield stage
-        for item in sorted(stage.iterdir()):
-            target = out / item.name
-            if target.is_dir() and not target.is_symlink():
-                shutil.rmtree(target)
-            os.replace(item, target)
+        stage = Path(tempfile.mkdtemp(prefix=".camlidar-partial-", dir=out))
+        try:
+            yield stage
+            # A signal half-way through these moves would leave part of a result: it waits until they end.
+            with _signals_deferred():
+                for item in sorted(stage.iterdir()):
+                    target = out / item.name
+                    if target.is_dir() and not target.is_symlink():
+                        shutil.rmtree(target)
+                    os.replace(item, target)
+                done = True
+        finally:
+            shutil.rmtree(stage, ignore_errors=True)
     finally:
-        shutil.rmtree(stage, ignore_errors=True)
+        if created and not done:
+            # A failed or interrupted run leaves no --out folder it made (empty now; kept if not).
+            with contextlib.suppress(OSError):
+                out.rmdir()
+
+
+@contextmanager
+def _signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM noted, not acted on, inside the block; the first is handled as usual after it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    got: list[int] = []
+    sigs = (signal.SIGINT, signal.SIGTERM)
+    old = {s: signal.signal(s, lambda signum, frame: got.append(signum)) for s in sigs}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if got:
+            handler = old[got[0]]
+            if callable(handler):
+                handler(got[0], None)  # Python's or the CLI's handler: raises KeyboardInterrupt
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(got[0])
 
 
 def jsonable(obj: Any) -> Any:

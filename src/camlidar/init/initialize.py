@@ -43,6 +43,7 @@ from camlidar.init.surface_priors import PP_GUESS_STD_FRAC, widen_rotation_prior
 from camlidar.init.tracks import triangulate_tracks
 from camlidar.metrics import rotation_error_deg, translation_error
 from camlidar.outputs import jsonable as _jsonable
+from camlidar.outputs import staged_output
 
 MIN_TRAVEL_M = 0.5  # below this the drive is taken as standing still: SfM has no baseline
 DENSE_MAX_POINTS = 20000  # all of a drive's dense tracks (~9 000): the point is more observations
@@ -474,7 +475,9 @@ def write_outputs(result: InitResult, out_dir: str | os.PathLike, force: bool = 
         for p in (yaml_p, json_p):
             if p.exists():
                 raise CamlidarError(f"{p}: exists already (use --force to overwrite)")
-    out.mkdir(parents=True, exist_ok=True)
-    result.calibration.save(yaml_p)
-    atomic_write_text(json_p, json.dumps(_jsonable(result.report), indent=2))
+    # Staged, both files moved into place together: a full disk or a Ctrl-C between the two
+    # writes once left a new initial.yaml beside the last run's initialize.json.
+    with staged_output(out, force=True) as stage:
+        result.calibration.save(stage / yaml_p.name)
+        atomic_write_text(stage / json_p.name, json.dumps(_jsonable(result.report), indent=2))
     return yaml_p, json_p
