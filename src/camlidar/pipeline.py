@@ -94,9 +94,10 @@ class CalibrationPipeline:
         t_start = time.perf_counter()
         check_output_dir(self.out, PRODUCTS, self.force)  # fail before any heavy work
         drive = self.load_drive()
+        # A --frames beyond the drive is refused here, not after minutes of initialization.
+        frames = choose_frames(self.config.frames, len(drive), self.config.n_frames)
         motion = self.compensate_motion(drive)
         initial = self.initialize(motion)
-        frames = choose_frames(self.config.frames, len(drive), self.config.n_frames)
         images, scans = self.load_frames(initial.drive or motion.drive, frames)
         predictor = self.matcher(images, scans)
         refined = self.refine(images, scans, initial, predictor)
@@ -203,7 +204,7 @@ class CalibrationPipeline:
                 bar.advance(task)
             held = [k for k in params.ALL if k in refined.std and refined.std[k] == 0.0]
             trust = assess(images, scans, final, frames=held_frames, formal=refined.std,
-                           independent=bool(set(held_frames) - set(frames)),
+                           independent=not set(held_frames) & set(frames),
                            unclaimed_translation=unclaimed_translation(initial.report),
                            concerns=concerns_from(self.warnings), held=held, seed=self.config.refine.seed)
             bar.advance(task)

@@ -24,7 +24,9 @@ motion-compensated already (each one at a single instant).
 
 from __future__ import annotations
 
+import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -74,6 +76,10 @@ def read_scan(path: str | os.PathLike, columns: int = 4) -> np.ndarray:
     finite = np.isfinite(pts[:, :3]).all(axis=1)
     if not finite.any():
         raise InputError(path, "corrupt scan: no finite points")
+    if not finite.all():
+        # Dropped, and said (once per file: warnings repeat per message): a scan half NaN is a broken driver.
+        warnings.warn(f"{path}: {int((~finite).sum())} of {len(pts)} points with a non-finite coordinate dropped",
+                      stacklevel=2)
     return pts[finite]
 
 
@@ -233,7 +239,11 @@ def list_files(folder: Path, suffixes: tuple[str, ...]) -> list[Path]:
 def read_timestamps(path: Path, n: int) -> list[tuple[float | None, float | None]]:
     """``timestamps.txt``: one line per frame, "image_time [scan_time]"."""
     rows: list[tuple[float | None, float | None]] = []
-    for lineno, line in enumerate(path.read_text().splitlines(), 1):
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:  # random bytes were a traceback
+        raise InputError(path, "not a text file") from None
+    for lineno, line in enumerate(text.splitlines(), 1):
         parts = line.split()
         if not parts or line.lstrip().startswith("#"):
             continue
@@ -241,6 +251,9 @@ def read_timestamps(path: Path, n: int) -> list[tuple[float | None, float | None
             vals = [float(p) for p in parts[:2]]
         except ValueError:
             raise InputError(path, f"line {lineno}: expected 'image_time scan_time' in seconds") from None
+        if not all(math.isfinite(v) for v in vals):
+            # "nan" parses as a float, and reached the odometry's SVD as a LinAlgError
+            raise InputError(path, f"line {lineno}: times must be finite numbers")
         rows.append((vals[0], vals[1] if len(vals) > 1 else vals[0]))
     if len(rows) != n:
         raise InputError(path, f"has {len(rows)} timestamps for {n} frames")
