@@ -175,6 +175,17 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     saved = Calibration.load(out / "calibration.yaml")
     assert np.allclose(saved.T_cam_lidar, res.calibration.T_cam_lidar, atol=1e-9)
     assert "uncertainty_1sigma" in saved.extras
+    # The trust blocks: a verdict with reasons, the estimated error, what is not determined; the
+    # refinement used 2 of the 3 frames: too few are left out, so all are checked, and it says so.
+    v = saved.extras["verdict"]
+    assert v["status"] in ("good", "uncertain", "failed") and isinstance(v["reasons"], list)
+    assert v["status"] == res.assessment.verdict.status == res.log["assessment"]["verdict"]["status"]
+    assert set(saved.extras["estimated_error"]) == {"translation_m", "rotation_deg", "reprojection_px"}
+    assert isinstance(saved.extras["not_determined"], dict)
+    assert res.assessment.frames == [0, 1, 2] and v["status"] != "good"
+    assert any("fewer than 3 frames were left out" in r for r in v["reasons"])
+    assert all(saved.extras["uncertainty_1sigma"][k] is None for k in saved.extras["not_determined"])
+    assert "Verdict: " in (out / "report.html").read_text()
     assert np.allclose(read_opencv_yaml(out / "calibration_opencv.yaml").camera.K, saved.camera.K, atol=1e-6)
     before, after = res.refine.edge_alignment
     assert after >= before * (1 - 0.005)  # the guard never accepts a worse overlay

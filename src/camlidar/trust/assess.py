@@ -162,6 +162,8 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
     est = estimated_error(pr)
     t_up, r_up = _upper(pr)
     reasons: list[str] = []
+    dependent = [] if independent else ["fewer than 3 frames were left out of the fit: the edges were checked on "
+                                        "frames it used"]
     if pr.n_frames < 3:
         return Verdict("uncertain", [*pr.notes, *concerns] or ["too few frames with LiDAR contours in the image"])
     clear = math.isfinite(pr.gain_t) and pr.gain_t >= FAIL_MIN_T
@@ -173,7 +175,7 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
         reasons.append(f"on {pr.n_frames} frames {frames_are}, the LiDAR contours meet the image edges clearly "
                        f"better (paired t {pr.gain_t:.1f}) with a calibration off from this one by "
                        + ", ".join(beyond))
-        return Verdict("failed", reasons + list(concerns))
+        return Verdict("failed", reasons + dependent + list(concerns))
     if t_up > GOOD_LIMITS[0]:
         reasons.append(f"the held-out frames put the translation within {100 * t_up:.1f} cm only (2 sigma)")
     if r_up > GOOD_LIMITS[1]:
@@ -186,9 +188,7 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
         reasons.append("the held-out frames' edges do not determine " + ", ".join(unseen))
     if not_determined:
         reasons.append("not determined: " + ", ".join(sorted(not_determined)))
-    if not independent:
-        reasons.append("every frame of the drive was used by the fit: no held-out evidence")
-    reasons += list(concerns)
+    reasons += dependent + list(concerns)
     return Verdict("uncertain" if reasons else "good", reasons)
 
 
@@ -249,6 +249,6 @@ def assess_result(dataset, out_dir, *, camera: str | None = None) -> Assessment:
     images = [drive[i].load_image() for i in frames]
     scans = [drive[i].load_points() for i in frames]
     return assess(images, scans, calib, frames=frames, formal=log.get("std"),
-                  independent=bool(set(frames) - set(used)),
+                  independent=not set(frames) & set(used),
                   unclaimed_translation=unclaimed_translation(log.get("initialization", {})),
                   concerns=concerns_from(log.get("warnings", [])))
