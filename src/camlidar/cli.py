@@ -472,6 +472,12 @@ def main(argv: list[str] | None = None) -> int:
     except CamlidarError as exc:
         typer.echo(f"camlidar: error: {exc}", err=True)
         return 2
+    except OSError as exc:
+        # A full disk, a read-only or vanished folder: the user's environment, said in one line
+        # like a bad input file (a full disk was a traceback).
+        where = f"{exc.filename}: " if exc.filename else ""
+        typer.echo(f"camlidar: error: {where}{exc.strerror or exc}", err=True)
+        return 2
     except KeyboardInterrupt:
         return _interrupted(received)
     except typer.Exit as exc:
