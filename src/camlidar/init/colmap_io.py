@@ -27,11 +27,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pycolmap
 
 from camlidar.data.drive import Drive
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert
+from camlidar.init._colmap import pycolmap
 
 # glog severities: 0 INFO, 1 WARNING, 2 ERROR. Quiet keeps COLMAP's errors.
 _QUIET_LEVEL = 2

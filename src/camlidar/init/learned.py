@@ -49,9 +49,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import pycolmap
 
 from camlidar.errors import CamlidarError
+from camlidar.init._colmap import pycolmap
 
 FEATURES = ("auto", "xfeat", "sift")
 DEFAULT_TOP_K = 2048

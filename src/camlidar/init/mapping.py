@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pycolmap
 
+from camlidar.init._colmap import pycolmap
 from camlidar.init.colmap_io import bundle_adjustment, camera_from_colmap, model_poses, set_start
 from camlidar.init.sfm_checks import MAX_ROTATION_DISAGREEMENT_DEG, plausibility_problems, rotation_disagreement_deg
 

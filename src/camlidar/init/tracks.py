@@ -12,11 +12,11 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import pycolmap
 
 from camlidar.data.drive import Drive
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert
+from camlidar.init._colmap import pycolmap
 from camlidar.init.colmap_io import (
     colmap_log_level,
     colmap_opencv_params,
