@@ -53,8 +53,7 @@ def test_staged_output_is_all_or_nothing(tmp_path: Path):
         with staged_output(out, products=["calibration.yaml"]) as st:
             (st / "calibration.yaml").write_text("x")
             raise RuntimeError("interrupted")
-    assert not (out / "calibration.yaml").exists()
-    assert [p.name for p in out.iterdir()] == []  # no staging folder left behind
+    assert not out.exists()  # no staging folder, and no --out folder the failed run made
     with staged_output(out, products=["calibration.yaml"]) as st:
         (st / "calibration.yaml").write_text("first")
     assert (out / "calibration.yaml").read_text() == "first"

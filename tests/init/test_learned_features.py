@@ -110,6 +110,8 @@ def test_a_failing_learned_matcher_falls_back_to_sift(tmp_path, monkeypatch):
                                  n_input=3, features=kind)
 
     monkeypatch.setattr(sfm_mod._SfMRun, "run", fake_run)
+    # In this process: a worker process would not see the fakes above.
+    monkeypatch.setattr(sfm_mod, "call_in_worker", lambda fn, *a, work_dir, on_step=None, **k: fn(*a, **k))
 
     class Frames:
         def image_size(self):
