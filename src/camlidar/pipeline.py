@@ -42,7 +42,14 @@ from camlidar.refinement import (
     init_uncertainty,
     progress_line,
 )
-from camlidar.trust.assess import Assessment, assess, concerns_from, held_out_frames, unclaimed_translation
+from camlidar.trust.assess import (
+    Assessment,
+    assess,
+    concerns_from,
+    held_out_frames,
+    pp_unsplit,
+    unclaimed_translation,
+)
 
 
 @dataclass
@@ -206,7 +213,9 @@ class CalibrationPipeline:
             trust = assess(images, scans, final, frames=held_frames, formal=refined.std,
                            independent=not set(held_frames) & set(frames),
                            unclaimed_translation=unclaimed_translation(initial.report),
-                           concerns=concerns_from(self.warnings), held=held, seed=self.config.refine.seed)
+                           concerns=concerns_from(self.warnings), held=held, seed=self.config.refine.seed,
+                           pp_unsplit_px=pp_unsplit(initial.report, self.config.refine.pp_prior_sigma_px,
+                                                    final.camera))
             bar.advance(task)
         final.extras.update(trust.calibration_extras())
         return trust

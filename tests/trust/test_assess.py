@@ -86,3 +86,20 @@ def test_held_out_frames_are_those_the_refinement_did_not_use():
     report = {"structure": {"used": True, "translation_claimed": [True, False, False]}}
     assert unclaimed_translation(report) == ["ty", "tz"]
     assert unclaimed_translation({"hand_eye": {"translation_claimed": [True, True, True]}}) == []
+
+
+def test_without_turns_the_principal_point_is_not_determined_and_the_rotation_carries_its_prior():
+    from camlidar.trust.assess import pp_unsplit
+
+    calib = kitti_like_calibration()
+    straight = {"hand_eye": {"diversity": {"max_rotation_deg": 1.6}}}
+    turns = {"hand_eye": {"diversity": {"max_rotation_deg": 27.0}}}
+    assert pp_unsplit(turns, 20.0, calib.camera) is None
+    px = pp_unsplit(straight, 20.0, calib.camera)
+    assert px == 20.0
+    pr = _probe_result({"rx": 0.5})
+    unc, nd = uncertainty(calib, pr, {}, pp_unsplit_px=px)
+    assert unc["cx"] is None and unc["cy"] is None and "turns" in nd["cy"]
+    # KITTI drive 0009: cy 17.5 px off with the pitch 1.3 deg off the other way: within 2 sigma.
+    assert 2 * unc["rx"] > np.deg2rad(1.3)
+    assert verdict(pr, not_determined=nd).status == "uncertain"

@@ -120,8 +120,15 @@ def _finite(v: float) -> float:
 
 
 def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | None,
-                unclaimed_translation: Sequence[str] = ()) -> tuple[dict[str, float | None], dict[str, str]]:
-    """1 sigma per parameter and the map of those not determined (see the module's text)."""
+                unclaimed_translation: Sequence[str] = (), pp_unsplit_px: float | None = None,
+                ) -> tuple[dict[str, float | None], dict[str, str]]:
+    """1 sigma per parameter and the map of those not determined (see the module's text).
+
+    ``pp_unsplit_px``: on a drive that does not tell the principal point from the rotation
+    (no turns), the principal point's prior sigma: the principal point is then not
+    determined, and the pitch and yaw carry that prior's rotation equivalent (KITTI drive
+    0009: cy 17.5 px off with the pitch 1.3 deg off the other way, the image within 2 px).
+    """
     formal = formal or {}
     out: dict[str, float | None] = {}
     nd: dict[str, str] = {}
@@ -142,6 +149,10 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
                 continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), probe_part(k))
     cam = calib.camera
+    if pp_unsplit_px is not None:
+        for rot, f in (("ry", cam.fx), ("rx", cam.fy)):
+            if out.get(rot) is not None:
+                out[rot] = math.hypot(out[rot], pp_unsplit_px / f)
     f_rel = probe_part("f")
     for k, f in (("fx", cam.fx), ("fy", cam.fy)):
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel)
@@ -151,6 +162,10 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * rot_s) if rot_s is not None else None
         if rot_s is None:
             nd[k] = f"not told from the rotation {rot}, which is not determined"
+        elif pp_unsplit_px is not None:
+            out[k] = None
+            nd[k] = (f"a drive without turns does not tell it from the rotation {rot} (both move the image alike): "
+                     f"only their sum is checked, by the edges")
     for k in params.DISTORTION:
         out[k] = _finite(formal.get(k, 0.0))
     return out, nd
@@ -195,10 +210,11 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
 def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Calibration, *,
            frames: Sequence[int], formal: dict[str, float] | None = None, independent: bool = True,
            unclaimed_translation: Sequence[str] = (), concerns: Sequence[str] = (),
-           held: Sequence[str] = (), seed: int = 0, frames_are: str = "the fit did not use") -> Assessment:
+           held: Sequence[str] = (), seed: int = 0, frames_are: str = "the fit did not use",
+           pp_unsplit_px: float | None = None) -> Assessment:
     """The assessment of ``calib`` on these frames' images and (motion-compensated) scans."""
     pr = probe(prepare(images, scans, seed=seed), calib, bootstrap=BOOTSTRAP, seed=seed)
-    unc, nd = uncertainty(calib, pr, formal, unclaimed_translation)
+    unc, nd = uncertainty(calib, pr, formal, unclaimed_translation, pp_unsplit_px)
     for k in held:
         unc[k] = 0.0
     v = verdict(pr, independent=independent, not_determined=nd, concerns=concerns, frames_are=frames_are)
@@ -229,6 +245,17 @@ def unclaimed_translation(init_report: dict) -> list[str]:
     return [k for k, c in zip(params.TRANSLATION, claimed) if not c]
 
 
+def pp_unsplit(init_report: dict, pp_prior_sigma_px: float | None, camera) -> float | None:
+    """The principal point's prior sigma when the drive had no turns to split it from the rotation."""
+    from camlidar.init.handeye import STRAIGHT_MAX_ROT_DEG
+
+    div = (init_report.get("hand_eye") or {}).get("diversity") or {}
+    if "max_rotation_deg" not in div or div["max_rotation_deg"] >= STRAIGHT_MAX_ROT_DEG:
+        return None
+    # Without a prior the solve bounds the principal point by nothing: 10 % of the image.
+    return float(pp_prior_sigma_px) if pp_prior_sigma_px else 0.1 * max(camera.width, camera.height)
+
+
 def assess_result(dataset, out_dir, *, camera: str | None = None) -> Assessment:
     """The assessment of a finished ``calibrate`` run in ``out_dir`` (its calibration.yaml and
     log.json), on its drive's held-out frames: for runs made before calibrate wrote one."""
@@ -251,4 +278,6 @@ def assess_result(dataset, out_dir, *, camera: str | None = None) -> Assessment:
     return assess(images, scans, calib, frames=frames, formal=log.get("std"),
                   independent=not set(frames) & set(used),
                   unclaimed_translation=unclaimed_translation(log.get("initialization", {})),
-                  concerns=concerns_from(log.get("warnings", [])))
+                  concerns=concerns_from(log.get("warnings", [])),
+                  pp_unsplit_px=pp_unsplit(log.get("initialization", {}),
+                                           cfg.get("refine", {}).get("pp_prior_sigma_px"), calib.camera))
