@@ -32,6 +32,10 @@ def check_output_dir(out: Path, products: Iterable[str], force: bool) -> None:
     """Refuse to overwrite an earlier result in ``out`` unless ``force``."""
     if out.exists() and not out.is_dir():
         raise CamlidarError(f"{out}: exists and is not a folder")
+    # Said before the work, not when its results are written (minutes later, as a traceback before).
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise CamlidarError(f"{out}: cannot write there ({existing} is not writable)")
     if force or not out.is_dir():
         return
     present = [p for p in products if (out / p).exists()]

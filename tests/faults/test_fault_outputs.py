@@ -113,6 +113,17 @@ def test_read_only_out_parent_is_refused(drive4, tmp_path, capsys, monkeypatch):
     assert_refused(res, "Permission denied", str(out), out=out)
 
 
+def test_read_only_out_parent_is_refused_before_any_work(drive4, tmp_path, capsys, monkeypatch):
+    parent = tmp_path / "read-only"
+    parent.mkdir()
+    real_access = os.access
+    # As root os.access says yes to everything: the answer a user would get is injected.
+    monkeypatch.setattr(os, "access", lambda p, mode: False if Path(p) == parent else real_access(p, mode))
+    monkeypatch.setattr(pipeline_mod, "open_dataset", lambda *a, **k: pytest.fail("the drive was loaded"))
+    res = run_cli(["calibrate", drive4, "--out", parent / "out"], capsys)
+    assert_refused(res, "cannot write there", f"{parent} is not writable", out=parent / "out")
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only folder")
 def test_read_only_out_parent_is_refused_chmod(drive4, tmp_path, capsys):
     parent = tmp_path / "read-only"
