@@ -89,6 +89,11 @@ class RefineConfig:
     # ... and the per-frame gains must stand out of their noise: paired t over the frames at
     # least this (alignment.paired_gain_t; None: the pooled score alone, as before session 9).
     guard_min_t: float | None = 2.0
+    # On a drive without turns neither the motion nor the surfaces give the translation
+    # (initialize leaves it at zero, unclaimed): search those components on the edges of the
+    # refinement frames after the refinement (camlidar.trust.edge_probe.search_translation;
+    # KITTI 0009 31 -> 0.9 cm re-imaged, 29 -> 8.7 cm rectified: benchmarks/results_trust.md).
+    edge_translation: bool = True
 
 
 @dataclass

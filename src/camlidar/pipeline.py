@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,8 @@ from camlidar.trust.assess import (
     pp_unsplit,
     unclaimed_translation,
 )
+from camlidar.trust.edge_probe import prepare as prepare_probe
+from camlidar.trust.edge_probe import search_translation
 
 
 @dataclass
@@ -96,6 +98,7 @@ class CalibrationPipeline:
         self.times: dict[str, float] = {}
         self.warnings: list[str] = []
         self.image_size: tuple[int, int] = (0, 0)  # (width, height), set by load_drive
+        self.edge_translation_report: dict | None = None
 
     def run(self) -> CalibrateOutcome:
         t_start = time.perf_counter()
@@ -108,11 +111,13 @@ class CalibrationPipeline:
         images, scans = self.load_frames(initial.drive or motion.drive, frames)
         predictor = self.matcher(images, scans)
         refined = self.refine(images, scans, initial, predictor)
+        refined = self.translation_from_edges(images, scans, initial, refined)
         final = self.finalize(refined, frames)
         trust = self.assess(initial.drive or motion.drive, final, refined, initial, frames)
         self.times["total"] = time.perf_counter() - t_start
         log = self.log(initial, refined, final, frames, predictor)
         log["assessment"] = trust.to_dict()
+        log["edge_translation"] = self.edge_translation_report
         with staged_output(self.out, force=True, products=PRODUCTS) as stage_dir:
             with self.timed("report"):
                 write_products(stage_dir, final, log, self.config.camera, report=self.config.report,
@@ -185,6 +190,25 @@ class CalibrationPipeline:
             self.console.print(f"converged after {len(result.iterations)} iterations")
         self.warnings.extend(result.warnings)
         return result
+
+    def translation_from_edges(self, images: list[np.ndarray], scans: list[np.ndarray], initial: _Initial,
+                               refined: RefineResult) -> RefineResult:
+        """The translation components the initialization could not claim, from the edges (see
+        RefineConfig.edge_translation); the rest of the refined calibration kept."""
+        components = unclaimed_translation(initial.report)
+        if not self.config.refine.edge_translation or not components:
+            return refined
+        with self.timed("edge_translation"), self.console.status("translation from the edges"):
+            moved, info = search_translation(prepare_probe(images, scans, seed=self.config.refine.seed),
+                                             refined.calibration, components)
+        self.edge_translation_report = info
+        if info.get("searched"):
+            change = np.linalg.norm(info["change_m"])
+            self.warnings.append(f"the drive's motion did not fix the translation ({', '.join(components)}): it "
+                                 f"was searched on the image edges of the refinement frames and moved "
+                                 f"{100 * change:.1f} cm (edge agreement {info['score_before']:.4f} -> "
+                                 f"{info['score_after']:.4f})")
+        return replace(refined, calibration=moved)
 
     def finalize(self, refined: RefineResult, frames: list[int]) -> Calibration:
         problems = refined.calibration.camera.plausibility()

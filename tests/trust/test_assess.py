@@ -103,3 +103,29 @@ def test_without_turns_the_principal_point_is_not_determined_and_the_rotation_ca
     # KITTI drive 0009: cy 17.5 px off with the pitch 1.3 deg off the other way: within 2 sigma.
     assert 2 * unc["rx"] > np.deg2rad(1.3)
     assert verdict(pr, not_determined=nd).status == "uncertain"
+
+
+@pytest.mark.slow
+def test_calibrate_searches_only_the_translation_the_initialization_left_unclaimed(sim_frames, tmp_path):
+    from dataclasses import replace as dc_replace
+
+    from camlidar.geometry.transforms import make_pose
+    from camlidar.pipeline import CalibrationPipeline, _Initial
+    from camlidar.refinement import RefineResult
+
+    images, scans, gt = sim_frames
+    t = gt.T_cam_lidar[:3, 3]
+    start = Calibration(gt.camera, make_pose(gt.T_cam_lidar[:3, :3], t + np.array([0.0, 0.0, 0.15])))
+    refined = RefineResult(calibration=start, std={}, covariance=np.zeros((15, 15)), iterations=[],
+                           residuals_px=np.zeros(0), inliers=np.zeros(0, dtype=bool), warnings=[],
+                           converged_early=False, joint=None, edge_alignment=(0.0, 0.0))
+    pipe = CalibrationPipeline(tmp_path / "d", tmp_path / "out", progress=False)
+    unclaimed = _Initial(start, {"hand_eye": {"translation_claimed": [True, True, False]}})
+    out = pipe.translation_from_edges(images, scans, unclaimed, refined)
+    assert abs(out.calibration.T_cam_lidar[2, 3] - t[2]) < 0.08  # 15 cm off along z, searched
+    assert np.allclose(out.calibration.T_cam_lidar[:2, 3], start.T_cam_lidar[:2, 3])
+    assert pipe.edge_translation_report["searched"] == ["tz"] and "searched on the image edges" in pipe.warnings[-1]
+    claimed = _Initial(start, {"hand_eye": {"translation_claimed": [True, True, True]}})
+    assert pipe.translation_from_edges(images, scans, claimed, refined) is refined
+    pipe.config = dc_replace(pipe.config, refine=dc_replace(pipe.config.refine, edge_translation=False))
+    assert pipe.translation_from_edges(images, scans, unclaimed, refined) is refined

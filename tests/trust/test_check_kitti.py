@@ -63,3 +63,23 @@ def test_check_refuses_a_calibration_of_another_image_size_in_one_line(kitti_day
     assert main(["check", str(drive_0009), "--calibration", str(tmp_path / "other.yaml")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "1280x720" in err[0] and "1242x375" in err[0]
+
+
+def test_the_translation_a_straight_drive_cannot_give_is_found_on_the_edges(kitti_day: Path, drive_0009: Path):
+    from camlidar.data.calibration import Calibration
+    from camlidar.data.kitti import open_kitti_raw
+    from camlidar.geometry.transforms import make_pose
+    from camlidar.trust.edge_probe import prepare, search_translation
+
+    gt = load_ground_truth(f"kitti:{kitti_day}:image_02")
+    drive = open_kitti_raw(drive_0009)
+    idx = range(0, 51, 5)
+    frames = prepare([drive[i].load_image() for i in idx], [drive[i].load_points() for i in idx])
+    zero = Calibration(gt.camera, make_pose(gt.T_cam_lidar[:3, :3], np.zeros(3)))  # 29 cm off
+    moved, info = search_translation(frames, zero, ["tx", "ty", "tz"])
+    assert np.linalg.norm(moved.T_cam_lidar[:3, 3] - gt.T_cam_lidar[:3, 3]) < 0.08, info
+    assert np.allclose(moved.T_cam_lidar[:3, :3], gt.T_cam_lidar[:3, :3]) and moved.camera == gt.camera
+    assert info["score_after"] > info["score_before"]
+    # Only the components asked for move.
+    only_y, _ = search_translation(frames, zero, ["ty"])
+    assert only_y.T_cam_lidar[0, 3] == 0.0 and only_y.T_cam_lidar[2, 3] == 0.0 and only_y.T_cam_lidar[1, 3] != 0.0

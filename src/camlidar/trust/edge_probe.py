@@ -252,3 +252,36 @@ def probe(frames: Sequence[ProbeFrame], calib: Calibration, *, bootstrap: int = 
         gain_t=_paired_t(given_sums, best_sums, sc.counts), shift_px=sc.shift_px(d_best),
         n_frames=n_frames, n_points=int(total), best=perturbed(calib, d_best), evaluations=sc.evaluations,
     )
+
+
+def search_translation(frames: Sequence[ProbeFrame], calib: Calibration, components: Sequence[str],
+                       ) -> tuple[Calibration, dict]:
+    """The translation components ``components`` (of tx, ty, tz) that make the contours meet the
+    edges best, the rest of ``calib`` held; for a drive whose motion cannot give them (no turns).
+
+    From the calibration's own translation only, coarse to fine: a grid of starts over +-2 m
+    was measured to find a far wrong maximum (simulated straight drive: 3.7 m off, where most
+    contours leave the image), while from the motion's zero translation the search came within
+    1-10 cm on the straight drives measured (KITTI 0009 re-imaged 31 -> 0.9 cm; rectified
+    29 -> 8.7 cm; simulated, seed 53: 32 -> 10 cm), the forward component the weakest.
+    """
+    free = np.array([d in components for d in DIRECTIONS])
+    sc = _Scorer(frames, calib)
+    if not free.any() or int((sc.counts > 0).sum()) < MIN_FRAMES:
+        return calib, {"searched": [], "reason": "no component to search or too few frames with contours"}
+    units = sc.units()
+
+    def score(sigma: float):
+        def f(x: np.ndarray) -> float:
+            return float(sc.frame_sums(np.where(free, x, 0.0) * units, sigma).sum()) / float(sc.counts.sum())
+        return f
+
+    x = np.zeros(7)
+    before = score(LEVELS_SIGMA_PX[-1])(x)
+    for sigma, steps in zip(LEVELS_SIGMA_PX, LEVEL_STEPS_PX):
+        x = _pattern_search(score(sigma), x, *steps)
+    delta = np.where(free, x, 0.0) * units
+    after = score(LEVELS_SIGMA_PX[-1])(x)
+    moved = perturbed(calib, delta)
+    return moved, {"searched": list(components), "change_m": delta[3:6].tolist(), "score_before": before,
+                   "score_after": after, "evaluations": sc.evaluations}
