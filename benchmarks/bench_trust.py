@@ -13,8 +13,10 @@ Run (nothing else heavy at the same time; 2-7 min per run on 2 cores):
     .venv/bin/python benchmarks/bench_trust.py --work /tmp/trust [--only k0009 t50 ...] [--assess-only]
 
 ``--assess-only`` re-reads the runs' outputs in DIR and recomputes their verdict and
-uncertainty with :func:`camlidar.trust.assess.assess_result` (the function calibrate calls),
-for runs made by code that had none yet.
+uncertainty with :func:`camlidar.trust.assess.assess_result` (what calibrate's stages after the
+refinement do: the edge search of an unclaimed translation, then the assessment), for runs
+made by code that had neither yet; the table then gives the translation error before that
+search too.
 """
 
 from __future__ import annotations
@@ -116,12 +118,14 @@ def assess_row(name: str, work: Path, rec: dict, recompute: bool) -> dict:
         from camlidar.trust.assess import assess_result
 
         t0 = time.perf_counter()
-        trust = assess_result(drive, out)
+        est, trust = assess_result(drive, out)
         rec["assess_s"] = time.perf_counter() - t0
         extras = trust.calibration_extras()
+        (work / f"{name}_assessed.yaml").write_text(est.to_yaml())
     else:
-        extras = Calibration.load(calib_path).extras
-    est = Calibration.load(calib_path)
+        est = Calibration.load(calib_path)
+        extras = est.extras
+    err_before = calibration_errors(gt, Calibration.load(calib_path))
     err = calibration_errors(gt, est)
     comp = component_errors(gt, est)
     sig = extras.get("uncertainty_1sigma", {})
@@ -134,7 +138,7 @@ def assess_row(name: str, work: Path, rec: dict, recompute: bool) -> dict:
         cover[g] = {"sigma": s.tolist(), "error": e.tolist(),
                     "within_2sigma": [bool(v) for v in (e[known] <= 2 * s[known])],
                     "not_determined": [n for n, k in zip(names, known) if not k]}
-    return {"name": name, "errors": err, "cover": cover, "verdict": extras.get("verdict", {}),
+    return {"name": name, "errors": err, "errors_before": err_before, "cover": cover, "verdict": extras.get("verdict", {}),
             "wall_s": rec["wall_s"], "peak_mb": rec["peak_mb"], "assess_s": rec.get("assess_s")}
 
 
@@ -153,14 +157,15 @@ def summary(rows: list[dict]) -> list[str]:
 
 
 def table(rows: list[dict]) -> list[str]:
-    lines = ["| run | translation [cm] | rotation [°] | lens [px] | verdict | reasons | within 2σ (t / r / lens) | "
-             "wall [s] |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| run | translation [cm] | rotation [°] | lens [px] | translation before the edge search [cm] | verdict "
+             "| reasons | within 2σ (t / r / lens) | wall [s] |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         e, v, c = r["errors"], r["verdict"], r["cover"]
+        before = r.get("errors_before", e)["translation_cm"]
         within = " / ".join(f"{sum(c[g]['within_2sigma'])}/{len(c[g]['within_2sigma'])}"
                             for g in ("translation", "rotation", "lens"))
         lines.append(f"| {r['name']} | {e['translation_cm']:.2f} | {e['rotation_deg']:.3f} | {e['reprojection_px']:.2f} "
-                     f"| {v.get('status', '-')} | {'; '.join(v.get('reasons', []))[:300]} | {within} | "
+                     f"| {before:.2f} | {v.get('status', '-')} | {'; '.join(v.get('reasons', []))[:300]} | {within} | "
                      f"{r['wall_s']:.0f} |")
     return lines
 

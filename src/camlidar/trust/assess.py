@@ -256,28 +256,40 @@ def pp_unsplit(init_report: dict, pp_prior_sigma_px: float | None, camera) -> fl
     return float(pp_prior_sigma_px) if pp_prior_sigma_px else 0.1 * max(camera.width, camera.height)
 
 
-def assess_result(dataset, out_dir, *, camera: str | None = None) -> Assessment:
-    """The assessment of a finished ``calibrate`` run in ``out_dir`` (its calibration.yaml and
-    log.json), on its drive's held-out frames: for runs made before calibrate wrote one."""
+def assess_result(dataset, out_dir, *, camera: str | None = None,
+                  edge_translation: bool = True) -> tuple[Calibration, Assessment]:
+    """What calibrate's stages after the refinement make of a finished run in ``out_dir`` (its
+    calibration.yaml and log.json): the unclaimed translation searched on the refinement
+    frames' edges (as ``CalibrationPipeline.translation_from_edges``), then the assessment on
+    the held-out frames. For runs made before calibrate had these stages: the refinement's
+    result is the same, the scans are compensated by :func:`camlidar.init.motion.compensated`
+    (calibrate uses its own deskew along the refined poses, within millimetres of it)."""
     import json
     from pathlib import Path
 
     from camlidar.data.dataset import open_dataset
     from camlidar.init.motion import compensated
+    from camlidar.trust.edge_probe import search_translation
 
     out = Path(out_dir)
     log = json.loads((out / "log.json").read_text())
     calib = Calibration.load(out / "calibration.yaml")
+    calib.extras = {}
     cfg = log.get("config", {})
     drive = open_dataset(dataset, camera=camera or cfg.get("camera", "image_02"))
     drive = compensated(drive, enabled=cfg.get("init", {}).get("motion_compensation", True))
     used = log.get("frames", [])
+    init_report = log.get("initialization", {})
+    unclaimed = unclaimed_translation(init_report)
+    if edge_translation and unclaimed:
+        calib, _ = search_translation(prepare([drive[i].load_image() for i in used],
+                                              [drive[i].load_points() for i in used],
+                                              seed=cfg.get("refine", {}).get("seed", 0)), calib, unclaimed)
     frames = held_out_frames(len(drive), used)
     images = [drive[i].load_image() for i in frames]
     scans = [drive[i].load_points() for i in frames]
-    return assess(images, scans, calib, frames=frames, formal=log.get("std"),
-                  independent=not set(frames) & set(used),
-                  unclaimed_translation=unclaimed_translation(log.get("initialization", {})),
-                  concerns=concerns_from(log.get("warnings", [])),
-                  pp_unsplit_px=pp_unsplit(log.get("initialization", {}),
-                                           cfg.get("refine", {}).get("pp_prior_sigma_px"), calib.camera))
+    return calib, assess(images, scans, calib, frames=frames, formal=log.get("std"),
+                         independent=not set(frames) & set(used), unclaimed_translation=unclaimed,
+                         concerns=concerns_from(log.get("warnings", [])),
+                         pp_unsplit_px=pp_unsplit(init_report, cfg.get("refine", {}).get("pp_prior_sigma_px"),
+                                                  calib.camera))
