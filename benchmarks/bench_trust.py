@@ -175,7 +175,8 @@ def main() -> None:
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--only", nargs="*", default=list(NAMES), choices=NAMES)
     ap.add_argument("--assess-only", action="store_true", help="recompute the verdicts of runs already in --work")
-    ap.add_argument("--recompute", action="store_true", help="recompute verdict and uncertainty from the outputs")
+    ap.add_argument("--recompute", action="store_true", help="recompute verdict and uncertainty from the outputs "
+                    "(--assess-only keeps those already computed in --work)")
     args = ap.parse_args()
     args.work.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -188,7 +189,12 @@ def main() -> None:
             print(f"{name}: {exc}", flush=True)
             continue
         if args.assess_only or args.recompute:
-            rows.append(assess_row(name, args.work, rec, recompute=args.recompute or args.assess_only))
+            cached = args.work / f"{name}_assess.json"  # an assessment is ~1 min: kept for the next table
+            if cached.is_file() and not args.recompute:
+                rows.append(json.loads(cached.read_text()))
+            else:
+                rows.append(assess_row(name, args.work, rec, recompute=True))
+                cached.write_text(json.dumps(rows[-1], default=float))
             print(table(rows[-1:])[-1], flush=True)
         else:
             print(f"{name}: done in {rec['wall_s']:.0f} s", flush=True)

@@ -43,6 +43,9 @@ MAX_POINTS_PER_FRAME = 4000  # contour points a frame keeps (a random subset bey
 PROFILE_PX = 3.0  # a direction is seen when moving this far along it lowers the score clearly
 PROFILE_MIN_T = 3.0  # ... with a paired t over the frames of at least this
 MIN_FRAMES = 3
+# The translation search stays within this of the LiDAR in every axis (real rigs: 0.3-1.5 m).
+# Unbounded, on KITTI drive 0000's failed result (focal length 2x too long) it walked 6.5 m.
+MAX_LEVER_ARM_M = 2.0
 
 
 @dataclass
@@ -271,9 +274,14 @@ def search_translation(frames: Sequence[ProbeFrame], calib: Calibration, compone
         return calib, {"searched": [], "reason": "no component to search or too few frames with contours"}
     units = sc.units()
 
+    t0 = calib.T_cam_lidar[:3, 3]
+
     def score(sigma: float):
         def f(x: np.ndarray) -> float:
-            return float(sc.frame_sums(np.where(free, x, 0.0) * units, sigma).sum()) / float(sc.counts.sum())
+            d = np.where(free, x, 0.0) * units
+            if np.abs(t0 + d[3:6]).max() > MAX_LEVER_ARM_M:
+                return -np.inf
+            return float(sc.frame_sums(d, sigma).sum()) / float(sc.counts.sum())
         return f
 
     x = np.zeros(7)
