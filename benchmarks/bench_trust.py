@@ -118,7 +118,7 @@ def assess_row(name: str, work: Path, rec: dict, recompute: bool) -> dict:
         from camlidar.trust.assess import assess_result
 
         t0 = time.perf_counter()
-        est, trust = assess_result(drive, out)
+        est, trust = assess_result(drive, out, probe_cache=work / f"{name}_probe.json")
         rec["assess_s"] = time.perf_counter() - t0
         extras = trust.calibration_extras()
         (work / f"{name}_assessed.yaml").write_text(est.to_yaml())

@@ -46,6 +46,7 @@ from camlidar.trust.assess import (
     Assessment,
     assess,
     concerns_from,
+    halves_rotation,
     held_out_frames,
     pp_unsplit,
     unclaimed_translation,
@@ -239,7 +240,8 @@ class CalibrationPipeline:
                            unclaimed_translation=unclaimed_translation(initial.report),
                            concerns=concerns_from(self.warnings), held=held, seed=self.config.refine.seed,
                            pp_unsplit_px=pp_unsplit(initial.report, self.config.refine.pp_prior_sigma_px,
-                                                    final.camera))
+                                                    final.camera),
+                           halves_rotation_deg=halves_rotation(initial.report))
             bar.advance(task)
         final.extras.update(trust.calibration_extras())
         return trust

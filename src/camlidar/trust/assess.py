@@ -50,6 +50,7 @@ FAIL_LIMITS = (0.10, 1.0, 8.0)
 # verdict counts only offsets beyond it; the uncertainty keeps them whole.
 RESOLUTION_PX = 1.0
 FAIL_MIN_T = 3.0  # the preferred calibration's per-frame gains must stand out (paired t)
+LENS_GOOD_SIGMAS = 1.5  # good needs the lens's sigma (px) times this within the 5 px
 MAX_PROBE_FRAMES = 20  # held-out frames probed: ~10 s on one core with the bootstrap
 BOOTSTRAP = 20
 
@@ -121,13 +122,19 @@ def _finite(v: float) -> float:
 
 def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | None,
                 unclaimed_translation: Sequence[str] = (), pp_unsplit_px: float | None = None,
-                ) -> tuple[dict[str, float | None], dict[str, str]]:
+                halves_rotation_deg: float | None = None) -> tuple[dict[str, float | None], dict[str, str]]:
     """1 sigma per parameter and the map of those not determined (see the module's text).
 
     ``pp_unsplit_px``: on a drive that does not tell the principal point from the rotation
     (no turns), the principal point's prior sigma: the principal point is then not
     determined, and the pitch and yaw carry that prior's rotation equivalent (KITTI drive
     0009: cy 17.5 px off with the pitch 1.3 deg off the other way, the image within 2 px).
+    ``halves_rotation_deg``: how far apart the initialization's halves of the drive put the
+    rotation (its surface adjustment on each half): half of it joins every rotation component
+    and, as pixels, the principal point. The edges see only the sum of a rotation and a
+    principal-point error, and a turning drive splits the two no better than its halves agree
+    (simulated s-curve, seed 54: cx 5.5 px and yaw 0.35 deg off together, the halves 0.59 deg
+    apart, the edges' offset 0.1 deg).
     """
     formal = formal or {}
     out: dict[str, float | None] = {}
@@ -149,13 +156,22 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
                 continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), probe_part(k))
     cam = calib.camera
+    if halves_rotation_deg:
+        split = 0.5 * math.radians(halves_rotation_deg)
+        for k in params.ROTATION:
+            if out.get(k) is not None:
+                out[k] = math.hypot(out[k], split)
     if pp_unsplit_px is not None:
         for rot, f in (("ry", cam.fx), ("rx", cam.fy)):
             if out.get(rot) is not None:
                 out[rot] = math.hypot(out[rot], pp_unsplit_px / f)
     f_rel = probe_part("f")
+    # The edges see a common focal change only; fx and fy apart by more than their sigma put
+    # one of them that far off (square pixels are the rule: simulated drives fy 2-3 px off
+    # with fx within 0.8 px, fx - fy ~ 2 px).
+    aspect = abs(cam.fx - cam.fy)
     for k, f in (("fx", cam.fx), ("fy", cam.fy)):
-        out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel)
+        out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel, aspect)
     # A principal-point error moves the image as a rotation about the other axis does.
     for k, rot, f in (("cx", "ry", cam.fx), ("cy", "rx", cam.fy)):
         rot_s = out.get(rot)
@@ -171,8 +187,20 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
     return out, nd
 
 
+def lens_sigma_px(calib: Calibration, unc: dict[str, float | None]) -> float | None:
+    """The lens's 1 sigma as image motion (px): the principal point's, and the focal lengths' at
+    a quarter of the image from its centre (the typical point of the lens error's pixel grid);
+    None where a principal-point component is not determined."""
+    if unc.get("cx") is None or unc.get("cy") is None:
+        return None
+    cam = calib.camera
+    return math.hypot(unc["cx"], unc["cy"], _finite(unc.get("fx")) * 0.25 * cam.width / cam.fx,
+                      _finite(unc.get("fy")) * 0.25 * cam.height / cam.fy)
+
+
 def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[str, str] | None = None,
-            concerns: Sequence[str] = (), frames_are: str = "the fit did not use") -> Verdict:
+            concerns: Sequence[str] = (), frames_are: str = "the fit did not use",
+            lens_px: float | None = None) -> Verdict:
     """good / uncertain / failed from the probe and the run's own concerns (see the module's text)."""
     est = estimated_error(pr)
     t_up, r_up = _upper(pr)
@@ -198,6 +226,8 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
     if est["reprojection_px"] > GOOD_LIMITS[2]:
         reasons.append(f"the LiDAR contours meet the image edges best {est['reprojection_px']:.1f} px away on the "
                        "held-out frames")
+    if lens_px is not None and LENS_GOOD_SIGMAS * lens_px > GOOD_LIMITS[2]:
+        reasons.append(f"the lens is known to {lens_px:.1f} px (1 sigma) only")
     unseen = [k for k in DIRECTIONS if not pr.seen[k]]
     if unseen:
         reasons.append("the held-out frames' edges do not determine " + ", ".join(unseen))
@@ -211,13 +241,17 @@ def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Cal
            frames: Sequence[int], formal: dict[str, float] | None = None, independent: bool = True,
            unclaimed_translation: Sequence[str] = (), concerns: Sequence[str] = (),
            held: Sequence[str] = (), seed: int = 0, frames_are: str = "the fit did not use",
-           pp_unsplit_px: float | None = None) -> Assessment:
-    """The assessment of ``calib`` on these frames' images and (motion-compensated) scans."""
-    pr = probe(prepare(images, scans, seed=seed), calib, bootstrap=BOOTSTRAP, seed=seed)
-    unc, nd = uncertainty(calib, pr, formal, unclaimed_translation, pp_unsplit_px)
+           pp_unsplit_px: float | None = None, halves_rotation_deg: float | None = None,
+           probe_result: ProbeResult | None = None) -> Assessment:
+    """The assessment of ``calib`` on these frames' images and (motion-compensated) scans
+    (``probe_result``: the probe of these already, e.g. kept by a benchmark)."""
+    pr = probe_result or probe(prepare(images, scans, seed=seed), calib, bootstrap=BOOTSTRAP, seed=seed)
+    unc, nd = uncertainty(calib, pr, formal, unclaimed_translation, pp_unsplit_px, halves_rotation_deg)
     for k in held:
         unc[k] = 0.0
-    v = verdict(pr, independent=independent, not_determined=nd, concerns=concerns, frames_are=frames_are)
+    lens_px = lens_sigma_px(calib, unc) if formal is not None else None
+    v = verdict(pr, independent=independent, not_determined=nd, concerns=concerns, frames_are=frames_are,
+                lens_px=lens_px)
     return Assessment(v, estimated_error(pr), unc, nd, list(held), list(frames), pr)
 
 
@@ -256,8 +290,15 @@ def pp_unsplit(init_report: dict, pp_prior_sigma_px: float | None, camera) -> fl
     return float(pp_prior_sigma_px) if pp_prior_sigma_px else 0.1 * max(camera.width, camera.height)
 
 
-def assess_result(dataset, out_dir, *, camera: str | None = None,
-                  edge_translation: bool = True) -> tuple[Calibration, Assessment]:
+def halves_rotation(init_report: dict) -> float | None:
+    """How far apart (deg) the initialization's halves of the drive put the rotation (None: not measured)."""
+    st = init_report.get("structure") or {}
+    v = st.get("rotation_spread_deg") if st.get("used") else None
+    return float(v) if v is not None and math.isfinite(v) else None
+
+
+def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translation: bool = True,
+                  probe_cache=None) -> tuple[Calibration, Assessment]:
     """What calibrate's stages after the refinement make of a finished run in ``out_dir`` (its
     calibration.yaml and log.json): the unclaimed translation searched on the refinement
     frames' edges (as ``CalibrationPipeline.translation_from_edges``), then the assessment on
@@ -277,19 +318,32 @@ def assess_result(dataset, out_dir, *, camera: str | None = None,
     calib.extras = {}
     cfg = log.get("config", {})
     drive = open_dataset(dataset, camera=camera or cfg.get("camera", "image_02"))
-    drive = compensated(drive, enabled=cfg.get("init", {}).get("motion_compensation", True))
+    have_probe = probe_cache is not None and Path(probe_cache).is_file()
+    if not have_probe:
+        drive = compensated(drive, enabled=cfg.get("init", {}).get("motion_compensation", True))
     used = log.get("frames", [])
     init_report = log.get("initialization", {})
     unclaimed = unclaimed_translation(init_report)
-    if edge_translation and unclaimed:
+    if edge_translation and unclaimed and not have_probe:
         calib, _ = search_translation(prepare([drive[i].load_image() for i in used],
                                               [drive[i].load_points() for i in used],
                                               seed=cfg.get("refine", {}).get("seed", 0)), calib, unclaimed)
     frames = held_out_frames(len(drive), used)
-    images = [drive[i].load_image() for i in frames]
-    scans = [drive[i].load_points() for i in frames]
-    return calib, assess(images, scans, calib, frames=frames, formal=log.get("std"),
+    cached = None
+    if have_probe:
+        cached = ProbeResult(**json.loads(Path(probe_cache).read_text()))
+        calib = Calibration.from_dict(json.loads(Path(probe_cache).with_suffix(".calib.json").read_text()))
+        images, scans = [], []
+    else:
+        images = [drive[i].load_image() for i in frames]
+        scans = [drive[i].load_points() for i in frames]
+    result = assess(images, scans, calib, frames=frames, formal=log.get("std"),
                          independent=not set(frames) & set(used), unclaimed_translation=unclaimed,
                          concerns=concerns_from(log.get("warnings", [])),
                          pp_unsplit_px=pp_unsplit(init_report, cfg.get("refine", {}).get("pp_prior_sigma_px"),
-                                                  calib.camera))
+                                                  calib.camera),
+                         halves_rotation_deg=halves_rotation(init_report), probe_result=cached)
+    if probe_cache is not None and cached is None:
+        Path(probe_cache).write_text(json.dumps(result.probe.to_dict()))
+        Path(probe_cache).with_suffix(".calib.json").write_text(json.dumps(calib.to_dict()))
+    return calib, result
