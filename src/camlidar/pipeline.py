@@ -203,6 +203,9 @@ class CalibrationPipeline:
             moved, info = search_translation(prepare_probe(images, scans, seed=self.config.refine.seed),
                                              refined.calibration, components)
         self.edge_translation_report = info
+        if info.get("reason"):
+            self.warnings.append(f"the translation ({', '.join(components)}) was not found on the image edges: "
+                                 + info["reason"])
         if info.get("searched"):
             change = np.linalg.norm(info["change_m"])
             self.warnings.append(f"the drive's motion did not fix the translation ({', '.join(components)}): it "

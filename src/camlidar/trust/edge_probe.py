@@ -291,5 +291,11 @@ def search_translation(frames: Sequence[ProbeFrame], calib: Calibration, compone
     delta = np.where(free, x, 0.0) * units
     after = score(LEVELS_SIGMA_PX[-1])(x)
     moved = perturbed(calib, delta)
-    return moved, {"searched": list(components), "change_m": delta[3:6].tolist(), "score_before": before,
-                   "score_after": after, "evaluations": sc.evaluations}
+    info = {"searched": list(components), "change_m": delta[3:6].tolist(), "score_before": before,
+            "score_after": after, "evaluations": sc.evaluations}
+    if np.abs(moved.T_cam_lidar[:3, 3]).max() > MAX_LEVER_ARM_M - 0.05:
+        # Still climbing at the bound: no maximum within reach, so no answer (KITTI drive 0000's
+        # failed result: ty ran to the bound, 0.6 -> 2.3 m off).
+        return calib, {**info, "searched": [], "reason": f"the edge agreement still rises at the {MAX_LEVER_ARM_M:g} m "
+                       "bound: no maximum within reach, translation kept"}
+    return moved, info
