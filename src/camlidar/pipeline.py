@@ -197,7 +197,9 @@ class CalibrationPipeline:
         """The translation components the initialization could not claim, from the edges (see
         RefineConfig.edge_translation); the rest of the refined calibration kept."""
         components = unclaimed_translation(initial.report)
-        if not self.config.refine.edge_translation or not components:
+        if not self.config.refine.edge_translation or not components or concerns_from(self.warnings):
+            # A run whose own warnings doubt its rotation or lens: the edges' translation would
+            # absorb their errors (simulated seed 56, SfM points off every surface: 0.4 -> 2.3 m).
             return refined
         with self.timed("edge_translation"), self.console.status("translation from the edges"):
             moved, info = search_translation(prepare_probe(images, scans, seed=self.config.refine.seed),

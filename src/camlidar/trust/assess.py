@@ -324,7 +324,7 @@ def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translati
     used = log.get("frames", [])
     init_report = log.get("initialization", {})
     unclaimed = unclaimed_translation(init_report)
-    if edge_translation and unclaimed and not have_probe:
+    if edge_translation and unclaimed and not have_probe and not concerns_from(log.get("warnings", [])):
         calib, _ = search_translation(prepare([drive[i].load_image() for i in used],
                                               [drive[i].load_points() for i in used],
                                               seed=cfg.get("refine", {}).get("seed", 0)), calib, unclaimed)
