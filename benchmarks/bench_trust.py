@@ -143,16 +143,25 @@ def assess_row(name: str, work: Path, rec: dict, recompute: bool) -> dict:
 
 
 def summary(rows: list[dict]) -> list[str]:
-    lines = ["| group | components with a sigma | within 2 sigma | median sigma / median error | not determined |",
+    """Per run and group, the error's norm against the norm of the reported 1-sigma (translation
+    m over tx, ty, tz; rotation rad over rx, ry, rz; lens px over fx, fy, cx, cy): within 2 sigma
+    or not, and the medians' ratio. A run with a group component not determined makes no claim."""
+    lines = ["| group | runs with a sigma | error within 2 sigma | median sigma / median error | runs not determined |",
              "|---|---|---|---|---|"]
     for g in ("translation", "rotation", "lens"):
-        w = [x for r in rows for x in r["cover"][g]["within_2sigma"]]
-        s = [v for r in rows for v in r["cover"][g]["sigma"] if np.isfinite(v)]
-        e = [v for r in rows for v, sg in zip(r["cover"][g]["error"], r["cover"][g]["sigma"]) if np.isfinite(sg)]
-        nd = sum(len(r["cover"][g]["not_determined"]) for r in rows)
-        ratio = np.median(s) / np.median(e) if e and np.median(e) > 0 else float("nan")
-        lines.append(f"| {g} | {len(w)} | {100 * np.mean(w):.0f} % | {ratio:.2f} | {nd} |" if w else
-                     f"| {g} | 0 | - | - | {nd} |")
+        within, sig, err, nd = [], [], [], 0
+        for r in rows:
+            s = np.array(r["cover"][g]["sigma"], dtype=float)
+            e = np.array(r["cover"][g]["error"], dtype=float)
+            if not np.isfinite(s).all():
+                nd += 1
+                continue
+            sig.append(float(np.linalg.norm(s)))
+            err.append(float(np.linalg.norm(e)))
+            within.append(err[-1] <= 2 * sig[-1])
+        ratio = np.median(sig) / np.median(err) if err and np.median(err) > 0 else float("nan")
+        lines.append(f"| {g} | {len(within)} | {100 * np.mean(within):.0f} % ({sum(within)}/{len(within)}) | "
+                     f"{ratio:.2f} | {nd} |" if within else f"| {g} | 0 | - | - | {nd} |")
     return lines
 
 
