@@ -184,6 +184,8 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     assert res.assessment.frames == [0, 1, 2] and v["status"] != "good"
     assert any("fewer than 3 frames were left out" in r for r in v["reasons"])
     assert all(saved.extras["uncertainty_1sigma"][k] is None for k in saved.extras["not_determined"])
+    # The lens held in the final solve still has the sigma the evidence gives, never 0.
+    assert all(saved.extras["uncertainty_1sigma"][k] > 0 for k in ("fx", "fy", "cx", "cy", "rx", "tx"))
     assert "Verdict: " in (out / "report.html").read_text()
     assert np.allclose(read_opencv_yaml(out / "calibration_opencv.yaml").camera.K, saved.camera.K, atol=1e-6)
     before, after = res.refine.edge_alignment

@@ -239,7 +239,9 @@ class CalibrationPipeline:
                 images.append(drive[i].load_image())
                 scans.append(drive[i].load_points())
                 bar.advance(task)
-            held = [k for k in params.ALL if k in refined.std and refined.std[k] == 0.0]
+            # Nothing is held for good: a parameter the final solve held was estimated before it,
+            # so it gets the uncertainty the evidence gives, not a sigma of 0.
+            held: list[str] = []
             trust = assess(images, scans, final, frames=held_frames, formal=refined.std,
                            independent=not set(held_frames) & set(frames),
                            unclaimed_translation=unclaimed_translation(initial.report),

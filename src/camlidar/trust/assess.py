@@ -183,7 +183,11 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
             nd[k] = (f"a drive without turns does not tell it from the rotation {rot} (both move the image alike): "
                      f"only their sum is checked, by the edges")
     for k in params.DISTORTION:
-        out[k] = _finite(formal.get(k, 0.0))
+        f = _finite(formal.get(k, 0.0))
+        out[k] = f if f > 0 else None
+        if out[k] is None:
+            # Held in the final solve at the initialization's value; the edges do not resolve it.
+            nd[k] = "held at the initialization's value in the final solve: its uncertainty is not measured"
     return out, nd
 
 
@@ -231,8 +235,11 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
     unseen = [k for k in DIRECTIONS if not pr.seen[k]]
     if unseen:
         reasons.append("the held-out frames' edges do not determine " + ", ".join(unseen))
-    if not_determined:
-        reasons.append("not determined: " + ", ".join(sorted(not_determined)))
+    # The distortion's own sigma is not what the verdict rests on: the edges check the lens's
+    # effect on the image as a whole (the focal direction and the contour shift).
+    nd_checked = sorted(k for k in (not_determined or {}) if k not in params.DISTORTION)
+    if nd_checked:
+        reasons.append("not determined: " + ", ".join(nd_checked))
     reasons += dependent + list(concerns)
     return Verdict("uncertain" if reasons else "good", reasons)
 
