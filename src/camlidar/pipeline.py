@@ -42,15 +42,7 @@ from camlidar.refinement import (
     init_uncertainty,
     progress_line,
 )
-from camlidar.trust.assess import (
-    Assessment,
-    assess,
-    concerns_from,
-    halves_rotation,
-    held_out_frames,
-    pp_unsplit,
-    unclaimed_translation,
-)
+from camlidar.trust.assess import Assessment, assess_run, held_out_frames, translation_to_search
 from camlidar.trust.edge_probe import prepare as prepare_probe
 from camlidar.trust.edge_probe import search_translation
 
@@ -64,10 +56,6 @@ class CalibrateOutcome:
     log: dict[str, Any]
     refine: RefineResult
     assessment: Assessment
-
-    @property
-    def verdict(self) -> str:
-        return self.assessment.verdict.status
 
 
 @dataclass
@@ -196,10 +184,8 @@ class CalibrationPipeline:
                                refined: RefineResult) -> RefineResult:
         """The translation components the initialization could not claim, from the edges (see
         RefineConfig.edge_translation); the rest of the refined calibration kept."""
-        components = unclaimed_translation(initial.report)
-        if not self.config.refine.edge_translation or not components or concerns_from(self.warnings):
-            # A run whose own warnings doubt its rotation or lens: the edges' translation would
-            # absorb their errors (simulated seed 56, SfM points off every surface: 0.4 -> 2.3 m).
+        components = translation_to_search(initial.report, self.warnings)
+        if not self.config.refine.edge_translation or not components:
             return refined
         with self.timed("edge_translation"), self.console.status("translation from the edges"):
             moved, info = search_translation(prepare_probe(images, scans, seed=self.config.refine.seed),
@@ -239,16 +225,11 @@ class CalibrationPipeline:
                 images.append(drive[i].load_image())
                 scans.append(drive[i].load_points())
                 bar.advance(task)
-            # Nothing is held for good: a parameter the final solve held was estimated before it,
+            # Nothing is marked held: a parameter the final solve held was estimated before it,
             # so it gets the uncertainty the evidence gives, not a sigma of 0.
-            held: list[str] = []
-            trust = assess(images, scans, final, frames=held_frames, formal=refined.std,
-                           independent=not set(held_frames) & set(frames),
-                           unclaimed_translation=unclaimed_translation(initial.report),
-                           concerns=concerns_from(self.warnings), held=held, seed=self.config.refine.seed,
-                           pp_unsplit_px=pp_unsplit(initial.report, self.config.refine.pp_prior_sigma_px,
-                                                    final.camera),
-                           halves_rotation_deg=halves_rotation(initial.report))
+            trust = assess_run(images, scans, final, frames=held_frames, used=frames, init_report=initial.report,
+                               warnings=self.warnings, formal=refined.std,
+                               pp_prior_sigma_px=self.config.refine.pp_prior_sigma_px, seed=self.config.refine.seed)
             bar.advance(task)
         final.extras.update(trust.calibration_extras())
         return trust

@@ -13,8 +13,9 @@ change is not determined by these frames.
   show is error the fit did not see. The focal lengths take the probe's common focal
   direction; the principal point, which moves the image as a rotation does, takes the
   rotation's pixel equivalent (f times its sigma) beside its own formal sigma. The
-  distortion keeps its formal sigma (the contours do not resolve it). A component neither
-  the fit nor the probe determines is ``None`` with a reason in ``not_determined``.
+  distortion keeps its formal sigma (the contours do not resolve it), ``None`` where the final
+  solve held it. A component neither the fit nor the probe determines is ``None`` with a
+  reason in ``not_determined``.
 - **Verdict**: ``failed`` when the held-out frames clearly prefer a calibration beyond the
   limits (:data:`FAIL_LIMITS`), ``good`` when even the offset plus twice its spread is
   within :data:`GOOD_LIMITS` with every direction seen and nothing in the run's own record
@@ -35,7 +36,6 @@ from camlidar.data.calibration import Calibration
 from camlidar.frames import spread_frames
 from camlidar.trust.edge_probe import DIRECTIONS, ProbeResult, prepare, probe
 
-STATUSES = ("good", "uncertain", "failed")
 # (translation m, rotation deg, contour shift px)
 GOOD_LIMITS = (0.05, 0.5, 5.0)
 # Beyond these the held-out frames' preferred calibration is a different one. Wider than the
@@ -304,6 +304,26 @@ def halves_rotation(init_report: dict) -> float | None:
     return float(v) if v is not None and math.isfinite(v) else None
 
 
+def translation_to_search(init_report: dict, warnings: Sequence[str]) -> list[str]:
+    """The translation components calibrate searches on the edges: those the initialization
+    left unclaimed, unless the run's own warnings doubt its rotation or lens (the edges'
+    translation would absorb their errors: simulated seed 56, SfM points off every surface,
+    0.4 -> 2.3 m)."""
+    return [] if concerns_from(warnings) else unclaimed_translation(init_report)
+
+
+def assess_run(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Calibration, *,
+               frames: Sequence[int], used: Sequence[int], init_report: dict, warnings: Sequence[str],
+               formal: dict[str, float] | None, pp_prior_sigma_px: float | None, seed: int = 0,
+               probe_result: ProbeResult | None = None) -> Assessment:
+    """:func:`assess` of a calibrate run's result on held-out ``frames`` (``used``: the
+    refinement's), with what its initialization report and warnings say."""
+    return assess(images, scans, calib, frames=frames, formal=formal, independent=not set(frames) & set(used),
+                  unclaimed_translation=unclaimed_translation(init_report), concerns=concerns_from(warnings),
+                  seed=seed, pp_unsplit_px=pp_unsplit(init_report, pp_prior_sigma_px, calib.camera),
+                  halves_rotation_deg=halves_rotation(init_report), probe_result=probe_result)
+
+
 def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translation: bool = True,
                   probe_cache=None) -> tuple[Calibration, Assessment]:
     """What calibrate's stages after the refinement make of a finished run in ``out_dir`` (its
@@ -330,11 +350,12 @@ def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translati
         drive = compensated(drive, enabled=cfg.get("init", {}).get("motion_compensation", True))
     used = log.get("frames", [])
     init_report = log.get("initialization", {})
-    unclaimed = unclaimed_translation(init_report)
-    if edge_translation and unclaimed and not have_probe and not concerns_from(log.get("warnings", [])):
+    warnings = log.get("warnings", [])
+    seed = cfg.get("refine", {}).get("seed", 0)
+    components = translation_to_search(init_report, warnings)
+    if edge_translation and components and not have_probe:
         calib, _ = search_translation(prepare([drive[i].load_image() for i in used],
-                                              [drive[i].load_points() for i in used],
-                                              seed=cfg.get("refine", {}).get("seed", 0)), calib, unclaimed)
+                                              [drive[i].load_points() for i in used], seed=seed), calib, components)
     frames = held_out_frames(len(drive), used)
     cached = None
     if have_probe:
@@ -344,12 +365,9 @@ def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translati
     else:
         images = [drive[i].load_image() for i in frames]
         scans = [drive[i].load_points() for i in frames]
-    result = assess(images, scans, calib, frames=frames, formal=log.get("std"),
-                         independent=not set(frames) & set(used), unclaimed_translation=unclaimed,
-                         concerns=concerns_from(log.get("warnings", [])),
-                         pp_unsplit_px=pp_unsplit(init_report, cfg.get("refine", {}).get("pp_prior_sigma_px"),
-                                                  calib.camera),
-                         halves_rotation_deg=halves_rotation(init_report), probe_result=cached)
+    result = assess_run(images, scans, calib, frames=frames, used=used, init_report=init_report, warnings=warnings,
+                        formal=log.get("std"), pp_prior_sigma_px=cfg.get("refine", {}).get("pp_prior_sigma_px"),
+                        seed=seed, probe_result=cached)
     if probe_cache is not None and cached is None:
         Path(probe_cache).write_text(json.dumps(result.probe.to_dict()))
         Path(probe_cache).with_suffix(".calib.json").write_text(json.dumps(calib.to_dict()))

@@ -29,7 +29,7 @@ from camlidar.errors import CamlidarError
 from camlidar.frames import check_frames, parse_frame_spec, spread_frames
 from camlidar.geometry.transforms import transform_points
 from camlidar.init.motion import compensate
-from camlidar.outputs import staged_output
+from camlidar.outputs import check_output_dir, staged_output
 from camlidar.report.images import encode_jpeg
 from camlidar.trust.assess import Assessment, assess
 from camlidar.trust.edge_probe import DIRECTIONS
@@ -98,8 +98,6 @@ def check(dataset: str | Path, calibration: str | Path, out: str | Path | None =
     calib = Calibration.load(calibration).require_complete(str(calibration))
     out_dir = Path(out) if out is not None else None
     if out_dir is not None and not force:
-        from camlidar.outputs import check_output_dir
-
         check_output_dir(out_dir, PRODUCTS, force)  # before any work
     drive = open_dataset(dataset, camera=camera or "image_02")
     width, height = drive.check_image_sizes()
