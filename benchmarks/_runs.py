@@ -24,12 +24,43 @@ def run_calibrate(drive: Path, out: Path, ground_truth: Calibration, extra: list
     proc = subprocess.run([sys.executable, "-c", _PEAK, CAMLIDAR, "calibrate", str(drive), "--out", str(out),
                            "--force", *extra], capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    if proc.returncode != 0:
+    # 3: the run finished and its verdict is "failed" (its products are written, as for 0).
+    if proc.returncode not in (0, 3):
         raise RuntimeError(f"calibrate {drive} failed ({proc.returncode}): {proc.stderr[-2000:]}")
     peak_kib = int(proc.stderr.strip().splitlines()[-1])
     errors = calibration_errors(ground_truth, Calibration.load(out / "calibration.yaml"))
     log = json.loads((out / "log.json").read_text())
-    return {**errors, "wall_s": wall, "peak_mb": peak_kib / 1024, "log": log}
+    verdict = (log.get("assessment") or {}).get("verdict", {}).get("status", "-")
+    return {**errors, "wall_s": wall, "peak_mb": peak_kib / 1024, "log": log, "verdict": verdict,
+            "edge": edge_search(log, ground_truth, Calibration.load(out / "calibration.yaml"))}
+
+
+def edge_search(log: dict, ground_truth: Calibration, final: Calibration) -> dict | None:
+    """What the edge search of an unclaimed translation did in a run (None: not run): the
+    translation error before it, at the move it proposed and in the result (cm), the held-out
+    frames' paired t, and whether the move was kept."""
+    info = log.get("edge_translation")
+    if not info or "change_m" not in info:
+        return None
+    import numpy as np
+
+    change = np.asarray(info["change_m"], dtype=float)
+    kept = bool(info.get("searched"))
+    t, t_gt = final.T_cam_lidar[:3, 3], ground_truth.T_cam_lidar[:3, 3]
+    before = t - change if kept else t
+    return {"before_cm": 100 * float(np.linalg.norm(before - t_gt)),
+            "proposed_cm": 100 * float(np.linalg.norm(before + change - t_gt)),
+            "final_cm": 100 * float(np.linalg.norm(t - t_gt)),
+            "held_out_t": (info.get("held_out") or {}).get("t"), "kept": kept}
+
+
+def edge_cell(edge: dict | None) -> str:
+    """A table cell: before -> proposed cm, the held-out t, kept or undone."""
+    if edge is None:
+        return "not run"
+    t = edge["held_out_t"]
+    return (f"{edge['before_cm']:.1f} -> {edge['proposed_cm']:.1f} cm, held-out t "
+            f"{'-' if t is None else f'{t:.1f}'}, {'kept' if edge['kept'] else 'undone'}")
 
 
 def git_commit(root: Path) -> str:

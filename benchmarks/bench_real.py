@@ -7,7 +7,9 @@ at 11 m/s) and drive 0009 re-imaged through KITTI's own raw lens (``camlidar rei
 --distortion`` with camera 02's D_02, the focal length chosen to fill the image). Simulated:
 straight and turning drives with the ``roof`` (1.0 m) and ``van`` (1.48 m) rigs. Per run: the
 errors, what SfM registered and the focal length it found, which translation components the
-initialization claimed, wall time and peak memory (the run's own ru_maxrss). Rows go to
+initialization claimed, what the edge search of the rest did (translation error before it
+and at its move, the held-out frames' paired t, kept or undone), the verdict, wall time and
+peak memory (the run's own ru_maxrss). Rows go to
 ``benchmarks/results_real.md`` after every run (rows of drives not run again are kept; hand
 notes below "## Notes" too).
 
@@ -23,7 +25,7 @@ import datetime
 import subprocess
 from pathlib import Path
 
-from _runs import CAMLIDAR, git_commit, keep_rows, notes, run_calibrate
+from _runs import CAMLIDAR, edge_cell, git_commit, keep_rows, notes, run_calibrate
 
 from camlidar.data.calibration import Calibration
 from camlidar.data.kitti import load_ground_truth
@@ -71,7 +73,8 @@ def row(name: str, what: str, r: dict) -> str:
     lens = "-" if "fx" not in c else f"{c['fx']:.0f} / {c['cx']:.0f} / {c['cy']:.0f}"
     return (f"| {name} | {what} | {r['translation_cm']:.2f} | {r['rotation_deg']:.3f} | {r['reprojection_px']:.2f} | "
             f"{sfm.get('registered', '-')}/{sfm.get('input_frames', '-')} | "
-            f"{lens} | {claim or 'none'} | {r['wall_s']:.0f} | {r['peak_mb']:.0f} |")
+            f"{lens} | {claim or 'none'} | {edge_cell(r['edge'])} | {r['verdict']} | {r['wall_s']:.0f} | "
+            f"{r['peak_mb']:.0f} |")
 
 
 def main() -> None:
@@ -100,8 +103,8 @@ def write(args, rows: list[str]) -> None:
         "`camlidar calibrate DRIVE --out OUT` (no --init), errors against the ground truth.",
         "",
         "| drive | what | translation [cm] | rotation [°] | lens [px] | SfM registered | SfM fx / cx / cy [px] | "
-        "translation claimed (camera axes) | wall [s] | peak RSS [MB] |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "translation claimed (camera axes) | edge search of the rest | verdict | wall [s] | peak RSS [MB] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
     args.out.write_text("\n".join(lines) + "\n" + notes(args.out))

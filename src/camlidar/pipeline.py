@@ -43,8 +43,8 @@ from camlidar.refinement import (
     progress_line,
 )
 from camlidar.trust.assess import Assessment, assess_run, held_out_frames, translation_to_search
+from camlidar.trust.edge_probe import ProbeFrame, translation_from_edges
 from camlidar.trust.edge_probe import prepare as prepare_probe
-from camlidar.trust.edge_probe import search_translation
 
 
 @dataclass
@@ -64,6 +64,17 @@ class _Initial:
     report: dict
     warnings: list[str] = field(default_factory=list)
     drive: Drive | None = None  # the scans the initialization used (deskewed along its refined poses)
+
+
+@dataclass
+class _HeldOut:
+    """Frames the refinement did not use, prepared for the edge probe: they confirm (or not) the
+    translation found on the refinement frames' edges, and the assessment is made on them."""
+
+    frames: list[int]
+    images: list[np.ndarray]
+    scans: list[np.ndarray]
+    probe_frames: list[ProbeFrame]
 
 
 class CalibrationPipeline:
@@ -100,9 +111,10 @@ class CalibrationPipeline:
         images, scans = self.load_frames(initial.drive or motion.drive, frames)
         predictor = self.matcher(images, scans)
         refined = self.refine(images, scans, initial, predictor)
-        refined = self.translation_from_edges(images, scans, initial, refined)
+        held = self.load_held_out(initial.drive or motion.drive, frames)
+        refined = self.translation_from_edges(images, scans, initial, refined, held)
         final = self.finalize(refined, frames)
-        trust = self.assess(initial.drive or motion.drive, final, refined, initial, frames)
+        trust = self.assess(final, refined, initial, frames, held)
         self.times["total"] = time.perf_counter() - t_start
         log = self.log(initial, refined, final, frames, predictor)
         log["assessment"] = trust.to_dict()
@@ -180,16 +192,29 @@ class CalibrationPipeline:
         self.warnings.extend(result.warnings)
         return result
 
+    def load_held_out(self, drive: Drive, frames: list[int]) -> _HeldOut:
+        held = held_out_frames(len(drive), frames)
+        images, scans = [], []
+        with self.timed("load_held_out"), Progress(console=self.console, transient=True) as bar:
+            task = bar.add_task("loading held-out frames", total=len(held))
+            for i in held:
+                images.append(drive[i].load_image())
+                scans.append(drive[i].load_points())
+                bar.advance(task)
+            probe_frames = prepare_probe(images, scans, seed=self.config.refine.seed)
+        return _HeldOut(held, images, scans, probe_frames)
+
     def translation_from_edges(self, images: list[np.ndarray], scans: list[np.ndarray], initial: _Initial,
-                               refined: RefineResult) -> RefineResult:
-        """The translation components the initialization could not claim, from the edges (see
-        RefineConfig.edge_translation); the rest of the refined calibration kept."""
+                               refined: RefineResult, held: _HeldOut) -> RefineResult:
+        """The translation components the initialization could not claim, from the refinement
+        frames' edges, kept where the held-out frames confirm it (see RefineConfig.edge_translation);
+        the rest of the refined calibration kept."""
         components = translation_to_search(initial.report, self.warnings)
         if not self.config.refine.edge_translation or not components:
             return refined
         with self.timed("edge_translation"), self.console.status("translation from the edges"):
-            moved, info = search_translation(prepare_probe(images, scans, seed=self.config.refine.seed),
-                                             refined.calibration, components)
+            moved, info = translation_from_edges(prepare_probe(images, scans, seed=self.config.refine.seed),
+                                                 held.probe_frames, refined.calibration, components)
         self.edge_translation_report = info
         if info.get("reason"):
             self.warnings.append(f"the translation ({', '.join(components)}) was not found on the image edges: "
@@ -199,7 +224,8 @@ class CalibrationPipeline:
             self.warnings.append(f"the drive's motion did not fix the translation ({', '.join(components)}): it "
                                  f"was searched on the image edges of the refinement frames and moved "
                                  f"{100 * change:.1f} cm (edge agreement {info['score_before']:.4f} -> "
-                                 f"{info['score_after']:.4f})")
+                                 f"{info['score_after']:.4f}; on {info['held_out']['n_frames']} held-out frames "
+                                 f"paired t {info['held_out']['t']:.1f})")
         return replace(refined, calibration=moved)
 
     def finalize(self, refined: RefineResult, frames: list[int]) -> Calibration:
@@ -214,23 +240,16 @@ class CalibrationPipeline:
         }
         return final
 
-    def assess(self, drive: Drive, final: Calibration, refined: RefineResult, initial: _Initial,
-               frames: list[int]) -> Assessment:
+    def assess(self, final: Calibration, refined: RefineResult, initial: _Initial, frames: list[int],
+               held: _HeldOut) -> Assessment:
         """The verdict and the uncertainty from frames the refinement did not use (camlidar.trust)."""
-        held_frames = held_out_frames(len(drive), frames)
-        with self.timed("assessment"), Progress(console=self.console, transient=True) as bar:
-            task = bar.add_task("checking on held-out frames", total=len(held_frames) + 1)
-            images, scans = [], []
-            for i in held_frames:
-                images.append(drive[i].load_image())
-                scans.append(drive[i].load_points())
-                bar.advance(task)
+        with self.timed("assessment"), self.console.status("checking on held-out frames"):
             # Nothing is marked held: a parameter the final solve held was estimated before it,
             # so it gets the uncertainty the evidence gives, not a sigma of 0.
-            trust = assess_run(images, scans, final, frames=held_frames, used=frames, init_report=initial.report,
-                               warnings=self.warnings, formal=refined.std,
-                               pp_prior_sigma_px=self.config.refine.pp_prior_sigma_px, seed=self.config.refine.seed)
-            bar.advance(task)
+            trust = assess_run(held.images, held.scans, final, frames=held.frames, used=frames,
+                               init_report=initial.report, warnings=self.warnings, formal=refined.std,
+                               pp_prior_sigma_px=self.config.refine.pp_prior_sigma_px, seed=self.config.refine.seed,
+                               probe_frames=held.probe_frames)
         final.extras.update(trust.calibration_extras())
         return trust
 

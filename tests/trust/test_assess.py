@@ -110,8 +110,9 @@ def test_calibrate_searches_only_the_translation_the_initialization_left_unclaim
     from dataclasses import replace as dc_replace
 
     from camlidar.geometry.transforms import make_pose
-    from camlidar.pipeline import CalibrationPipeline, _Initial
+    from camlidar.pipeline import CalibrationPipeline, _HeldOut, _Initial
     from camlidar.refinement import RefineResult
+    from camlidar.trust.edge_probe import prepare
 
     images, scans, gt = sim_frames
     t = gt.T_cam_lidar[:3, 3]
@@ -121,11 +122,24 @@ def test_calibrate_searches_only_the_translation_the_initialization_left_unclaim
                            converged_early=False, joint=None, edge_alignment=(0.0, 0.0))
     pipe = CalibrationPipeline(tmp_path / "d", tmp_path / "out", progress=False)
     unclaimed = _Initial(start, {"hand_eye": {"translation_claimed": [True, True, False]}})
-    out = pipe.translation_from_edges(images, scans, unclaimed, refined)
+    # Searched on frames 0, 2, 4, confirmed on 1, 3, 5.
+    search, rest = [0, 2, 4], [1, 3, 5]
+    held = _HeldOut(rest, [images[i] for i in rest], [scans[i] for i in rest],
+                    prepare([images[i] for i in rest], [scans[i] for i in rest]))
+    ims, scs = [images[i] for i in search], [scans[i] for i in search]
+    out = pipe.translation_from_edges(ims, scs, unclaimed, refined, held)
     assert abs(out.calibration.T_cam_lidar[2, 3] - t[2]) < 0.08  # 15 cm off along z, searched
     assert np.allclose(out.calibration.T_cam_lidar[:2, 3], start.T_cam_lidar[:2, 3])
-    assert pipe.edge_translation_report["searched"] == ["tz"] and "searched on the image edges" in pipe.warnings[-1]
+    report = pipe.edge_translation_report
+    assert report["searched"] == ["tz"] and report["held_out"]["t"] >= 2.0
+    assert "searched on the image edges" in pipe.warnings[-1]
+    # Held-out frames whose scans belong to other images cannot confirm the move: it is undone.
+    shuffled = [scans[i] for i in (3, 5, 1)]
+    unpaired = _HeldOut(rest, held.images, shuffled, prepare(held.images, shuffled))
+    kept = pipe.translation_from_edges(ims, scs, unclaimed, refined, unpaired)
+    assert np.allclose(kept.calibration.T_cam_lidar, start.T_cam_lidar)
+    assert pipe.edge_translation_report["rejected"] and "not confirmed" in pipe.warnings[-1]
     claimed = _Initial(start, {"hand_eye": {"translation_claimed": [True, True, True]}})
-    assert pipe.translation_from_edges(images, scans, claimed, refined) is refined
+    assert pipe.translation_from_edges(ims, scs, claimed, refined, held) is refined
     pipe.config = dc_replace(pipe.config, refine=dc_replace(pipe.config.refine, edge_translation=False))
-    assert pipe.translation_from_edges(images, scans, unclaimed, refined) is refined
+    assert pipe.translation_from_edges(ims, scs, unclaimed, refined, held) is refined

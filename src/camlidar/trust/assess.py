@@ -34,7 +34,7 @@ import numpy as np
 from camlidar import params
 from camlidar.data.calibration import Calibration
 from camlidar.frames import spread_frames
-from camlidar.trust.edge_probe import DIRECTIONS, ProbeResult, prepare, probe
+from camlidar.trust.edge_probe import DIRECTIONS, ProbeFrame, ProbeResult, prepare, probe
 
 # (translation m, rotation deg, contour shift px)
 GOOD_LIMITS = (0.05, 0.5, 5.0)
@@ -249,10 +249,15 @@ def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Cal
            unclaimed_translation: Sequence[str] = (), concerns: Sequence[str] = (),
            held: Sequence[str] = (), seed: int = 0, frames_are: str = "the fit did not use",
            pp_unsplit_px: float | None = None, halves_rotation_deg: float | None = None,
-           probe_result: ProbeResult | None = None) -> Assessment:
+           probe_result: ProbeResult | None = None,
+           probe_frames: Sequence[ProbeFrame] | None = None) -> Assessment:
     """The assessment of ``calib`` on these frames' images and (motion-compensated) scans
-    (``probe_result``: the probe of these already, e.g. kept by a benchmark)."""
-    pr = probe_result or probe(prepare(images, scans, seed=seed), calib, bootstrap=BOOTSTRAP, seed=seed)
+    (``probe_result``: the probe of these already, e.g. kept by a benchmark; ``probe_frames``:
+    these frames already prepared for the probe)."""
+    if probe_result is None:
+        pf = probe_frames if probe_frames is not None else prepare(images, scans, seed=seed)
+        probe_result = probe(pf, calib, bootstrap=BOOTSTRAP, seed=seed)
+    pr = probe_result
     unc, nd = uncertainty(calib, pr, formal, unclaimed_translation, pp_unsplit_px, halves_rotation_deg)
     for k in held:
         unc[k] = 0.0
@@ -315,20 +320,23 @@ def translation_to_search(init_report: dict, warnings: Sequence[str]) -> list[st
 def assess_run(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Calibration, *,
                frames: Sequence[int], used: Sequence[int], init_report: dict, warnings: Sequence[str],
                formal: dict[str, float] | None, pp_prior_sigma_px: float | None, seed: int = 0,
-               probe_result: ProbeResult | None = None) -> Assessment:
+               probe_result: ProbeResult | None = None,
+               probe_frames: Sequence[ProbeFrame] | None = None) -> Assessment:
     """:func:`assess` of a calibrate run's result on held-out ``frames`` (``used``: the
     refinement's), with what its initialization report and warnings say."""
     return assess(images, scans, calib, frames=frames, formal=formal, independent=not set(frames) & set(used),
                   unclaimed_translation=unclaimed_translation(init_report), concerns=concerns_from(warnings),
                   seed=seed, pp_unsplit_px=pp_unsplit(init_report, pp_prior_sigma_px, calib.camera),
-                  halves_rotation_deg=halves_rotation(init_report), probe_result=probe_result)
+                  halves_rotation_deg=halves_rotation(init_report), probe_result=probe_result,
+                  probe_frames=probe_frames)
 
 
 def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translation: bool = True,
                   probe_cache=None) -> tuple[Calibration, Assessment]:
     """What calibrate's stages after the refinement make of a finished run in ``out_dir`` (its
     calibration.yaml and log.json): the unclaimed translation searched on the refinement
-    frames' edges (as ``CalibrationPipeline.translation_from_edges``), then the assessment on
+    frames' edges, kept where the held-out frames confirm it (as
+    ``CalibrationPipeline.translation_from_edges``), then the assessment on
     the held-out frames. For runs made before calibrate had these stages: the refinement's
     result is the same, the scans are compensated by :func:`camlidar.init.motion.compensated`
     (calibrate uses its own deskew along the refined poses, within millimetres of it)."""
@@ -337,7 +345,7 @@ def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translati
 
     from camlidar.data.dataset import open_dataset
     from camlidar.init.motion import compensated
-    from camlidar.trust.edge_probe import search_translation
+    from camlidar.trust.edge_probe import translation_from_edges
 
     out = Path(out_dir)
     log = json.loads((out / "log.json").read_text())
@@ -346,28 +354,28 @@ def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translati
     cfg = log.get("config", {})
     drive = open_dataset(dataset, camera=camera or cfg.get("camera", "image_02"))
     have_probe = probe_cache is not None and Path(probe_cache).is_file()
-    if not have_probe:
-        drive = compensated(drive, enabled=cfg.get("init", {}).get("motion_compensation", True))
     used = log.get("frames", [])
+    frames = held_out_frames(len(drive), used)
     init_report = log.get("initialization", {})
     warnings = log.get("warnings", [])
     seed = cfg.get("refine", {}).get("seed", 0)
-    components = translation_to_search(init_report, warnings)
-    if edge_translation and components and not have_probe:
-        calib, _ = search_translation(prepare([drive[i].load_image() for i in used],
-                                              [drive[i].load_points() for i in used], seed=seed), calib, components)
-    frames = held_out_frames(len(drive), used)
-    cached = None
+    cached, images, scans, held = None, [], [], None
     if have_probe:
         cached = ProbeResult(**json.loads(Path(probe_cache).read_text()))
         calib = Calibration.from_dict(json.loads(Path(probe_cache).with_suffix(".calib.json").read_text()))
-        images, scans = [], []
     else:
+        drive = compensated(drive, enabled=cfg.get("init", {}).get("motion_compensation", True))
         images = [drive[i].load_image() for i in frames]
         scans = [drive[i].load_points() for i in frames]
+        held = prepare(images, scans, seed=seed)
+        components = translation_to_search(init_report, warnings)
+        if edge_translation and components:
+            calib, _ = translation_from_edges(prepare([drive[i].load_image() for i in used],
+                                                      [drive[i].load_points() for i in used], seed=seed),
+                                              held, calib, components)
     result = assess_run(images, scans, calib, frames=frames, used=used, init_report=init_report, warnings=warnings,
                         formal=log.get("std"), pp_prior_sigma_px=cfg.get("refine", {}).get("pp_prior_sigma_px"),
-                        seed=seed, probe_result=cached)
+                        seed=seed, probe_result=cached, probe_frames=held)
     if probe_cache is not None and cached is None:
         Path(probe_cache).write_text(json.dumps(result.probe.to_dict()))
         Path(probe_cache).with_suffix(".calib.json").write_text(json.dumps(calib.to_dict()))

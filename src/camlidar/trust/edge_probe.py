@@ -46,6 +46,9 @@ MIN_FRAMES = 3
 # The translation search stays within this of the LiDAR in every axis (real rigs: 0.3-1.5 m).
 # Unbounded, on KITTI drive 0000's failed result (focal length 2x too long) it walked 6.5 m.
 MAX_LEVER_ARM_M = 2.0
+# A translation the search found on the refinement frames is kept only if frames it did not use
+# agree (paired t of their per-frame gains, see held_out_gain).
+HELD_OUT_MIN_T = 2.0
 
 
 @dataclass
@@ -299,3 +302,46 @@ def search_translation(frames: Sequence[ProbeFrame], calib: Calibration, compone
         return calib, {**info, "searched": [], "reason": f"the edge agreement still rises at the {MAX_LEVER_ARM_M:g} m "
                        "bound: no maximum within reach, translation kept"}
     return moved, info
+
+
+def held_out_gain(frames: Sequence[ProbeFrame], calib: Calibration, change_m: Sequence[float]) -> dict:
+    """The edge agreement on ``frames`` (not those the translation was searched on) at ``calib``
+    and with its translation moved by ``change_m`` (camera axes): the scores, and the paired t
+    over the frames of the move's gains (``confirmed`` when at least HELD_OUT_MIN_T).
+
+    Why a second set of frames: the search maximises the agreement on the frames it is given, and
+    where the rotation or lens is wrong the translation absorbs part of that error, which frames
+    with other contours at other depths need not share.
+    """
+    sc = _Scorer(frames, calib)
+    n = int((sc.counts > 0).sum())
+    if n < MIN_FRAMES:
+        return {"confirmed": False, "n_frames": n, "t": float("nan"),
+                "reason": f"only {n} held-out frames show LiDAR contours in the image"}
+    d = np.zeros(7)
+    d[3:6] = np.asarray(change_m, dtype=np.float64)
+    fine = LEVELS_SIGMA_PX[-1]
+    before, after = sc.frame_sums(np.zeros(7), fine), sc.frame_sums(d, fine)
+    total = float(sc.counts.sum())
+    t = _paired_t(before, after, sc.counts)
+    return {"confirmed": bool(np.isfinite(t) and t >= HELD_OUT_MIN_T), "n_frames": n, "t": t,
+            "score_before": float(before.sum()) / total, "score_after": float(after.sum()) / total}
+
+
+def translation_from_edges(search: Sequence[ProbeFrame], held: Sequence[ProbeFrame], calib: Calibration,
+                           components: Sequence[str]) -> tuple[Calibration, dict]:
+    """:func:`search_translation` on the ``search`` frames, kept only where the ``held`` frames
+    confirm it (:func:`held_out_gain`); otherwise ``calib`` unchanged, the info saying why."""
+    moved, info = search_translation(search, calib, components)
+    if not info.get("searched"):
+        return moved, info
+    gain = held_out_gain(held, calib, info["change_m"])
+    info = {**info, "held_out": gain}
+    if gain["confirmed"]:
+        return moved, info
+    why = gain.get("reason") or (f"on the held-out frames the edge agreement changed {gain['score_before']:.4f} -> "
+                                 f"{gain['score_after']:.4f} (paired t {gain['t']:.1f}, needs {HELD_OUT_MIN_T:g})")
+    return calib, {**info, "searched": [], "rejected": True,
+                   "reason": f"the move the refinement frames' edges asked for "
+                             f"({100 * float(np.linalg.norm(info['change_m'])):.1f} cm) was not confirmed: {why}; "
+                             "translation kept"}
