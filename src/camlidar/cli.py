@@ -62,6 +62,9 @@ INTR_ITERATIONS = typer.Option(None, "--intrinsic-iterations", min=0, help="Iter
                                "(default: 5).")
 WEIGHTS = typer.Option(None, "--weights", help="Folder of cascade checkpoints (stage*.pt).")
 CAMERA = typer.Option(None, "--camera", help="KITTI raw camera folder (default: image_02).")
+IMAGE_TOPIC = typer.Option(None, "--image-topic", help="ROS bag: the Image or CompressedImage topic (default: the "
+                           "bag's only one; `camlidar topics BAG` lists them).")
+LIDAR_TOPIC = typer.Option(None, "--lidar-topic", help="ROS bag: the PointCloud2 topic (default: the bag's only one).")
 MATCHER = typer.Option(None, "--matcher", help="Correspondences: 'network' (learned cascade) or 'edges' (LiDAR "
                        "contours matched to image edges, no weights) (default: network).")
 VERBOSE = typer.Option(False, "--verbose", "-v", help="Show COLMAP's and the other libraries' own logs.")
@@ -76,7 +79,8 @@ def build_config(config: Path | None = None, *, frames: str | None = None, n_fra
                  iterations: int | None = None, intrinsic_iterations: int | None = None,
                  weights: Path | None = None, camera: str | None = None, matcher: str | None = None,
                  verbose: bool = False, no_motion_compensation: bool = False,
-                 features: str | None = None) -> CalibrateConfig:
+                 features: str | None = None, image_topic: str | None = None,
+                 lidar_topic: str | None = None) -> CalibrateConfig:
     """The settings tree: the --config file (or the defaults) with the options given on top."""
     cfg = CalibrateConfig.load(config) if config is not None else CalibrateConfig()
     if frames is not None:
@@ -85,7 +89,8 @@ def build_config(config: Path | None = None, *, frames: str | None = None, n_fra
     for obj, key, value in ((cfg, "n_frames", n_frames), (cfg, "camera", camera), (cfg.refine, "seed", seed),
                             (cfg.refine, "n_total", iterations), (cfg.refine, "n_intr", intrinsic_iterations),
                             (cfg.matcher, "device", device), (cfg.matcher, "kind", matcher),
-                            (cfg.init, "features", features)):
+                            (cfg.init, "features", features), (cfg, "image_topic", image_topic),
+                            (cfg, "lidar_topic", lidar_topic)):
         if value is not None:
             setattr(obj, key, value)
     if weights is not None:
@@ -110,10 +115,13 @@ def inspect(
 
 @app.command()
 def initialize(
-    dataset: Path = typer.Argument(..., help="A drive: generic folder (images/ + scans/) or a KITTI raw drive."),
+    dataset: Path = typer.Argument(..., help="A drive: generic folder (images/ + scans/), a KITTI raw drive or a "
+                                   "ROS bag."),
     out: Path = typer.Option(..., "--out", help="Output folder for initial.yaml and initialize.json."),
     n_frames: int = typer.Option(20, "--n-frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
     camera_guess: Path = typer.Option(None, "--camera", help="Optional calibration.yaml whose camera seeds SfM."),
+    image_topic: str | None = IMAGE_TOPIC,
+    lidar_topic: str | None = LIDAR_TOPIC,
     features: str | None = FEATURES,
     no_motion_compensation: bool = NO_MOTION_COMP,
     verbose: bool = VERBOSE,
@@ -127,7 +135,8 @@ def initialize(
     init_cfg.features = features or init_cfg.features
     init_cfg.validate("the command line")
     result, (yaml_p, json_p) = initialize_job(dataset, out, init_cfg,
-                                              camera_guess=camera_guess, force=force)
+                                              camera_guess=camera_guess, force=force,
+                                              image_topic=image_topic, lidar_topic=lidar_topic)
     c = result.calibration.camera
     sfm = result.report["sfm"]
     typer.echo(f"camera: fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f} "
@@ -256,12 +265,64 @@ def joint_solve_cmd(
 
 
 @app.command()
-def calibrate(
+def topics(
+    bag: Path = typer.Argument(..., help="A ROS 1 .bag or a ROS 2 bag folder (.db3 / .mcap)."),
+) -> None:
+    """List a bag's topics: message type, count and rate; the image and point-cloud ones first."""
+    from camlidar.data.bag import list_topics
+
+    if not bag.exists():
+        raise InputError(bag, "bag not found")
+    found = list_topics(bag)
+    order = {"image": 0, "point cloud": 1, "camera info": 2}
+    rows = sorted(found, key=lambda t: (order.get(t.kind, 3), t.name))
+    width = max([len(t.name) for t in rows] + [5])
+    typer.echo(f"{'topic':<{width}}  {'kind':<11}  {'messages':>8}  {'rate':>8}  type")
+    for t in rows:
+        rate = f"{t.rate_hz:.1f} Hz" if t.rate_hz else "-"
+        typer.echo(f"{t.name:<{width}}  {t.kind:<11}  {t.count:>8}  {rate:>8}  {t.msgtype}")
+    if not rows:
+        typer.echo("(no topics)")
+
+
+@app.command("write-bag")
+def write_bag_cmd(
     dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
+    out: Path = typer.Argument(..., help="The bag to write: NAME.bag (ROS 1) or a new folder (ROS 2)."),
+    ros: int = typer.Option(2, "--ros", min=1, max=2, help="ROS 1 (.bag) or ROS 2 (folder)."),
+    image_topic: str = typer.Option("/camera/image_raw", "--image-topic"),
+    lidar_topic: str = typer.Option("/lidar/points", "--lidar-topic"),
+    encoding: str = typer.Option("rgb8", "--encoding", help="rgb8, bgr8, mono8, bayer_rggb8 or png (compressed)."),
+    time_field: str = typer.Option("t", "--time-field", help="Per-point time as a driver writes it: t (Ouster, "
+                                   "uint32 ns), time (Velodyne, float32 s), timestamp (Hesai, absolute s) or none."),
+    storage: str = typer.Option("sqlite3", "--storage", help="ROS 2 storage: sqlite3 (.db3) or mcap."),
+    camera: str | None = CAMERA,
+) -> None:
+    """Write a drive as a ROS 1 or ROS 2 bag (Image + PointCloud2), e.g. a simulated one to try the bag readers."""
+    from camlidar.data.bag_write import ENCODINGS, TIME_STYLES, write_bag
+    from camlidar.data.dataset import open_dataset
+
+    if encoding not in ENCODINGS or time_field not in TIME_STYLES or storage not in ("sqlite3", "mcap"):
+        raise CamlidarError(f"--encoding must be one of {', '.join(ENCODINGS)}, --time-field one of "
+                            f"{', '.join(TIME_STYLES)}, --storage sqlite3 or mcap")
+    drive = open_dataset(dataset, camera=camera or "image_02")
+    path = write_bag({image_topic: drive}, out, ros=ros, lidar_topic=lidar_topic, encoding=encoding,
+                     time_style=time_field, storage=storage)
+    typer.echo(f"wrote {path} ({len(drive)} images on {image_topic}, scans on {lidar_topic})")
+
+
+@app.command()
+def calibrate(
+    dataset: Path = typer.Argument(..., help="A drive: generic folder, KITTI raw *_sync folder or ROS bag."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the results."),
     init: Path | None = typer.Option(None, "--init", help="calibration.yaml: its sections replace the init."),
     config: Path | None = CONFIG,
     camera: str | None = CAMERA,
+    image_topic: str | None = IMAGE_TOPIC,
+    lidar_topic: str | None = LIDAR_TOPIC,
+    camera_info_topic: str | None = typer.Option(None, "--camera-info-topic", help="ROS bag: a CameraInfo topic "
+                                                 "whose lens starts the calibration (the extrinsic is still found "
+                                                 "with no guess; --init's camera takes precedence)."),
     frames: str | None = FRAMES,
     n_frames: int | None = N_FRAMES,
     seed: int | None = SEED,
@@ -283,8 +344,17 @@ def calibrate(
     cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
                        iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
                        camera=camera, matcher=matcher, verbose=verbose,
-                       no_motion_compensation=no_motion_compensation, features=features)
+                       no_motion_compensation=no_motion_compensation, features=features,
+                       image_topic=image_topic, lidar_topic=lidar_topic)
     init_calib = Calibration.load(init) if init is not None else None
+    if camera_info_topic is not None:
+        from camlidar.data.bag import camera_info
+
+        cam = camera_info(dataset, camera_info_topic)
+        if init_calib is None:
+            init_calib = Calibration(cam, None)
+        elif init_calib.camera is None:
+            init_calib = Calibration(cam, init_calib.T_cam_lidar)
     res = run_calibrate(dataset, out, cfg, init=init_calib, force=force,
                         command="camlidar " + " ".join(sys.argv[1:]))
     _print_result(res)
@@ -319,10 +389,12 @@ def _quiet_warnings(verbose: bool) -> None:
 
 @app.command()
 def check(
-    dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
+    dataset: Path = typer.Argument(..., help="A drive: generic folder, KITTI raw *_sync folder or ROS bag."),
     calibration: Path = typer.Option(..., "--calibration", "-c", help="The calibration.yaml to check."),
     out: Path | None = typer.Option(None, "--out", "-o", help="Folder for check.yaml and check.jpg (optional)."),
     camera: str | None = CAMERA,
+    image_topic: str | None = IMAGE_TOPIC,
+    lidar_topic: str | None = LIDAR_TOPIC,
     frames: str | None = typer.Option(None, "--frames", help=f"Frames to check on: {SYNTAX} (default: 20 spread "
                                       "over the drive)."),
     no_motion_compensation: bool = NO_MOTION_COMP,
@@ -334,7 +406,8 @@ def check(
 
     _quiet_warnings(verbose)
     res = run_check(dataset, calibration, out, camera=camera, frames=frames,
-                    motion_compensation=not no_motion_compensation, force=force)
+                    motion_compensation=not no_motion_compensation, force=force,
+                    image_topic=image_topic, lidar_topic=lidar_topic)
     a = res.assessment
     p = a.probe
     typer.echo(f"checked on {len(res.frames)} frames in {res.seconds['total']:.0f} s; edge agreement "
@@ -365,7 +438,7 @@ def demo(
 
 @evaluate_app.command("matches")
 def evaluate_matches_cmd(
-    dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
+    dataset: Path = typer.Argument(..., help="A drive: generic folder, KITTI raw *_sync folder or ROS bag."),
     ground_truth: str = typer.Option(..., "--ground-truth", help="calibration.yaml or kitti:DAY_DIR:image_02."),
     stage: str = typer.Option("all", "--stage", help="Cascade stage number, or 'all'."),
     rot_noise: float | None = typer.Option(None, "--rot-noise", help="Rotation noise per axis, degrees "
@@ -405,7 +478,7 @@ def evaluate_matches_cmd(
 
 @evaluate_app.command("protocol")
 def evaluate_protocol_cmd(
-    dataset: Path = typer.Argument(..., help="A drive: generic folder or KITTI raw *_sync folder."),
+    dataset: Path = typer.Argument(..., help="A drive: generic folder, KITTI raw *_sync folder or ROS bag."),
     ground_truth: str = typer.Option(..., "--ground-truth", help="calibration.yaml or kitti:DAY_DIR:image_02."),
     out: Path = typer.Option(..., "--out", help="Folder: runs/NNN/, runs.csv, table.md, errors.png."),
     runs: int = typer.Option(100, "--runs", min=1, help="Number of runs (finished ones are not redone)."),
@@ -417,6 +490,8 @@ def evaluate_protocol_cmd(
     threads: int | None = typer.Option(None, "--threads", help="torch threads per worker."),
     config: Path | None = CONFIG,
     camera: str | None = CAMERA,
+    image_topic: str | None = IMAGE_TOPIC,
+    lidar_topic: str | None = LIDAR_TOPIC,
     frames: str | None = FRAMES,
     n_frames: int | None = N_FRAMES,
     seed: int | None = typer.Option(None, "--seed", help="Run r uses seed SEED + r (default: 0)."),
@@ -433,7 +508,8 @@ def evaluate_protocol_cmd(
 
     cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
                        iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
-                       camera=camera, no_motion_compensation=no_motion_compensation)
+                       camera=camera, no_motion_compensation=no_motion_compensation,
+                       image_topic=image_topic, lidar_topic=lidar_topic)
     if config is None:
         cfg.init.n_frames = PROTOCOL_SFM_FRAMES
     res = run_protocol(dataset, ground_truth, out, cfg, runs=runs, intr_noise=intr_noise, init=init,

@@ -101,6 +101,8 @@ class CalibrateConfig:
     """The whole ``calibrate`` job."""
 
     camera: str = "image_02"  # KITTI raw camera folder (ignored by the generic format)
+    image_topic: str | None = None  # ROS bag: the image topic (None: the bag's only one)
+    lidar_topic: str | None = None  # ROS bag: the PointCloud2 topic (None: the bag's only one)
     frames: str | None = None  # refinement frames in camlidar.frames' syntax; None: n_frames spread
     n_frames: int = 12
     report: bool = True  # write report.html
@@ -110,6 +112,10 @@ class CalibrateConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+    def source(self) -> dict[str, str | None]:
+        """What picks the camera and the LiDAR out of a recording (open_dataset's keywords)."""
+        return {"camera": self.camera, "image_topic": self.image_topic, "lidar_topic": self.lidar_topic}
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], source: str = "config") -> CalibrateConfig:

@@ -129,7 +129,7 @@ class CalibrationPipeline:
 
     # ---------------------------------------------------------------------------------- stages
     def load_drive(self) -> Drive:
-        drive = open_dataset(self.dataset, camera=self.config.camera)
+        drive = open_dataset(self.dataset, **self.config.source())
         if len(drive) < 3:
             raise CamlidarError(f"{drive.root}: only {len(drive)} frames; calibration needs at least 3")
         self.image_size = width, height = drive.check_image_sizes()  # PNG headers: ~1 ms for 50 frames
@@ -318,12 +318,13 @@ def calibrate(dataset: str | Path, out: str | Path, config: CalibrateConfig | No
 
 
 def initialize_job(dataset: str | Path, out: str | Path, config: InitConfig | None = None, *,
-                   camera_guess: str | Path | None = None, force: bool = False,
-                   progress: bool = True) -> tuple[InitResult, tuple[Path, Path]]:
+                   camera_guess: str | Path | None = None, force: bool = False, progress: bool = True,
+                   image_topic: str | None = None, lidar_topic: str | None = None
+                   ) -> tuple[InitResult, tuple[Path, Path]]:
     """``camlidar initialize``: the initialization alone, written to initial.yaml and initialize.json."""
     out = Path(out)
     check_output_dir(out, ("initial.yaml", "initialize.json"), force)  # fail before any heavy work
-    drive = open_dataset(dataset)
+    drive = open_dataset(dataset, image_topic=image_topic, lidar_topic=lidar_topic)
     camera = Calibration.load(camera_guess).camera if camera_guess is not None else None
     result = initialize(drive, config, progress=progress, camera=camera)
     return result, write_outputs(result, out, force=True)

@@ -5,6 +5,7 @@ reader from the folder's layout. The generic folder format is::
 
     DATASET/images/000000.png …      camera images (png or jpg)
     DATASET/scans/000000.bin …       float32 x, y, z, intensity (KITTI layout), LiDAR frame
+                                     (or .pcd / .ply with any fields: camlidar.data.clouds)
     DATASET/timestamps.txt           optional: "image_time scan_time" per frame, seconds
     DATASET/lidar.yaml               optional: the scans' columns and the LiDAR's sweep
 
@@ -16,7 +17,9 @@ rolling sweep)::
     sweep: {period_s: 0.1, spin: -1, start_azimuth_deg: 180.0, stamp_fraction: 0.5}
 
 ``fields`` must start with x, y, z; ``intensity`` and a time (``time``, ``t`` or
-``timestamp``, seconds) are optional, other columns are read and ignored. ``sweep`` (optional)
+``timestamp``, seconds) are optional, other columns are read and ignored. PCD and PLY scans
+name their fields in their own headers (times in the drivers' units, see
+:mod:`camlidar.data.clouds`); ``lidar.yaml`` then gives the sweep only. ``sweep`` (optional)
 is the azimuth model that gives scans without a time column their points' times
 (:class:`camlidar.geometry.sweep.SweepModel`). Without either, the scans are taken as
 motion-compensated already (each one at a single instant).
@@ -33,6 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from camlidar.data.clouds import CLOUD_SUFFIXES, read_cloud, scan_from_columns, time_field
 from camlidar.data.yamlfile import read_yaml_mapping
 from camlidar.errors import InputError
 from camlidar.geometry.sweep import SweepModel, deskew
@@ -150,13 +154,27 @@ class Frame:
         once compensated: the points are then all at ``scan_time``)."""
         if self.compensation is not None:
             return "none"
-        if _time_column(self.scan_fields) is not None:
+        if self.is_cloud_file:
+            if time_field(self.scan_fields) is not None:
+                return "time column"
+        elif _time_column(self.scan_fields) is not None:
             return "time column"
         return "azimuth model" if self.sweep is not None else "none"
+
+    @property
+    def is_cloud_file(self) -> bool:
+        """A PCD or PLY scan (its own header names its fields) rather than a float32 .bin."""
+        return self.scan_path.suffix.lower() in CLOUD_SUFFIXES
 
     def load_raw(self) -> tuple[np.ndarray, np.ndarray | None]:
         """(N,4) float32 x, y, z, intensity as recorded, and per-point times relative to
         ``scan_time`` in seconds (None: not known)."""
+        if self.is_cloud_file:
+            pts, times = scan_from_columns(read_cloud(self.scan_path), self.scan_time, self.scan_path)
+            if times is None and self.sweep is not None:
+                start, end = self.sweep_span if self.sweep_span is not None else (None, None)
+                times = self.sweep.point_times(pts[:, :3], start, end, self.scan_time)
+            return pts, times
         pts = read_scan(self.scan_path, len(self.scan_fields))
         xyz = pts[:, :3]
         if "intensity" in self.scan_fields:
@@ -268,7 +286,7 @@ def open_folder(root: str | os.PathLike) -> Drive:
         if not d.is_dir():
             raise InputError(d, "folder not found (the generic format needs images/ and scans/)")
     images = list_files(images_dir, IMAGE_SUFFIXES)
-    scans = list_files(scans_dir, (".bin",))
+    scans = list_files(scans_dir, (".bin", *CLOUD_SUFFIXES))
     if not images:
         raise InputError(images_dir, "no images found")
     if len(images) != len(scans):
@@ -281,6 +299,8 @@ def open_folder(root: str | os.PathLike) -> Drive:
     if ts.is_file():
         times = read_timestamps(ts, len(images))
     fields, sweep = read_lidar_yaml(root / "lidar.yaml")
+    if scans[0].suffix.lower() in CLOUD_SUFFIXES:
+        fields = tuple(n.lower() for n in read_cloud(scans[0]).dtype.names or ())
     frames = [
         Frame(i, img, scan, t[0], t[1], fields, sweep) for i, (img, scan, t) in enumerate(zip(images, scans, times))
     ]

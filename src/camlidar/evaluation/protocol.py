@@ -137,7 +137,7 @@ def cached_initialization(settings: ProtocolSettings, out: Path, progress: bool 
     path = out / "initialization" / "initial.yaml"
     if path.is_file():
         return Calibration.load(path).require_complete(str(path))
-    drive = open_dataset(settings.dataset, camera=settings.config.camera)
+    drive = open_dataset(settings.dataset, **settings.config.source())
     res = initialize(drive, settings.config.init, progress=progress)
     write_outputs(res, out / "initialization", force=True)
     return Calibration.load(path).require_complete(str(path))
@@ -185,7 +185,7 @@ class _Job:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(dataset: str, camera: str, frames: list[int], matcher: MatcherConfig, threads: int | None,
+def _worker_init(dataset: str, source: dict, frames: list[int], matcher: MatcherConfig, threads: int | None,
                  init: InitConfig | None = None) -> None:
     """Load the frames (motion-compensated as ``calibrate`` does) and the matcher once per worker
     process."""
@@ -194,7 +194,7 @@ def _worker_init(dataset: str, camera: str, frames: list[int], matcher: MatcherC
 
         torch.set_num_threads(threads)
     init = init or InitConfig()
-    drive = open_dataset(dataset, camera=camera)
+    drive = open_dataset(dataset, **source)
     drive = compensated(drive, init.motion_compensation, init.max_range)
     images = [drive[i].load_image() for i in frames]
     scans = [drive[i].load_points() for i in frames]
@@ -335,7 +335,7 @@ def run_protocol(
     _check_arguments(runs, workers, init, intr_noise, extrinsic, config)
     out = Path(out)
     gt = load_ground_truth(ground_truth).require_complete(str(ground_truth))
-    drive = open_dataset(dataset, camera=config.camera)
+    drive = open_dataset(dataset, **config.source())
     if (gt.camera.width, gt.camera.height) != drive.image_size():
         raise CamlidarError(f"ground truth camera is {gt.camera.width}x{gt.camera.height} but the images of "
                             f"{drive.root} are {drive.image_size()[0]}x{drive.image_size()[1]}")
@@ -353,7 +353,7 @@ def run_protocol(
     jobs = [_Job(r, base.seed + r, initial_guess(r, base.seed + r, settings, gt, cached), gt, uncertainty,
                  replace(refine, seed=base.seed + r), str(runs_dir))
             for r in range(1, runs + 1) if r not in done]
-    init_args = (str(dataset), config.camera, settings.frames, config.matcher, threads, config.init)
+    init_args = (str(dataset), config.source(), settings.frames, config.matcher, threads, config.init)
     new = _run_jobs(jobs, init_args, workers, progress, len(done))
     records = [r for r in load_records(runs_dir, gt) if r["run"] <= runs]
     write_summaries(out, records, settings)

@@ -91,7 +91,8 @@ def contour_overlay(image: np.ndarray, scan: np.ndarray, given: Calibration, bes
 
 def check(dataset: str | Path, calibration: str | Path, out: str | Path | None = None, *,
           camera: str | None = None, frames: str | None = None, n_frames: int = N_FRAMES,
-          motion_compensation: bool = True, force: bool = False, progress: bool = True) -> CheckOutcome:
+          motion_compensation: bool = True, force: bool = False, progress: bool = True,
+          image_topic: str | None = None, lidar_topic: str | None = None) -> CheckOutcome:
     """The verdict on ``calibration`` for ``dataset`` (see the module's text)."""
     t_start = time.perf_counter()
     seconds: dict[str, float] = {}
@@ -99,7 +100,7 @@ def check(dataset: str | Path, calibration: str | Path, out: str | Path | None =
     out_dir = Path(out) if out is not None else None
     if out_dir is not None and not force:
         check_output_dir(out_dir, PRODUCTS, force)  # before any work
-    drive = open_dataset(dataset, camera=camera or "image_02")
+    drive = open_dataset(dataset, camera=camera or "image_02", image_topic=image_topic, lidar_topic=lidar_topic)
     width, height = drive.check_image_sizes()
     if (calib.camera.width, calib.camera.height) != (width, height):
         raise CamlidarError(f"{calibration}: its camera is {calib.camera.width}x{calib.camera.height} but the images "
