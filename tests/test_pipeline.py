@@ -168,7 +168,8 @@ def test_calibrate_end_to_end_with_shipped_weights(tmp_path: Path):
     res = calibrate(drive, tmp_path / "out", cfg, init=init, progress=False, ground_truth=gt)
     out = tmp_path / "out"
     for name in ("calibration.yaml", "calibration_opencv.yaml", "camera_info.yaml", "log.json", "report.html",
-                 "kitti/calib_cam_to_cam.txt", "kitti/calib_velo_to_cam.txt"):
+                 "kitti/calib_cam_to_cam.txt", "kitti/calib_velo_to_cam.txt", "static_transform.launch.py",
+                 "lidar_joint.urdf"):
         assert (out / name).is_file(), name
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no staging left
     saved = Calibration.load(out / "calibration.yaml")

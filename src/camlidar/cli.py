@@ -226,12 +226,13 @@ def convert(
     calibration: str = typer.Argument(
         ..., help="A calibration.yaml, or a ground-truth spec such as kitti:DAY_DIR:image_02[:raw]."
     ),
-    to: str = typer.Option(..., "--to", help="Output format: opencv | ros | kitti."),
-    out: Path = typer.Option(..., "--out", help="Output file (opencv, ros) or folder (kitti)."),
-    camera: str = typer.Option("image_02", help="Camera name written (ROS camera_name; KITTI camera slot)."),
+    to: str = typer.Option(..., "--to", help="Output format: opencv | ros | kitti | ros2-launch | urdf."),
+    out: Path = typer.Option(..., "--out", help="Output file (opencv, ros, ros2-launch, urdf) or folder (kitti)."),
+    camera: str = typer.Option("image_02", help="Camera name written (ROS camera_name and frame; KITTI camera "
+                               "slot)."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing files."),
 ) -> None:
-    """Write a calibration in OpenCV, ROS camera_info or KITTI raw format."""
+    """Write a calibration in OpenCV, ROS camera_info, KITTI raw, ROS 2 launch (static transform) or URDF format."""
 
     calib = load_ground_truth(calibration)
     for path in export_calibration(calib, to, out, force=force, camera=camera):

@@ -9,7 +9,15 @@ from typing import Any
 import numpy as np
 
 from camlidar.data.calibration import Calibration, atomic_write_text
-from camlidar.data.formats import to_kitti_text, to_opencv_yaml, to_ros_camera_info
+from camlidar.data.formats import (
+    IMU_TO_VELO,
+    imu_to_velo_placeholder,
+    to_kitti_text,
+    to_opencv_yaml,
+    to_ros2_launch,
+    to_ros_camera_info,
+    to_urdf_joint,
+)
 from camlidar.frames import spread_frames
 from camlidar.outputs import write_json
 from camlidar.refinement import RefineResult
@@ -20,6 +28,8 @@ PRODUCTS = (
     "calibration.yaml",
     "calibration_opencv.yaml",
     "camera_info.yaml",
+    "static_transform.launch.py",
+    "lidar_joint.urdf",
     "kitti",
     "log.json",
     "report.html",
@@ -39,6 +49,9 @@ def write_products(folder: Path, final: Calibration, log: dict[str, Any], camera
     cam_txt, velo_txt = to_kitti_text(final, camera=camera if camera.startswith("image_0") else "image_02")
     atomic_write_text(folder / "kitti" / "calib_cam_to_cam.txt", cam_txt)
     atomic_write_text(folder / "kitti" / "calib_velo_to_cam.txt", velo_txt)
+    atomic_write_text(folder / "kitti" / IMU_TO_VELO, imu_to_velo_placeholder())
+    atomic_write_text(folder / "static_transform.launch.py", to_ros2_launch(final))
+    atomic_write_text(folder / "lidar_joint.urdf", to_urdf_joint(final))
     write_json(folder / "log.json", log)
     if report:
         write_report(folder / "report.html", report_data(dataset, initial, final, refined, images, scans, frames,

@@ -65,7 +65,7 @@ def test_ros_camera_info(tmp_path):
 @pytest.mark.parametrize("camera", ["image_00", "image_02", "image_03"])
 def test_kitti_round_trip(tmp_path, camera):
     paths = export_calibration(CALIB, "kitti", tmp_path, camera=camera)
-    assert [p.name for p in paths] == ["calib_cam_to_cam.txt", "calib_velo_to_cam.txt"]
+    assert [p.name for p in paths] == ["calib_cam_to_cam.txt", "calib_velo_to_cam.txt", "calib_imu_to_velo.txt"]
     raw = kitti_raw_calibration(tmp_path, camera, rectified=False)
     assert np.abs(raw.camera.params - CAM.params).max() < 1e-9
     assert (raw.camera.width, raw.camera.height) == (1392, 512)
@@ -116,3 +116,46 @@ def test_cli_convert(tmp_path):
     assert main(["convert", str(src), "--to", "kitti", "--out", str(tmp_path / "kitti")]) == 0
     assert np.abs(kitti_raw_calibration(tmp_path / "kitti", "image_02", rectified=False).T_cam_lidar - T).max() < 1e-11
     assert main(["convert", str(tmp_path / "missing.yaml"), "--to", "ros", "--out", str(out), "--force"]) == 2
+
+
+def test_kitti_export_loads_in_pykitti(tmp_path):
+    """pykitti.raw(basedir, date, drive) reads the exported day folder (it needs all four cameras
+    and an IMU file): its T_cam2_velo and K_cam2 are the calibration's."""
+    pykitti = pytest.importorskip("pykitti")
+    day = tmp_path / "2011_09_26"
+    export_calibration(CALIB, "kitti", day, camera="image_02")
+    oxts = day / "2011_09_26_drive_0001_sync" / "oxts"
+    (oxts / "data").mkdir(parents=True)
+    (oxts / "timestamps.txt").write_text("2011-09-26 13:02:25.964389445\n")
+    data = pykitti.raw(str(tmp_path), "2011_09_26", "0001")
+    assert np.abs(data.calib.T_cam2_velo - T).max() < 1e-11
+    assert np.abs(data.calib.K_cam2 - CAM.K).max() < 1e-9
+
+
+def test_ros2_launch_and_urdf_give_back_the_extrinsic(tmp_path):
+    import ast
+    import xml.etree.ElementTree as ET
+
+    from camlidar.geometry.transforms import rotvec_to_matrix
+
+    launch = export_calibration(CALIB, "ros2-launch", tmp_path / "tf.launch.py", camera="cam_front")[0]
+    tree = ast.parse(launch.read_text())  # valid Python
+    args = next(n for n in ast.walk(tree) if isinstance(n, ast.keyword) and n.arg == "arguments")
+    vals = [c.value for c in args.value.elts]
+    kv = dict(zip(vals[0::2], vals[1::2]))
+    assert kv["--frame-id"] == "cam_front" and kv["--child-frame-id"] == "lidar"
+    assert np.abs(np.array([float(kv[k]) for k in ("--x", "--y", "--z")]) - T[:3, 3]).max() < 1e-8
+    q = np.array([float(kv[k]) for k in ("--qw", "--qx", "--qy", "--qz")])
+    assert np.abs(quat_to_matrix(q) - T[:3, :3]).max() < 1e-8
+
+    urdf = export_calibration(CALIB, "urdf", tmp_path / "joint.urdf", camera="cam_front")[0]
+    joint = ET.parse(urdf).getroot().find("joint")
+    assert joint.get("type") == "fixed" and joint.find("parent").get("link") == "cam_front"
+    origin = joint.find("origin")
+    xyz = np.array([float(v) for v in origin.get("xyz").split()])
+    roll, pitch, yaw = (float(v) for v in origin.get("rpy").split())
+    r = (rotvec_to_matrix(np.array([0, 0, yaw])) @ rotvec_to_matrix(np.array([0, pitch, 0]))
+         @ rotvec_to_matrix(np.array([roll, 0, 0])))
+    assert np.abs(xyz - T[:3, 3]).max() < 1e-8 and np.abs(r - T[:3, :3]).max() < 1e-8
+    with pytest.raises(CamlidarError, match="already exists"):
+        export_calibration(CALIB, "urdf", urdf)

@@ -6,10 +6,16 @@
   ``rectification_matrix`` = I and ``projection_matrix`` = [K | 0] (the undistorted image keeps K,
   as :func:`camlidar.geometry.remap.undistort_image` makes it); the extrinsic is added as a comment
   with the matching ``static_transform_publisher`` arguments;
-- KITTI raw ``calib_cam_to_cam.txt`` + ``calib_velo_to_cam.txt``: the camera is written as camera 00
-  and as the chosen camera xx (R_xx = I, T_xx = 0), the extrinsic as velo-to-cam, so that
-  :func:`camlidar.data.kitti.kitti_raw_calibration` (raw) reads back the same calibration; the
-  rectified entries describe the undistorted image with the same K (R_rect = I, P_rect = [K | 0]).
+- KITTI raw ``calib_cam_to_cam.txt`` + ``calib_velo_to_cam.txt``: the camera is written as each of
+  cameras 00-03 (R_xx = I, T_xx = 0: pykitti reads all four, and fails on a file without them),
+  the extrinsic as velo-to-cam, so that :func:`camlidar.data.kitti.kitti_raw_calibration` (raw)
+  and ``pykitti.raw`` (``calib.T_camX_velo``, ``calib.K_camX``) read back the same calibration;
+  the rectified entries describe the undistorted image with the same K (R_rect = I,
+  P_rect = [K | 0]). ``calib_imu_to_velo.txt`` is an identity marked as a placeholder (camlidar
+  knows no IMU; pykitti needs the file);
+- ROS 2 launch file (``static_transform.launch.py``): a tf2 ``static_transform_publisher`` of
+  the LiDAR frame in the camera frame; URDF (``lidar_joint.urdf``): the same as a fixed joint
+  (``origin`` xyz + roll-pitch-yaw, child = lidar, parent = the camera).
 
 All files are written atomically and never over an existing file unless ``force``.
 """
@@ -31,7 +37,8 @@ from camlidar.errors import CamlidarError, InputError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import matrix_to_quat
 
-FORMATS = ("opencv", "ros", "kitti")
+FORMATS = ("opencv", "ros", "kitti", "ros2-launch", "urdf")
+IMU_TO_VELO = "calib_imu_to_velo.txt"
 
 
 def _need_camera(calib: Calibration, what: str) -> Camera:
@@ -168,8 +175,9 @@ def to_kitti_text(calib: Calibration, camera: str | int = "image_02") -> tuple[s
     stamp = datetime.now(timezone.utc).strftime("%d-%b-%Y %H:%M:%S")
     p = np.zeros((3, 4))
     p[:, :3] = cam.K
-    lines = [f"calib_time: {stamp}", "corner_dist: 0.000000e+00"]
-    for i in sorted({0, idx}):
+    lines = [f"calib_time: {stamp}", "corner_dist: 0.000000e+00",
+             f"note: camlidar calibrated camera {idx:02d}; the other slots repeat it for readers that need all four"]
+    for i in range(4):
         s = f"{i:02d}"
         lines += [
             f"S_{s}: {_fmt([cam.width, cam.height])}",
@@ -187,6 +195,69 @@ def to_kitti_text(calib: Calibration, camera: str | int = "image_02") -> tuple[s
         f"delta_f: {_fmt([0, 0])}\ndelta_c: {_fmt([0, 0])}\n"
     )
     return c2c, v2c
+
+
+def imu_to_velo_placeholder() -> str:
+    """``calib_imu_to_velo.txt``: identity, said to be a placeholder (pykitti requires the file)."""
+    return ("note: placeholder written by camlidar, which does not calibrate an IMU (identity)\n"
+            f"R: {_fmt(np.eye(3))}\nT: {_fmt(np.zeros(3))}\n")
+
+
+# ---------------------------------------------------------------------------- ROS 2 launch, URDF
+def rpy_from_matrix(r: np.ndarray) -> tuple[float, float, float]:
+    """URDF's roll, pitch, yaw (fixed axes X, Y, Z: R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    r = np.asarray(r, dtype=np.float64)
+    pitch = float(np.arcsin(-np.clip(r[2, 0], -1.0, 1.0)))
+    if abs(r[2, 0]) < 1.0 - 1e-9:
+        roll, yaw = float(np.arctan2(r[2, 1], r[2, 2])), float(np.arctan2(r[1, 0], r[0, 0]))
+    else:  # gimbal lock: yaw carries the whole rotation about the vertical
+        roll, yaw = 0.0, float(np.arctan2(-r[0, 1], r[1, 1]))
+    return roll, pitch, yaw
+
+
+def to_ros2_launch(calib: Calibration, camera_frame: str = "camera", lidar_frame: str = "lidar") -> str:
+    """A ROS 2 Python launch file publishing the LiDAR frame's pose in the camera frame."""
+    t = _need_extrinsic(calib, "a ROS 2 launch file")
+    q = matrix_to_quat(t[:3, :3])  # w, x, y, z
+    args = {"--x": t[0, 3], "--y": t[1, 3], "--z": t[2, 3], "--qx": q[1], "--qy": q[2], "--qz": q[3], "--qw": q[0]}
+    arg_lines = "".join(f"                '{k}', '{v:.9f}',\n" for k, v in args.items())
+    return (
+        "# Written by camlidar: the LiDAR-to-camera calibration (X_cam = R X_lidar + t) as a static transform.\n"
+        "from launch import LaunchDescription\n"
+        "from launch_ros.actions import Node\n\n\n"
+        "def generate_launch_description():\n"
+        "    return LaunchDescription([\n"
+        "        Node(\n"
+        "            package='tf2_ros',\n"
+        "            executable='static_transform_publisher',\n"
+        "            name='camlidar_lidar_to_camera',\n"
+        "            arguments=[\n"
+        f"{arg_lines}"
+        f"                '--frame-id', '{camera_frame}', '--child-frame-id', '{lidar_frame}',\n"
+        "            ],\n"
+        "        ),\n"
+        "    ])\n"
+    )
+
+
+def to_urdf_joint(calib: Calibration, camera_frame: str = "camera", lidar_frame: str = "lidar") -> str:
+    """A URDF fixed joint placing the LiDAR link in the camera link."""
+    t = _need_extrinsic(calib, "a URDF joint")
+    roll, pitch, yaw = rpy_from_matrix(t[:3, :3])
+    xyz = " ".join(f"{v:.9f}" for v in t[:3, 3])
+    return (
+        "<?xml version=\"1.0\"?>\n"
+        "<!-- Written by camlidar: the LiDAR-to-camera calibration (X_cam = R X_lidar + t). -->\n"
+        f"<robot name=\"camlidar_calibration\">\n"
+        f"  <link name=\"{camera_frame}\"/>\n"
+        f"  <link name=\"{lidar_frame}\"/>\n"
+        f"  <joint name=\"{camera_frame}_to_{lidar_frame}\" type=\"fixed\">\n"
+        f"    <parent link=\"{camera_frame}\"/>\n"
+        f"    <child link=\"{lidar_frame}\"/>\n"
+        f"    <origin xyz=\"{xyz}\" rpy=\"{roll:.9f} {pitch:.9f} {yaw:.9f}\"/>\n"
+        "  </joint>\n"
+        "</robot>\n"
+    )
 
 
 # ---------------------------------------------------------------------------- export
@@ -221,10 +292,16 @@ def export_calibration(
         if out.exists() and not out.is_dir():
             raise CamlidarError(f"{out}: must be a folder for the KITTI format (gets {CAM_TO_CAM}, {VELO_TO_CAM})")
         c2c, v2c = to_kitti_text(calib, camera)
-        paths = [out / CAM_TO_CAM, out / VELO_TO_CAM]
+        paths = [out / CAM_TO_CAM, out / VELO_TO_CAM, out / IMU_TO_VELO]
         _check_free(paths, force)
         atomic_write_text(paths[0], c2c)
         atomic_write_text(paths[1], v2c)
+        atomic_write_text(paths[2], imu_to_velo_placeholder())
         return paths
+    if fmt in ("ros2-launch", "urdf"):
+        text = to_ros2_launch(calib, camera) if fmt == "ros2-launch" else to_urdf_joint(calib, camera)
+        _check_free([out], force)
+        atomic_write_text(out, text)
+        return [out]
     raise CamlidarError(f"unknown format '{fmt}' (choose one of: {', '.join(FORMATS)})")
 
