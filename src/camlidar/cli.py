@@ -193,6 +193,9 @@ def simulate(
     lever_arm: str | None = typer.Option(None, "--lever-arm", metavar="X,Y,Z",
                                          help="The LiDAR's position in the camera frame, metres (x right, y down, "
                                               "z forward; e.g. 0,-0.5,-1.2), instead of --rig."),
+    cameras: str = typer.Option("front", "--cameras", help="Cameras around the LiDAR, comma-separated, from "
+                                "front, left, right (45 deg to each side, overlapping the front one's view): "
+                                "the first writes images/, the others images_NAME/ and ground_truth_NAME.yaml."),
     time_offset: float = typer.Option(0.0, "--time-offset", metavar="S",
                                       help="Camera clock offset: seconds added to the recorded image times."),
     fx: float | None = typer.Option(None, "--fx"),
@@ -217,7 +220,8 @@ def simulate(
                                                  width=width, height=height))
     path = simulate_drive(out, frames=frames, seed=seed, camera=cam, lidar=lidar, trajectory=trajectory,
                           depth=depth, progress=progress, force=force, moving=moving, sweep=sweep, speed=speed,
-                          time_offset=time_offset, rig=rig, lever_arm=arm)
+                          time_offset=time_offset, rig=rig, lever_arm=arm,
+                          cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()))
     typer.echo(f"wrote {frames} frames to {path} (ground truth: {path / 'ground_truth.yaml'})")
 
 
@@ -318,8 +322,12 @@ def calibrate(
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the results."),
     init: Path | None = typer.Option(None, "--init", help="calibration.yaml: its sections replace the init."),
     config: Path | None = CONFIG,
-    camera: str | None = CAMERA,
-    image_topic: str | None = IMAGE_TOPIC,
+    camera: list[str] | None = typer.Option(None, "--camera", help="KITTI raw camera folder (default: image_02) "
+                                            "or a folder's images_NAME; repeat for several cameras beside one "
+                                            "LiDAR (one calibration each, OUT/NAME/, and rig.yaml / rig.html)."),
+    image_topic: list[str] | None = typer.Option(None, "--image-topic", help="ROS bag: the Image or "
+                                                 "CompressedImage topic (default: the bag's only one); repeat "
+                                                 "for several cameras, as --camera."),
     lidar_topic: str | None = LIDAR_TOPIC,
     camera_info_topic: str | None = typer.Option(None, "--camera-info-topic", help="ROS bag: a CameraInfo topic "
                                                  "whose lens starts the calibration (the extrinsic is still found "
@@ -342,11 +350,19 @@ def calibrate(
     from camlidar.pipeline import calibrate as run_calibrate
 
     _quiet_warnings(verbose)
+    cameras, topics = list(camera or []), list(image_topic or [])
     cfg = build_config(config, frames=frames, n_frames=n_frames, seed=seed, device=device, no_pp_prior=no_pp_prior,
                        iterations=iterations, intrinsic_iterations=intrinsic_iterations, weights=weights,
-                       camera=camera, matcher=matcher, verbose=verbose,
+                       camera=cameras[0] if len(cameras) == 1 else None, matcher=matcher, verbose=verbose,
                        no_motion_compensation=no_motion_compensation, features=features,
-                       image_topic=image_topic, lidar_topic=lidar_topic)
+                       image_topic=topics[0] if len(topics) == 1 else None, lidar_topic=lidar_topic)
+    if len(cameras) > 1 or len(topics) > 1:
+        if init is not None or camera_info_topic is not None:
+            raise CamlidarError("--init and --camera-info-topic take one camera: calibrate a rig with no guess")
+        if cameras and topics:
+            raise CamlidarError("name a rig's cameras with --camera (folders) or --image-topic (bags), not both")
+        _calibrate_rig(dataset, out, cfg, cameras or topics, force)
+        return
     init_calib = Calibration.load(init) if init is not None else None
     if camera_info_topic is not None:
         from camlidar.data.bag import camera_info
@@ -360,6 +376,26 @@ def calibrate(
                         command="camlidar " + " ".join(sys.argv[1:]))
     _print_result(res)
     _exit_on_verdict(res.assessment.verdict)
+
+
+def _calibrate_rig(dataset: Path, out: Path, cfg: CalibrateConfig, cameras: list[str], force: bool) -> None:
+    from camlidar.rig import calibrate_rig
+
+    res = calibrate_rig(dataset, out, cfg, cameras, force=force, command="camlidar " + " ".join(sys.argv[1:]))
+    failed = False
+    for cam, o in res.cameras.items():
+        typer.echo(f"{cam}: {verdict_line(o.assessment.verdict, o.assessment.estimated_error)}")
+        failed |= o.assessment.verdict.status == "failed"
+    for key, r in res.relative.items():
+        ep = r["epipolar"]
+        fig = (f"epipolar consistency {ep['median_sampson_px']:.2f} px (median, {sum(ep['matches'])} matches)"
+               if ep["median_sampson_px"] is not None else f"no epipolar check: {ep['reason']}")
+        t = r["translation_m"]
+        typer.echo(f"{key}: translation {t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f} m, rotation {r['rotation_deg']:.2f} deg; "
+                   f"{fig}")
+    typer.echo(f"rig: {res.out_dir / 'rig.html'}")
+    if failed:
+        raise typer.Exit(3)
 
 
 def _print_result(res, errors: dict | None = None) -> None:

@@ -87,8 +87,10 @@ class CalibrationPipeline:
 
     def __init__(self, dataset: str | Path, out: str | Path, config: CalibrateConfig | None = None, *,
                  init: Calibration | None = None, ground_truth: Calibration | None = None, force: bool = False,
-                 progress: bool = True, command: str = ""):
+                 progress: bool = True, command: str = "", odometry: np.ndarray | None = None):
         self.dataset, self.out = dataset, Path(out)
+        # Another camera's LiDAR odometry of the same scans (camlidar.rig): not run again.
+        self.odometry = odometry
         self.config = config or CalibrateConfig()
         self.config.validate()
         self.user_init, self.ground_truth = init, ground_truth
@@ -147,7 +149,8 @@ class CalibrationPipeline:
         with self.timed("motion_compensation"), Progress(console=self.console, transient=True) as bar:
             task = bar.add_task("LiDAR odometry", total=2 * len(drive))
             motion = compensate(drive, enabled=enabled, max_range=self.config.init.max_range,
-                                on_frame=lambda _: bar.advance(task))
+                                on_frame=lambda _: bar.advance(task), odometry=self.odometry)
+        self.odometry = motion.odometry
         self.warnings.extend(motion.warnings)
         return motion
 

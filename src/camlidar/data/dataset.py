@@ -31,7 +31,12 @@ def open_dataset(path: str | os.PathLike, camera: str = "image_02", *, image_top
     if not path.is_dir():
         raise InputError(path, "a dataset must be a folder or a ROS bag (.bag, or a ROS 2 bag folder)")
     if (path / "images").is_dir() and (path / "scans").is_dir():
-        return open_folder(path)
+        if camera in ("image_02", "images"):  # the KITTI default names no folder here
+            return open_folder(path)
+        if not (path / camera).is_dir():
+            found = sorted(p.name for p in path.iterdir() if p.is_dir() and p.name.startswith("images"))
+            raise InputError(path / camera, f"camera folder not found (this drive has: {', '.join(found)})")
+        return open_folder(path, images=camera)
     if (path / "velodyne_points").is_dir():
         return open_kitti_raw(path, camera=camera)
     raise InputError(

@@ -7,6 +7,9 @@ reader from the folder's layout. The generic folder format is::
     DATASET/scans/000000.bin …       float32 x, y, z, intensity (KITTI layout), LiDAR frame
                                      (or .pcd / .ply with any fields: camlidar.data.clouds)
     DATASET/timestamps.txt           optional: "image_time scan_time" per frame, seconds
+    DATASET/images_NAME/ …           optional: more cameras beside the same LiDAR (``--camera
+                                     images_NAME``), with images_NAME_timestamps.txt where their
+                                     times differ
     DATASET/lidar.yaml               optional: the scans' columns and the LiDAR's sweep
 
 ``lidar.yaml`` declares scans with per-point times (what ``camlidar simulate`` writes for a
@@ -278,10 +281,11 @@ def read_timestamps(path: Path, n: int) -> list[tuple[float | None, float | None
     return rows
 
 
-def open_folder(root: str | os.PathLike) -> Drive:
-    """Read the generic folder format (see the module docstring)."""
-    root = Path(root)
-    images_dir, scans_dir = root / "images", root / "scans"
+def open_folder(root: str | os.PathLike, images: str = "images") -> Drive:
+    """Read the generic folder format (see the module docstring); ``images``: the camera's
+    images folder (several cameras beside one LiDAR: ``images``, ``images_left``, ...)."""
+    root, camera = Path(root), images
+    images_dir, scans_dir = root / camera, root / "scans"
     for d in (images_dir, scans_dir):
         if not d.is_dir():
             raise InputError(d, "folder not found (the generic format needs images/ and scans/)")
@@ -296,6 +300,8 @@ def open_folder(root: str | os.PathLike) -> Drive:
             raise InputError(scan, f"does not match image {img.name}: names must pair up")
     times: list[tuple[float | None, float | None]] = [(None, None)] * len(images)
     ts = root / "timestamps.txt"
+    if camera != "images" and (root / f"{camera}_timestamps.txt").is_file():
+        ts = root / f"{camera}_timestamps.txt"
     if ts.is_file():
         times = read_timestamps(ts, len(images))
     fields, sweep = read_lidar_yaml(root / "lidar.yaml")
@@ -304,7 +310,7 @@ def open_folder(root: str | os.PathLike) -> Drive:
     frames = [
         Frame(i, img, scan, t[0], t[1], fields, sweep) for i, (img, scan, t) in enumerate(zip(images, scans, times))
     ]
-    return Drive(root.name, root, frames, "folder")
+    return Drive(root.name if camera == "images" else f"{root.name}/{camera}", root, frames, "folder")
 
 
 def read_lidar_yaml(path: Path) -> tuple[tuple[str, ...], SweepModel | None]:

@@ -49,6 +49,7 @@ class MotionResult:
     report: dict = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
     source: Drive | None = None  # the drive as recorded, when ``drive`` is compensated
+    odometry: np.ndarray | None = None  # the last pass's LiDAR poses at the scans' own times (N,4,4)
 
     def redeskewed(self, poses: np.ndarray) -> MotionResult:
         """The recorded scans deskewed again, along better ``poses`` (N,4,4) at ``drive``'s
@@ -72,20 +73,26 @@ class MotionResult:
 
 
 def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
-               on_frame: Callable[[int], None] | None = None) -> MotionResult:
+               on_frame: Callable[[int], None] | None = None, odometry: np.ndarray | None = None) -> MotionResult:
     """The LiDAR odometry of ``drive`` and, when ``enabled`` and the points' times are known,
-    the drive with every scan in the LiDAR frame at its image's time."""
+    the drive with every scan in the LiDAR frame at its image's time. ``odometry``: the poses
+    of an earlier run on the same scans (:attr:`MotionResult.odometry`; another camera of the
+    same rig), used instead of running the odometry again."""
     source = drive[0].point_times_from
     active = enabled and source != "none"
     times = scan_times(drive)
-    raw = lidar_odometry(drive, max_range=max_range, on_frame=on_frame)
     report: dict = {"motion_compensation": active, "point_times": source}
     if not enabled:
         report["reason"] = "turned off (--no-motion-compensation)"
     elif source == "none":
         report["reason"] = "the scans carry no per-point times and no sweep model: taken as compensated"
-    changes = []
-    for _ in range(MAX_PASSES - 1 if active else 1):
+    changes: list[float] = []
+    if odometry is not None:
+        raw = np.asarray(odometry, dtype=np.float64)
+        report["shared_odometry"] = True
+    else:
+        raw = lidar_odometry(drive, max_range=max_range, on_frame=on_frame)
+    for _ in range(0 if odometry is not None else MAX_PASSES - 1 if active else 1):
         scans = drive if not active else Drive(drive.name, drive.root, [
             replace(f, compensation=Compensation(times, raw, k, float(times[k]))) for k, f in enumerate(drive)],
             drive.layout)
@@ -104,7 +111,7 @@ def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
             warnings.append(f"the scans carry no per-point times, so they are used as recorded, but the LiDAR moved "
                             f"{per_sweep:.2f} m per scan: if they are not motion-compensated, declare their times "
                             "(a time column or a sweep in lidar.yaml; README: Drive formats)")
-        return MotionResult(drive, raw, report, warnings)
+        return MotionResult(drive, raw, report, warnings, odometry=raw)
     t_refs = [f.image_time if f.image_time is not None and f.scan_time is not None else float(times[k])
               for k, f in enumerate(drive)]
     poses = poses_at(times, raw, np.asarray(t_refs, dtype=np.float64))
@@ -116,7 +123,7 @@ def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
     report["image_minus_scan_time_s"] = _span([f.image_time - f.scan_time for f in drive
                                                if f.image_time is not None and f.scan_time is not None])
     report["motion_per_sweep_m"] = _span(sweep_motion)
-    return MotionResult(Drive(drive.name, drive.root, frames, drive.layout), poses, report, source=drive)
+    return MotionResult(Drive(drive.name, drive.root, frames, drive.layout), poses, report, source=drive, odometry=raw)
 
 
 def compensated(drive: Drive, enabled: bool = True, max_range: float = 100.0) -> Drive:

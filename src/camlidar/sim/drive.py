@@ -85,6 +85,30 @@ RIGS: dict[str, tuple[float, float, float]] = {
 }
 
 
+# Cameras around the front one (``camlidar simulate --cameras``): (yaw in degrees, positive to the
+# right; position in the front camera's frame, metres). +-45 deg: each side camera shares ~20 deg
+# of view with the front one (the KITTI lens sees 65 deg), as surround rigs overlap.
+CAMERA_MOUNTS: dict[str, tuple[float, tuple[float, float, float]]] = {
+    "front": (0.0, (0.0, 0.0, 0.0)),
+    "left": (-45.0, (-0.45, 0.02, -0.25)),
+    "right": (45.0, (0.45, 0.02, -0.25)),
+}
+
+
+def camera_folder(name: str, first: bool = False) -> str:
+    """The images folder of a simulated camera: ``images`` for the first one, ``images_NAME`` else."""
+    return "images" if first else f"images_{name}"
+
+
+def mounted_camera(T_front_lidar: np.ndarray, name: str) -> np.ndarray:  # noqa: N803
+    """T_cam_lidar of camera ``name`` (:data:`CAMERA_MOUNTS`) given the front camera's."""
+    if name not in CAMERA_MOUNTS:
+        raise CamlidarError(f"unknown camera '{name}': choose from {', '.join(CAMERA_MOUNTS)}")
+    yaw, pos = CAMERA_MOUNTS[name]
+    t_front_cam = make_pose(rotvec_to_matrix(np.array([0.0, np.radians(yaw), 0.0])), np.asarray(pos))
+    return invert(t_front_cam) @ T_front_lidar
+
+
 def parse_lever_arm(text: str) -> tuple[float, float, float]:
     """``X,Y,Z`` (metres, the LiDAR's position in the camera frame) -> a tuple; one clear error otherwise."""
     try:
@@ -225,13 +249,18 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
                    progress: bool = True, force: bool = False, settings: RenderSettings | None = None,
                    moving: int = 0, sweep: str = "rolling", speed: float | None = None,
                    time_offset: float = 0.0, rig: str = "kitti",
-                   lever_arm: tuple[float, float, float] | None = None) -> Path:
+                   lever_arm: tuple[float, float, float] | None = None,
+                   cameras: tuple[str, ...] = ("front",)) -> Path:
     """Simulate one drive and write it to ``out`` (see the module docstring). Returns the folder.
 
     ``sweep``: "rolling" (the default) or "instant" (the scans of earlier versions, byte for
     byte). ``speed``: the mean speed over the moving frames, m/s (None: the trajectory kind's
     own, 5-10 m/s). ``time_offset``: seconds added to the recorded image timestamps. ``rig``
     / ``lever_arm``: where the LiDAR sits relative to the camera (:func:`default_mounting`).
+    ``cameras``: the cameras around the LiDAR (:data:`CAMERA_MOUNTS`; the first is where the rig
+    places the LiDAR from); each writes its images to :func:`camera_folder` (``--camera`` of
+    calibrate picks the folder) and its ground truth
+    to ``ground_truth.yaml`` (the first) or ``ground_truth_NAME.yaml``.
     """
     out = Path(out)
     if frames < 1:
@@ -253,12 +282,19 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         raise CamlidarError(f"--time-offset must be a finite number of seconds, got {time_offset}")
     scene = make_scene(seed, frames, trajectory, moving, speed, rig, lever_arm)
     rolling = sweep == "rolling"
+    if not cameras or len(set(cameras)) != len(cameras):
+        raise CamlidarError("--cameras: name each camera once")
+    mounts = {name: mounted_camera(scene.T_cam_lidar, name) for name in cameras}
+    mounts = {name: t @ invert(mounts[cameras[0]]) @ scene.T_cam_lidar for name, t in mounts.items()}
+    extra = list(cameras[1:])
     # Write into a temporary sibling folder and rename at the end: never a half-written drive.
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
         (tmp / "images").mkdir()
         (tmp / "scans").mkdir()
+        for name in extra:
+            (tmp / camera_folder(name)).mkdir()
         if depth:
             (tmp / "depth").mkdir()
         exposure_drift = np.exp(0.08 * np.cumsum(np.random.default_rng([seed, 5]).standard_normal(frames)) * 0.3)
@@ -282,6 +318,13 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
                 if not ok:  # pragma: no cover
                     raise RuntimeError("PNG encoding failed")
                 (tmp / "images" / f"{name}.png").write_bytes(buf.tobytes())
+                for cam_name in extra:
+                    t_world_cam = t_wl @ invert(mounts[cam_name])
+                    img, _ = render_image(world_i, caster_i, t_world_cam, cam, settings or RenderSettings(),
+                                          np.random.default_rng([seed, 300, i, cameras.index(cam_name)]),
+                                          float(exposure_drift[i]) * world_i.lighting.exposure)
+                    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+                    (tmp / camera_folder(cam_name) / f"{name}.png").write_bytes(buf.tobytes())
                 write_scan(tmp / "scans" / f"{name}.bin", fr.scan)
                 if depth:
                     np.save(tmp / "depth" / f"{name}.npy", fr.depth)
@@ -306,6 +349,10 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
                            "time_offset_s": float(time_offset), "poses": f"poses.txt: {POSES_NOTE}",
                            "note": "ground truth for evaluation only"}})
         gt.save(tmp / "ground_truth.yaml")
+        for cam_name in extra:
+            Calibration(cam, mounts[cam_name], extras={**gt.extras, "camera": cam_name,
+                                                        "images": camera_folder(cam_name)}
+                        ).save(tmp / f"ground_truth_{cam_name}.yaml")
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
