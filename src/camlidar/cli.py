@@ -301,7 +301,8 @@ def write_bag_cmd(
     time_field: str = typer.Option("t", "--time-field", help="Per-point time as a driver writes it: t (Ouster, "
                                    "uint32 ns), time (Velodyne, float32 s), timestamp (Hesai, absolute s) or none."),
     storage: str = typer.Option("sqlite3", "--storage", help="ROS 2 storage: sqlite3 (.db3) or mcap."),
-    camera: str | None = CAMERA,
+    camera: list[str] | None = typer.Option(None, "--camera", help="KITTI camera folder or a folder's "
+                                            "images_NAME; repeat for several cameras (topics /NAME/image_raw)."),
 ) -> None:
     """Write a drive as a ROS 1 or ROS 2 bag (Image + PointCloud2), e.g. a simulated one to try the bag readers."""
     from camlidar.data.bag_write import ENCODINGS, TIME_STYLES, write_bag
@@ -310,10 +311,16 @@ def write_bag_cmd(
     if encoding not in ENCODINGS or time_field not in TIME_STYLES or storage not in ("sqlite3", "mcap"):
         raise CamlidarError(f"--encoding must be one of {', '.join(ENCODINGS)}, --time-field one of "
                             f"{', '.join(TIME_STYLES)}, --storage sqlite3 or mcap")
-    drive = open_dataset(dataset, camera=camera or "image_02")
-    path = write_bag({image_topic: drive}, out, ros=ros, lidar_topic=lidar_topic, encoding=encoding,
+    cams = list(camera or [])
+    if len(cams) <= 1:
+        drives = {image_topic: open_dataset(dataset, camera=cams[0] if cams else "image_02")}
+    else:
+        names = {c: c.removeprefix("images_") if c != "images" else "front" for c in cams}
+        drives = {f"/{names[c]}/image_raw": open_dataset(dataset, camera=c) for c in cams}
+    path = write_bag(drives, out, ros=ros, lidar_topic=lidar_topic, encoding=encoding,
                      time_style=time_field, storage=storage)
-    typer.echo(f"wrote {path} ({len(drive)} images on {image_topic}, scans on {lidar_topic})")
+    n = len(next(iter(drives.values())))
+    typer.echo(f"wrote {path} ({n} images on each of {', '.join(drives)}; scans on {lidar_topic})")
 
 
 @app.command()

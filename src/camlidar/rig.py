@@ -11,9 +11,12 @@ scene at the same instant (a surround rig's overlapping views), their image feat
 on each other's epipolar lines under the derived transform and the two lenses. Per pair and
 frame: SIFT matches (ratio test, then a RANSAC fundamental matrix so that only correct matches
 count), undistorted with each camera's own lens, and their Sampson distance in pixels under
-the derived geometry: the median over all frames is the figure (a rig calibrated to the
-ground truth of the simulated surround rig gives ~0.3 px; an error of 0.5 deg in one camera's
-rotation ~5 px). Cameras that do not overlap have no such figure (``None``, said why).
+the derived geometry: the median over all frames is the figure. Measured on the simulated
+surround rig (3 frames): 0.13-0.15 px at the ground truth, 3.5 px with one camera's rotation
+0.6 deg off, > 2 px for 1 deg of pitch; what moves points along the epipolar lines is seen
+weakly or not at all (0.5 deg of yaw: 0.31 px; 5 cm along the baseline: none), so the figure
+catches a wrong transform, it does not bound every component. Cameras that do not overlap have
+no such figure (``None``, said why).
 
 Outputs, staged and moved into place together: ``OUT/CAMERA/`` (every product of
 ``calibrate`` for that camera), ``OUT/rig.yaml`` (the transforms and the figures) and
@@ -249,8 +252,9 @@ def rig_html(result: RigOutcome, names: dict[str, str]) -> str:
         + "".join(rows) + "</table>"
         "<h2>Camera to camera, through the LiDAR</h2><p>T_B_A = T_B_lidar inv(T_A_lidar). Consistency: the median "
         "Sampson distance of verified feature matches between simultaneous images under that transform and the "
-        "two lenses (independent of both calibrations; ~0.3 px at the ground truth of the simulated surround "
-        "rig).</p><table><tr><th>pair</th><th>transform</th><th>epipolar consistency</th>"
+        "two lenses (independent of both calibrations; 0.13-0.15 px at the ground truth of the simulated "
+        "surround rig, 3.5 px with one camera 0.6&deg; off; blind to motion along the epipolar lines).</p>"
+        "<table><tr><th>pair</th><th>transform</th><th>epipolar consistency</th>"
         "<th>error vs ground truth</th></tr>" + "".join(pairs) + "</table>"
         f"<p>{result.seconds['total']:.0f} s in all.</p></body></html>"
     )
