@@ -501,6 +501,8 @@ def evaluate_matches_cmd(
                                        "distortion 'k1,k2,p1,p2,k3'."),
     solve: bool = typer.Option(False, "--solve", help="Joint extrinsic solve per trial on the first stage's matches."),
     camera: str = typer.Option("image_02", "--camera", help="KITTI raw camera folder."),
+    image_topic: str | None = IMAGE_TOPIC,
+    lidar_topic: str | None = LIDAR_TOPIC,
     device: str = typer.Option("cpu", "--device", help="cpu or cuda."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out file."),
 ) -> None:
@@ -514,7 +516,8 @@ def evaluate_matches_cmd(
     lens_arg = lens if lens is not None else (parse_distortion(distort, "--distort") if distort is not None else None)
     res = evaluate_matches(dataset, ground_truth, stage=stage, rot_noise=rot_noise, trans_noise=trans_noise,
                            intr_noise=intr_noise, frames=frames, trials=trials, seed=seed, weights=weights,
-                           lens=lens_arg, solve=solve, camera=camera, device=device)
+                           lens=lens_arg, solve=solve, camera=camera, device=device,
+                           image_topic=image_topic, lidar_topic=lidar_topic)
     if out is not None:
         write_json(out, res)
     typer.echo(json.dumps(jsonable(res), indent=2))

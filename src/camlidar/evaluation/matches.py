@@ -285,6 +285,8 @@ def evaluate_matches(
     device: str = "cpu",
     batch: int = 4,
     progress: bool = True,
+    image_topic: str | None = None,
+    lidar_topic: str | None = None,
 ) -> dict[str, Any]:
     """Per-stage correspondence accuracy (see the module doc). Returns a JSON-ready dict.
 
@@ -301,7 +303,8 @@ def evaluate_matches(
             raise CamlidarError(f"{name} must be a non-negative number, got {v}")
     gt = ground_truth if isinstance(ground_truth, Calibration) else load_ground_truth(ground_truth)
     gt = gt.require_complete(str(ground_truth) if not isinstance(ground_truth, Calibration) else "<ground truth>")
-    drive = compensated(open_dataset(dataset, camera=camera))  # the scans calibrate would see
+    # the scans calibrate would see
+    drive = compensated(open_dataset(dataset, camera=camera, image_topic=image_topic, lidar_topic=lidar_topic))
     width, height = drive.image_size()
     if (gt.camera.width, gt.camera.height) != (width, height):
         raise CamlidarError(f"ground truth camera is {gt.camera.width}x{gt.camera.height} but the images of "
