@@ -34,6 +34,8 @@ def _same_frames(bag_drive, folder_drive, *, image_tol: float = 0.0, times: bool
         if times:
             # absolute point times agree whichever stamp the driver style used
             assert np.abs((ta + f.scan_time) - (tb + g.scan_time + EPOCH_S)).max() < 1e-5
+            # whatever the driver stamped, the scan's time is its sweep's middle, as simulated
+            assert abs(f.scan_time - (g.scan_time + EPOCH_S)) < 2e-3
         else:
             assert ta is None and f.point_times_from == "none"
 

@@ -5,7 +5,8 @@ which pair each scan with the image nearest in time; then the paired messages ar
 and written in the generic folder format (:mod:`camlidar.data.drive`) to a temporary folder
 that lives as long as the process. Every later step then reads a bag exactly as it reads a
 folder: lazily, frame by frame, with the per-point times of the clouds kept (the folder's
-``time`` column, seconds from the scan's stamp).
+``time`` column, seconds from the scan's time, which is the sweep's middle whatever instant the
+driver stamped).
 
 Pairing is per scan, not per image: a 30 Hz camera beside a 10 Hz LiDAR would otherwise give
 three frames per scan, and the LiDAR odometry needs each scan once. A scan's time for the
@@ -251,7 +252,12 @@ def extract(path: str | os.PathLike, out: str | os.PathLike, *, image_topic: str
                 cv2.imwrite(str(out / "images" / f"{image_index[k]:06d}.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
             elif conn.topic == lidar_topic and k in scan_index:
                 msg = reader.deserialize(raw, conn.msgtype)
+                # Times from the sweep's middle, which becomes the scan's time: what the odometry's
+                # first pass assumes of a scan registered as recorded (an Ouster stamps the start:
+                # kept there, a simulated drive's compensated scans moved by up to 8 cm).
                 pts, times = scan_from_columns(pointcloud2_array(msg, where), float(scan_t[k]), where)
+                if times is not None:
+                    times = times - (centres[k] - float(scan_t[k]))
                 has_time.append(times is not None)
                 if has_time[-1] != has_time[0]:
                     raise InputError(path, f"some point clouds of {lidar_topic} have a per-point time field and "
@@ -268,7 +274,7 @@ def extract(path: str | os.PathLike, out: str | os.PathLike, *, image_topic: str
         reader.close()
     with open(out / "timestamps.txt", "w") as fh:
         for k, i in pairs:
-            fh.write(f"{img_t[i]:.9f} {scan_t[k]:.9f}\n")
+            fh.write(f"{img_t[i]:.9f} {centres[k]:.9f}\n")
     fields = "[x, y, z, intensity, time]" if all(has_time) else "[x, y, z, intensity]"
     (out / "lidar.yaml").write_text(f"fields: {fields}\n")
     return {"bag": str(path), "image_topic": image_topic, "lidar_topic": lidar_topic, "images": int(len(img_t)),
