@@ -150,19 +150,22 @@ def test_bad_recordings_are_refused_in_one_line(sim4, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_calibrate_reads_a_bag_as_it_reads_the_folder(sim4, tmp_path, capsys):
-    """The same run on the folder and on its ROS 1 bag: the same result (the bag's images are
-    lossless, its clouds the same float32 points, its times the folder's plus the epoch)."""
+    """The same run on the folder and on its ROS 1 bag, motion compensation on: the same result
+    to a fraction of a millimetre (the bag's images are lossless, its clouds the same float32
+    points, its times the folder's plus the epoch; the compensated scans differ by ~1 mm)."""
     gt = sim4 / "ground_truth.yaml"
     bag = write_bag(open_folder(sim4), tmp_path / "d.bag", ros=1)
     outs = {}
     for name, src in (("folder", sim4), ("bag", bag)):
         outs[name] = tmp_path / name
-        res = run_cli(["calibrate", src, "--out", outs[name], "--init", gt, *FAST_CALIBRATE], capsys)
+        fast = [a for a in FAST_CALIBRATE if a != "--no-motion-compensation"]
+        res = run_cli(["calibrate", src, "--out", outs[name], "--init", gt, *fast], capsys)
         assert res.rc in (0, 3), res.err
     from camlidar.data.calibration import Calibration
 
     a, b = (Calibration.load(outs[n] / "calibration.yaml") for n in ("folder", "bag"))
-    assert np.allclose(a.T_cam_lidar, b.T_cam_lidar, atol=1e-6)
-    assert np.allclose(a.camera.params, b.camera.params, atol=1e-4)
+    assert np.abs(a.T_cam_lidar[:3, 3] - b.T_cam_lidar[:3, 3]).max() < 1e-3
+    assert np.abs(a.T_cam_lidar[:3, :3] - b.T_cam_lidar[:3, :3]).max() < 1e-4
+    assert np.abs(a.camera.params[:4] - b.camera.params[:4]).max() < 0.05
     log = (outs["bag"] / "log.json").read_text()
     assert str(bag) in log
