@@ -74,6 +74,20 @@ def test_calibrate_rig_shares_the_odometry_and_writes_every_camera(rig3, tmp_pat
     b = Calibration.load(out / "images_left" / "calibration.yaml")
     assert np.allclose(pair["T_B_A"], relative_transform(a.T_cam_lidar, b.T_cam_lidar), atol=1e-9)
     assert pair["epipolar"]["median_sampson_px"] is not None
+    assert rig["consistency"]["status"] == res.consistency["status"]
+    # One camera given a rotation 3 deg off: the front -> left pair contradicts the images.
+    from dataclasses import replace as dc_replace
+
+    bad = dict(res.cameras)
+    left = bad["images_left"]
+    tilt = make_pose(rotvec_to_matrix(np.radians([3.0, 0.0, 0.0])), np.zeros(3))
+    turned = Calibration(left.calibration.camera, tilt @ left.calibration.T_cam_lidar)
+    bad["images_left"] = dc_replace(left, calibration=turned)
+    from camlidar.rig import RigOutcome, _relative
+
+    rel = _relative(d, cfg, CAMS, bad, False, None)
+    off = RigOutcome(bad, rel, out, {}).consistency
+    assert off["status"] == "inconsistent" and "images -> images_left" in off["pairs"]
     # The side cameras do not share a view: no figure, and it says why.
     assert rig["camera_to_camera"]["images_left -> images_right"]["epipolar"]["median_sampson_px"] is None
     assert "images -&gt; images_left" in (out / "rig.html").read_text()  # the pair, escaped

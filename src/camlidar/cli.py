@@ -401,7 +401,9 @@ def _calibrate_rig(dataset: Path, out: Path, cfg: CalibrateConfig, cameras: list
         typer.echo(f"{key}: translation {t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f} m, rotation {r['rotation_deg']:.2f} deg; "
                    f"{fig}")
     typer.echo(f"rig: {res.out_dir / 'rig.html'}")
-    if failed:
+    c = res.consistency
+    typer.echo(f"rig: {c['status']}" + (f": {c['reason']}" if c["reason"] else ""))
+    if failed or c["status"] == "inconsistent":
         raise typer.Exit(3)
 
 

@@ -21,7 +21,9 @@ no such figure (``None``, said why).
 Outputs, staged and moved into place together: ``OUT/CAMERA/`` (every product of
 ``calibrate`` for that camera), ``OUT/rig.yaml`` (the transforms and the figures) and
 ``OUT/rig.html`` (a combined page: the per-camera verdicts, the transforms and the figures,
-with links to each camera's report).
+with links to each camera's report). The rig's status: ``consistent`` when every pair sharing
+a view agrees within :data:`CONSISTENT_PX`, ``inconsistent`` otherwise (``calibrate`` then
+exits 3, as for a failed camera), ``unchecked`` when no two cameras share a view.
 """
 
 from __future__ import annotations
@@ -46,6 +48,9 @@ from camlidar.outputs import staged_output
 from camlidar.pipeline import CalibrateOutcome, CalibrationPipeline
 
 RIG_PRODUCTS = ("rig.yaml", "rig.html")
+# Above this median Sampson distance a pair's derived transform contradicts what the two cameras
+# see: 0.13-0.15 px at the simulated rig's ground truth, 3.5 px with one camera 0.6 deg off.
+CONSISTENT_PX = 2.0
 MIN_MATCHES = 20  # a frame pair with fewer verified matches tells nothing about the geometry
 CONSISTENCY_FRAMES = 6  # frame pairs the figure is measured on, spread over the drive
 
@@ -57,10 +62,25 @@ class RigOutcome:
     out_dir: Path
     seconds: dict[str, float]
 
+    @property
+    def consistency(self) -> dict[str, Any]:
+        """``consistent`` when every pair that shares a view agrees within CONSISTENT_PX,
+        ``inconsistent`` (with the pairs) when one does not, ``unchecked`` when none shares a view."""
+        figs = {k: r["epipolar"]["median_sampson_px"] for k, r in self.relative.items()}
+        bad = sorted(k for k, v in figs.items() if v is not None and v > CONSISTENT_PX)
+        if bad:
+            return {"status": "inconsistent", "pairs": bad,
+                    "reason": f"the cameras' own views contradict the transforms through the LiDAR by more than "
+                              f"{CONSISTENT_PX:g} px: " + ", ".join(f"{k} {figs[k]:.1f} px" for k in bad)}
+        if all(v is None for v in figs.values()):
+            return {"status": "unchecked", "pairs": [], "reason": "no two cameras share a view"}
+        return {"status": "consistent", "pairs": [], "reason": ""}
+
     def to_dict(self) -> dict:
         return {
             "cameras": {c: {"verdict": o.assessment.verdict.status, "calibration": f"{c}/calibration.yaml"}
                         for c, o in self.cameras.items()},
+            "consistency": self.consistency,
             "camera_to_camera": self.relative,
             "seconds": self.seconds,
         }
@@ -248,6 +268,7 @@ def rig_html(result: RigOutcome, names: dict[str, str]) -> str:
         "<style>body{font-family:sans-serif;margin:2em}td,th{border:1px solid #ccc;padding:4px 8px}"
         "table{border-collapse:collapse;margin-bottom:2em}</style></head><body>"
         "<h1>One LiDAR, several cameras</h1>"
+        f"<p><b>Rig: {html.escape(result.consistency['status'])}</b> {html.escape(result.consistency['reason'])}</p>"
         "<h2>Per camera</h2><table><tr><th>camera</th><th>verdict</th><th>estimated error</th><th>reasons</th></tr>"
         + "".join(rows) + "</table>"
         "<h2>Camera to camera, through the LiDAR</h2><p>T_B_A = T_B_lidar inv(T_A_lidar). Consistency: the median "
