@@ -222,6 +222,8 @@ def test_malformed_kitti_files(tmp_path):
     with pytest.raises(InputError, match="calib_velo_to_cam.txt: field 'R' is not a rotation matrix"):
         kitti_raw_calibration(tmp_path, "image_02")
     (tmp_path / "calib_velo_to_cam.txt").write_text("R: 1 0 0 0 1 0 0 0 1\nT: 0 0 0\n")
+    # The export holds cameras 00-03 (pykitti needs them): a file without camera 03's lines.
+    (tmp_path / "calib_cam_to_cam.txt").write_text("".join(ln + "\n" for ln in c2c.splitlines() if "_03:" not in ln))
     with pytest.raises(InputError, match="has no camera 03"):
         kitti_raw_calibration(tmp_path, "image_03")
 
