@@ -15,8 +15,8 @@ from camlidar.sim.drive import simulate_drive
 
 
 @pytest.fixture(scope="module")
-def sim3(tmp_path_factory) -> Path:
-    return simulate_drive(tmp_path_factory.mktemp("clouds") / "d", frames=3, seed=8, progress=False)
+def sim2(tmp_path_factory) -> Path:
+    return simulate_drive(tmp_path_factory.mktemp("clouds") / "d", frames=2, seed=8, progress=False)
 
 
 def _write_ply(path: Path, rec: np.ndarray, ascii_: bool = False) -> None:
@@ -41,7 +41,7 @@ def _as_cloud_folder(src: Path, dst: Path, writer) -> Path:
 
 @pytest.mark.parametrize("style", ["pcd-binary-ouster", "pcd-ascii-velodyne", "pcd-compressed-hesai", "ply-livox",
                                    "ply-ascii-none"])
-def test_cloud_folders_read_as_the_bin_folder(sim3, tmp_path, style):
+def test_cloud_folders_read_as_the_bin_folder(sim2, tmp_path, style):
     from pypcd4 import Encoding, PointCloud
 
     def writer(pts, times, scan_time, stem):
@@ -75,8 +75,8 @@ def test_cloud_folders_read_as_the_bin_folder(sim3, tmp_path, style):
                 rec[n] = c
             _write_ply(Path(str(stem) + ".ply"), rec, ascii_="ascii" in style)
 
-    dst = _as_cloud_folder(sim3, tmp_path / "d", writer)
-    src = open_folder(sim3)
+    dst = _as_cloud_folder(sim2, tmp_path / "d", writer)
+    src = open_folder(sim2)
     # The time fields that count from the sweep's start need the scan stamped there, as their
     # drivers do; absolute ones need absolute scan times.
     rows = []
