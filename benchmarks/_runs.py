@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from camlidar.data.calibration import Calibration
 from camlidar.metrics import calibration_errors
 
@@ -18,20 +20,25 @@ _PEAK = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:]); "
          "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, file=sys.stderr); sys.exit(p.returncode)")
 
 
+def run_camlidar(args: list[str]) -> tuple[float, float]:
+    """``camlidar ARGS`` in a child process: (wall s, peak MB). Exit 3 (the run finished and its
+    verdict is "failed": its products are written, as for 0) counts as finished."""
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _PEAK, CAMLIDAR, *map(str, args)], capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode not in (0, 3):
+        raise RuntimeError(f"camlidar {' '.join(map(str, args[:2]))} failed ({proc.returncode}): "
+                           f"{proc.stderr[-2000:]}")
+    return wall, int(proc.stderr.strip().splitlines()[-1]) / 1024
+
+
 def run_calibrate(drive: Path, out: Path, ground_truth: Calibration, extra: list[str] = ()) -> dict:
     """Errors (translation_cm, rotation_deg, reprojection_px), wall_s, peak_mb and the run's log."""
-    t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-c", _PEAK, CAMLIDAR, "calibrate", str(drive), "--out", str(out),
-                           "--force", *extra], capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    # 3: the run finished and its verdict is "failed" (its products are written, as for 0).
-    if proc.returncode not in (0, 3):
-        raise RuntimeError(f"calibrate {drive} failed ({proc.returncode}): {proc.stderr[-2000:]}")
-    peak_kib = int(proc.stderr.strip().splitlines()[-1])
+    wall, peak_mb = run_camlidar(["calibrate", drive, "--out", out, "--force", *extra])
     errors = calibration_errors(ground_truth, Calibration.load(out / "calibration.yaml"))
     log = json.loads((out / "log.json").read_text())
     verdict = (log.get("assessment") or {}).get("verdict", {}).get("status", "-")
-    return {**errors, "wall_s": wall, "peak_mb": peak_kib / 1024, "log": log, "verdict": verdict,
+    return {**errors, "wall_s": wall, "peak_mb": peak_mb, "log": log, "verdict": verdict,
             "edge": edge_search(log, ground_truth, Calibration.load(out / "calibration.yaml"))}
 
 
@@ -42,8 +49,6 @@ def edge_search(log: dict, ground_truth: Calibration, final: Calibration) -> dic
     info = log.get("edge_translation")
     if not info or "change_m" not in info:
         return None
-    import numpy as np
-
     change = np.asarray(info["change_m"], dtype=float)
     kept = bool(info.get("searched"))
     t, t_gt = final.T_cam_lidar[:3, 3], ground_truth.T_cam_lidar[:3, 3]

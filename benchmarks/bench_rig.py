@@ -18,13 +18,12 @@ from __future__ import annotations
 import argparse
 import datetime
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import yaml
-from _runs import CAMLIDAR, git_commit, notes
+from _runs import CAMLIDAR, git_commit, notes, run_camlidar
 
 from camlidar.data.calibration import Calibration
 from camlidar.metrics import calibration_errors
@@ -33,8 +32,6 @@ from camlidar.rig import relative_transform
 ROOT = Path(__file__).resolve().parents[1]
 CAMS = {"front": ("images", "ground_truth.yaml"), "left": ("images_left", "ground_truth_left.yaml"),
         "right": ("images_right", "ground_truth_right.yaml")}
-_PEAK = ("import resource, subprocess, sys; p = subprocess.run(sys.argv[1:]); "
-         "print(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, file=sys.stderr); sys.exit(p.returncode)")
 
 
 def run(args: list[str]) -> subprocess.CompletedProcess:
@@ -65,14 +62,8 @@ def main() -> None:
             print(f"{kind}: bag written in {time.perf_counter() - t:.0f} s", flush=True)
         topics_out = run(["topics", bag]).stdout
         out = args.work / f"out_{kind}"
-        t = time.perf_counter()
-        p = subprocess.run([sys.executable, "-c", _PEAK, CAMLIDAR, "calibrate", str(bag), "--out", str(out), "--force",
-                            *sum((["--image-topic", f"/{c}/image_raw"] for c in CAMS), [])],
-                           capture_output=True, text=True)
-        wall = time.perf_counter() - t
-        if p.returncode not in (0, 3):
-            raise RuntimeError(p.stderr[-2000:])
-        peak = int(p.stderr.strip().splitlines()[-1]) / 1024
+        wall, peak = run_camlidar(["calibrate", bag, "--out", out, "--force",
+                                   *sum((["--image-topic", f"/{c}/image_raw"] for c in CAMS), [])])
         rig = yaml.safe_load((out / "rig.yaml").read_text())
         est = {c: Calibration.load(out / f"{c}_image_raw" / "calibration.yaml") for c in CAMS}
         for c in CAMS:

@@ -83,9 +83,9 @@ def test_calibrate_rig_shares_the_odometry_and_writes_every_camera(rig3, tmp_pat
     tilt = make_pose(rotvec_to_matrix(np.radians([3.0, 0.0, 0.0])), np.zeros(3))
     turned = Calibration(left.calibration.camera, tilt @ left.calibration.T_cam_lidar)
     bad["images_left"] = dc_replace(left, calibration=turned)
-    from camlidar.rig import RigOutcome, _relative
+    from camlidar.rig import RigOutcome, camera_to_camera
 
-    rel = _relative(d, cfg, CAMS, bad, False, None)
+    rel = camera_to_camera({c: open_dataset(d, camera=c) for c in CAMS}, CAMS, bad)
     off = RigOutcome(bad, rel, out, {}).consistency
     assert off["status"] == "inconsistent" and "images -> images_left" in off["pairs"]
     # The side cameras do not share a view: no figure, and it says why.

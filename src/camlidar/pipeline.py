@@ -29,6 +29,7 @@ from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import choose_frames
 from camlidar.init.initialize import InitResult, initialize, write_outputs
 from camlidar.init.motion import MotionResult, compensate
+from camlidar.init.odometry import scan_times
 from camlidar.metrics import calibration_errors
 from camlidar.optimize.correspondence_file import load_correspondences
 from camlidar.optimize.joint import JointResult, joint_optimize
@@ -72,8 +73,6 @@ class _HeldOut:
     translation found on the refinement frames' edges, and the assessment is made on them."""
 
     frames: list[int]
-    images: list[np.ndarray]
-    scans: list[np.ndarray]
     probe_frames: list[ProbeFrame]
 
 
@@ -87,10 +86,13 @@ class CalibrationPipeline:
 
     def __init__(self, dataset: str | Path, out: str | Path, config: CalibrateConfig | None = None, *,
                  init: Calibration | None = None, ground_truth: Calibration | None = None, force: bool = False,
-                 progress: bool = True, command: str = "", odometry: np.ndarray | None = None):
+                 progress: bool = True, command: str = "",
+                 odometry: tuple[np.ndarray, np.ndarray] | None = None):
         self.dataset, self.out = dataset, Path(out)
-        # Another camera's LiDAR odometry of the same scans (camlidar.rig): not run again.
+        # (scan times, LiDAR poses) of another camera's run on the same scans (camlidar.rig):
+        # the odometry is not run again when this drive's scans have those times.
         self.odometry = odometry
+        self.drive: Drive | None = None  # set by load_drive
         self.config = config or CalibrateConfig()
         self.config.validate()
         self.user_init, self.ground_truth = init, ground_truth
@@ -139,6 +141,7 @@ class CalibrationPipeline:
         if cam is not None and (cam.width, cam.height) != (width, height):
             raise CamlidarError(f"--init camera is {cam.width}x{cam.height} but the images of {drive.root} are "
                                 f"{width}x{height}")
+        self.drive = drive
         return drive
 
     def compensate_motion(self, drive: Drive) -> MotionResult:
@@ -146,11 +149,19 @@ class CalibrationPipeline:
         enabled = self.config.init.motion_compensation
         if self._user_complete() and not enabled:
             return MotionResult(drive, None, {"motion_compensation": False, "reason": "turned off, --init complete"})
+        times = scan_times(drive)
+        shared = None
+        if self.odometry is not None:
+            if len(self.odometry[0]) == len(times) and np.allclose(self.odometry[0], times):
+                shared = self.odometry[1]
+            else:
+                self.warnings.append("this camera's frames pair with other scans than the camera whose LiDAR "
+                                     "odometry it would share: its own odometry was run")
         with self.timed("motion_compensation"), Progress(console=self.console, transient=True) as bar:
             task = bar.add_task("LiDAR odometry", total=2 * len(drive))
             motion = compensate(drive, enabled=enabled, max_range=self.config.init.max_range,
-                                on_frame=lambda _: bar.advance(task), odometry=self.odometry)
-        self.odometry = motion.odometry
+                                on_frame=lambda _: bar.advance(task), odometry=shared)
+        self.odometry = (times, motion.odometry)
         self.warnings.extend(motion.warnings)
         return motion
 
@@ -205,7 +216,7 @@ class CalibrationPipeline:
                 scans.append(drive[i].load_points())
                 bar.advance(task)
             probe_frames = prepare_probe(images, scans, seed=self.config.refine.seed)
-        return _HeldOut(held, images, scans, probe_frames)
+        return _HeldOut(held, probe_frames)
 
     def translation_from_edges(self, images: list[np.ndarray], scans: list[np.ndarray], initial: _Initial,
                                refined: RefineResult, held: _HeldOut) -> RefineResult:
@@ -249,7 +260,7 @@ class CalibrationPipeline:
         with self.timed("assessment"), self.console.status("checking on held-out frames"):
             # Nothing is marked held: a parameter the final solve held was estimated before it,
             # so it gets the uncertainty the evidence gives, not a sigma of 0.
-            trust = assess_run(held.images, held.scans, final, frames=held.frames, used=frames,
+            trust = assess_run((), (), final, frames=held.frames, used=frames,
                                init_report=initial.report, warnings=self.warnings, formal=refined.std,
                                pp_prior_sigma_px=self.config.refine.pp_prior_sigma_px, seed=self.config.refine.seed,
                                probe_frames=held.probe_frames)

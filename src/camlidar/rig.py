@@ -39,8 +39,9 @@ import numpy as np
 import yaml
 
 from camlidar.config import CalibrateConfig
+from camlidar.data.bag import is_bag
 from camlidar.data.calibration import Calibration, atomic_write_text
-from camlidar.data.dataset import open_dataset
+from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, matrix_to_rotvec
@@ -158,37 +159,32 @@ def calibrate_rig(dataset: str | Path, out: str | Path, config: CalibrateConfig,
                   inits: dict[str, Calibration] | None = None, ground_truths: dict[str, Calibration] | None = None,
                   force: bool = False, progress: bool = True, command: str = "") -> RigOutcome:
     """Calibrate every camera of ``cameras`` (``--camera`` names: image folders or topics)
-    against the one LiDAR and derive the camera-to-camera transforms (see the module's text)."""
+    against the one LiDAR and derive the camera-to-camera transforms (see the module's text).
+    ``ground_truths`` (optional) only fill each camera's error table in its log, as in calibrate."""
     if len(cameras) < 2 or len(set(cameras)) != len(cameras):
         raise CamlidarError("a rig calibration needs at least two different cameras")
     out = Path(out)
-    bag = _is_bag(dataset)
+    bag = is_bag(dataset)
     names = {c: c.strip("/").replace("/", "_") or "camera" for c in cameras}
     products = [*names.values(), *RIG_PRODUCTS]
     t0 = time.perf_counter()
     seconds: dict[str, float] = {}
     outcomes: dict[str, CalibrateOutcome] = {}
+    drives: dict[str, Drive] = {}
     with staged_output(out, force=force, products=products) as stage:
-        odometry, scan_times = None, None
+        odometry = None  # the first camera's (scan times, poses); the pipeline checks they are its scans'
         for cam in cameras:
-            cfg = _camera_config(config, cam, bag)
+            cfg = replace(config, image_topic=cam) if bag else replace(config, camera=cam)
             pipe = CalibrationPipeline(dataset, stage / names[cam], cfg, init=(inits or {}).get(cam),
                                        ground_truth=(ground_truths or {}).get(cam), force=True, progress=progress,
-                                       command=command)
-            drive_times = _scan_times(dataset, cfg)
-            if scan_times is not None and (len(drive_times) != len(scan_times)
-                                           or not np.allclose(drive_times, scan_times)):
-                pipe.warnings.append(f"camera {cam} pairs with other scans than camera {cameras[0]}: its own LiDAR "
-                                     "odometry was run")
-            elif odometry is not None:
-                pipe.odometry = odometry
+                                       command=command, odometry=odometry)
             t = time.perf_counter()
             outcomes[cam] = pipe.run()
             seconds[names[cam]] = time.perf_counter() - t
-            if odometry is None:
-                odometry, scan_times = pipe.odometry, drive_times
+            drives[cam] = pipe.drive
+            odometry = odometry or pipe.odometry
         t = time.perf_counter()
-        relative = _relative(dataset, config, cameras, outcomes, bag, ground_truths)
+        relative = camera_to_camera(drives, cameras, outcomes)
         seconds["consistency"] = time.perf_counter() - t
         seconds["total"] = time.perf_counter() - t0
         result = RigOutcome(outcomes, relative, out, seconds)
@@ -197,49 +193,24 @@ def calibrate_rig(dataset: str | Path, out: str | Path, config: CalibrateConfig,
     return result
 
 
-def _camera_config(config: CalibrateConfig, camera: str, bag: bool) -> CalibrateConfig:
-    return replace(config, image_topic=camera) if bag else replace(config, camera=camera)
-
-
-def _is_bag(dataset) -> bool:
-    from camlidar.data.bag import is_bag
-
-    return is_bag(dataset)
-
-
-def _scan_times(dataset, cfg: CalibrateConfig) -> np.ndarray:
-    drive = open_dataset(dataset, **cfg.source())
-    return np.array([f.scan_time if f.scan_time is not None else k for k, f in enumerate(drive)], dtype=np.float64)
-
-
-def _relative(dataset, config: CalibrateConfig, cameras: list[str], outcomes: dict[str, CalibrateOutcome],
-              bag: bool, ground_truths: dict[str, Calibration] | None) -> dict[str, dict[str, Any]]:
-    drives = {c: open_dataset(dataset, **_camera_config(config, c, bag).source()) for c in cameras}
+def camera_to_camera(drives: dict[str, Drive], cameras: list[str], outcomes: dict[str, CalibrateOutcome]
+                     ) -> dict[str, dict[str, Any]]:
+    """Per pair of cameras: T_B_A through the LiDAR and its epipolar consistency on up to
+    CONSISTENCY_FRAMES simultaneous frames (the same frame index in both drives)."""
     n = min(len(d) for d in drives.values())
     picks = np.unique(np.linspace(0, n - 1, min(CONSISTENCY_FRAMES, n)).round().astype(int))
+    images = {c: [drives[c][k].load_image() for k in picks] for c in cameras}
     out: dict[str, dict[str, Any]] = {}
     for i, a in enumerate(cameras):
         for b in cameras[i + 1:]:
             ca, cb = outcomes[a].calibration, outcomes[b].calibration
             t_b_a = relative_transform(ca.T_cam_lidar, cb.T_cam_lidar)
-            # Simultaneous frames only: the pairs' image times must agree (a rig triggered together).
-            ia = [drives[a][k].load_image() for k in picks]
-            ib = [drives[b][k].load_image() for k in picks]
-            rec: dict[str, Any] = {
+            out[f"{a} -> {b}"] = {
                 "T_B_A": t_b_a.tolist(),
                 "translation_m": t_b_a[:3, 3].tolist(),
                 "rotation_deg": float(np.degrees(np.linalg.norm(matrix_to_rotvec(t_b_a[:3, :3])))),
-                "epipolar": epipolar_consistency(ia, ib, ca.camera, cb.camera, t_b_a),
+                "epipolar": epipolar_consistency(images[a], images[b], ca.camera, cb.camera, t_b_a),
             }
-            if ground_truths and a in ground_truths and b in ground_truths:
-                gt = relative_transform(ground_truths[a].T_cam_lidar, ground_truths[b].T_cam_lidar)
-                d = t_b_a @ invert(gt)
-                rec["error_vs_ground_truth"] = {"translation_cm": float(100 * np.linalg.norm(t_b_a[:3, 3] - gt[:3, 3])),
-                                                "rotation_deg": float(np.degrees(np.linalg.norm(
-                                                    matrix_to_rotvec(d[:3, :3]))))}
-                rec["epipolar_at_ground_truth"] = epipolar_consistency(
-                    ia, ib, ground_truths[a].camera, ground_truths[b].camera, gt)
-            out[f"{a} -> {b}"] = rec
     return out
 
 
@@ -257,12 +228,9 @@ def rig_html(result: RigOutcome, names: dict[str, str]) -> str:
     for key, r in result.relative.items():
         ep = r["epipolar"]
         fig = "-" if ep["median_sampson_px"] is None else f"{ep['median_sampson_px']:.2f} px"
-        gt = r.get("error_vs_ground_truth")
-        gt_txt = "" if gt is None else f"{gt['translation_cm']:.1f} cm, {gt['rotation_deg']:.3f}&deg;"
         t = r["translation_m"]
         pairs.append(f"<tr><td>{html.escape(key)}</td><td>{t[0]:.3f}, {t[1]:.3f}, {t[2]:.3f} m; "
-                     f"{r['rotation_deg']:.2f}&deg;</td><td>{fig} ({sum(ep['matches'])} matches)</td>"
-                     f"<td>{gt_txt}</td></tr>")
+                     f"{r['rotation_deg']:.2f}&deg;</td><td>{fig} ({sum(ep['matches'])} matches)</td></tr>")
     return (
         "<!doctype html><html><head><meta charset='utf-8'><title>camlidar rig</title>"
         "<style>body{font-family:sans-serif;margin:2em}td,th{border:1px solid #ccc;padding:4px 8px}"
@@ -275,7 +243,6 @@ def rig_html(result: RigOutcome, names: dict[str, str]) -> str:
         "Sampson distance of verified feature matches between simultaneous images under that transform and the "
         "two lenses (independent of both calibrations; 0.13-0.15 px at the ground truth of the simulated "
         "surround rig, 3.5 px with one camera 0.6&deg; off; blind to motion along the epipolar lines).</p>"
-        "<table><tr><th>pair</th><th>transform</th><th>epipolar consistency</th>"
-        "<th>error vs ground truth</th></tr>" + "".join(pairs) + "</table>"
+        "<table><tr><th>pair</th><th>transform</th><th>epipolar consistency</th></tr>" + "".join(pairs) + "</table>"
         f"<p>{result.seconds['total']:.0f} s in all.</p></body></html>"
     )

@@ -121,7 +121,7 @@ def test_cli_convert(tmp_path):
 def test_kitti_export_loads_in_pykitti(tmp_path):
     """pykitti.raw(basedir, date, drive) reads the exported day folder (it needs all four cameras
     and an IMU file): its T_cam2_velo and K_cam2 are the calibration's."""
-    pykitti = pytest.importorskip("pykitti")
+    import pykitti  # a dev dependency (pyproject): missing, this fails rather than skips
     day = tmp_path / "2011_09_26"
     export_calibration(CALIB, "kitti", day, camera="image_02")
     oxts = day / "2011_09_26_drive_0001_sync" / "oxts"

@@ -124,8 +124,8 @@ def test_calibrate_searches_only_the_translation_the_initialization_left_unclaim
     unclaimed = _Initial(start, {"hand_eye": {"translation_claimed": [True, True, False]}})
     # Searched on frames 0, 2, 4, confirmed on 1, 3, 5.
     search, rest = [0, 2, 4], [1, 3, 5]
-    held = _HeldOut(rest, [images[i] for i in rest], [scans[i] for i in rest],
-                    prepare([images[i] for i in rest], [scans[i] for i in rest]))
+    held_images = [images[i] for i in rest]
+    held = _HeldOut(rest, prepare(held_images, [scans[i] for i in rest]))
     ims, scs = [images[i] for i in search], [scans[i] for i in search]
     out = pipe.translation_from_edges(ims, scs, unclaimed, refined, held)
     assert abs(out.calibration.T_cam_lidar[2, 3] - t[2]) < 0.08  # 15 cm off along z, searched
@@ -135,7 +135,7 @@ def test_calibrate_searches_only_the_translation_the_initialization_left_unclaim
     assert "searched on the image edges" in pipe.warnings[-1]
     # Held-out frames whose scans belong to other images cannot confirm the move: it is undone.
     shuffled = [scans[i] for i in (3, 5, 1)]
-    unpaired = _HeldOut(rest, held.images, shuffled, prepare(held.images, shuffled))
+    unpaired = _HeldOut(rest, prepare(held_images, shuffled))
     kept = pipe.translation_from_edges(ims, scs, unclaimed, refined, unpaired)
     assert np.allclose(kept.calibration.T_cam_lidar, start.T_cam_lidar)
     assert pipe.edge_translation_report["rejected"] and "not confirmed" in pipe.warnings[-1]

@@ -27,7 +27,7 @@ ENCODINGS = ("rgb8", "bgr8", "mono8", "bayer_rggb8", "png")
 EPOCH_S = 1.7e9  # drive times are shifted to Unix time, as recordings' stamps are
 
 
-def _stamp_ns(t: float, k: int) -> int:
+def _stamp_ns(t: float) -> int:
     return int(round((EPOCH_S + t) * 1e9))
 
 
@@ -96,7 +96,7 @@ def write_bag(drives: dict[str, Drive] | Drive, out: str | os.PathLike, *, ros: 
                 conn = writer.add_connection(topic, info_type, typestore=ts)
                 k = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], dtype=np.float64)
                 p = np.array([cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0], dtype=np.float64)
-                fields = {"header": header(_stamp_ns(0.0, 0), "camera", 0), "height": cam.height, "width": cam.width,
+                fields = {"header": header(_stamp_ns(0.0), "camera", 0), "height": cam.height, "width": cam.width,
                           "distortion_model": "plumb_bob", "binning_x": 0, "binning_y": 0,
                           "roi": types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0,
                                                                          do_rectify=False)}
@@ -104,10 +104,10 @@ def write_bag(drives: dict[str, Drive] | Drive, out: str | os.PathLike, *, ros: 
                     fields.update(D=np.asarray(cam.distortion, np.float64), K=k, R=np.eye(3).ravel(), P=p)
                 else:
                     fields.update(d=np.asarray(cam.distortion, np.float64), k=k, r=np.eye(3).ravel(), p=p)
-                writer.write(conn, _stamp_ns(0.0, 0), serialize(types[info_type](**fields), info_type))
+                writer.write(conn, _stamp_ns(0.0), serialize(types[info_type](**fields), info_type))
             for topic, drive in drives.items():
                 for k, f in enumerate(drive):
-                    t_ns = _stamp_ns(f.image_time if f.image_time is not None else 0.1 * k, k)
+                    t_ns = _stamp_ns(f.image_time if f.image_time is not None else 0.1 * k)
                     rgb = f.load_image()
                     h, w = rgb.shape[:2]
                     frame_id = topic.strip("/").split("/")[0] or "camera"
@@ -125,14 +125,14 @@ def write_bag(drives: dict[str, Drive] | Drive, out: str | os.PathLike, *, ros: 
                     writer.write(img_conns[topic], t_ns, serialize(msg, img_type))
             for k, f in enumerate(first):
                 t_s = f.scan_time if f.scan_time is not None else 0.1 * k
-                t_ns = _stamp_ns(t_s, k)
+                t_ns = _stamp_ns(t_s)
                 pts, times = f.load_raw()
                 fields = [("x", 7), ("y", 7), ("z", 7), ("intensity", 7)]
                 cols = [pts[:, i].astype("<f4") for i in range(4)]
                 if times is not None and time_style != "none":
                     if time_style == "t":
                         base = float(times.min())  # Ouster's t counts up from the sweep's start
-                        t_ns = _stamp_ns(t_s + base, k)
+                        t_ns = _stamp_ns(t_s + base)
                         fields.append(("t", 6))
                         cols.append(np.round((times - base) * 1e9).astype("<u4"))
                     elif time_style == "time":

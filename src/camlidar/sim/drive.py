@@ -95,9 +95,9 @@ CAMERA_MOUNTS: dict[str, tuple[float, tuple[float, float, float]]] = {
 }
 
 
-def camera_folder(name: str, first: bool = False) -> str:
-    """The images folder of a simulated camera: ``images`` for the first one, ``images_NAME`` else."""
-    return "images" if first else f"images_{name}"
+def camera_folder(name: str) -> str:
+    """The images folder of a simulated camera after the first (which writes ``images``)."""
+    return f"images_{name}"
 
 
 def mounted_camera(T_front_lidar: np.ndarray, name: str) -> np.ndarray:  # noqa: N803
@@ -284,8 +284,9 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
     rolling = sweep == "rolling"
     if not cameras or len(set(cameras)) != len(cameras):
         raise CamlidarError("--cameras: name each camera once")
-    mounts = {name: mounted_camera(scene.T_cam_lidar, name) for name in cameras}
-    mounts = {name: t @ invert(mounts[cameras[0]]) @ scene.T_cam_lidar for name, t in mounts.items()}
+    # The rig places the LiDAR from the first camera; the others follow from the front one's.
+    t_front_lidar = invert(mounted_camera(np.eye(4), cameras[0])) @ scene.T_cam_lidar
+    mounts = {name: mounted_camera(t_front_lidar, name) for name in cameras}
     extra = list(cameras[1:])
     # Write into a temporary sibling folder and rename at the end: never a half-written drive.
     out.parent.mkdir(parents=True, exist_ok=True)
