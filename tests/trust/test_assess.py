@@ -10,9 +10,18 @@ import pytest
 
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import open_folder
+from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
 from camlidar.sim.drive import simulate_drive
-from camlidar.trust.assess import FAIL_LIMITS, assess, held_out_frames, uncertainty, unclaimed_translation, verdict
-from camlidar.trust.edge_probe import DIRECTIONS, ProbeResult, perturbed
+from camlidar.trust.assess import (
+    CHANCE_MIN_T,
+    FAIL_LIMITS,
+    assess,
+    held_out_frames,
+    uncertainty,
+    unclaimed_translation,
+    verdict,
+)
+from camlidar.trust.edge_probe import DIRECTIONS, ProbeResult, chance_agreement, perturbed, prepare
 from fixtures.synthetic import kitti_like_calibration
 
 
@@ -25,13 +34,14 @@ def sim_frames(tmp_path_factory):
 
 
 def _probe_result(offset_px: dict[str, float], *, gain_t: float = 10.0, shift: float = 0.0,
-                  seen: dict[str, bool] | None = None, n_frames: int = 12) -> ProbeResult:
+                  seen: dict[str, bool] | None = None, n_frames: int = 12, chance_t: float = 20.0) -> ProbeResult:
     units = {"rx": 1e-3, "ry": 1e-3, "rz": 3e-3, "tx": 0.02, "ty": 0.02, "tz": 0.05, "f": 3e-3}
     return ProbeResult(
         offset={k: offset_px.get(k, 0.0) * units[k] for k in DIRECTIONS},
         spread={k: 0.2 * units[k] for k in DIRECTIONS}, seen=seen or dict.fromkeys(DIRECTIONS, True),
         profile_t=dict.fromkeys(DIRECTIONS, 8.0), units=units, score_given=0.3, score_best=0.31, gain_t=gain_t,
-        shift_px=shift, n_frames=n_frames, n_points=10000)
+        shift_px=shift, n_frames=n_frames, n_points=10000,
+        chance={"score": 0.3, "chance": 0.25, "t": chance_t, "frames": n_frames})
 
 
 @pytest.mark.slow
@@ -56,6 +66,26 @@ def test_clear_gain_beyond_the_limits_fails_and_a_small_one_is_good():
     assert verdict(_probe_result({"ry": 0.5}, shift=1.0)).status == "good"
     # Beyond the limits but not clearly better than the given one (t below 3): not failed.
     assert verdict(_probe_result({"ry": 12.0}, shift=12.0, gain_t=1.0)).status == "uncertain"
+
+
+def test_contours_that_meet_the_edges_no_better_than_by_chance_fail():
+    v = verdict(_probe_result({}, chance_t=2.0))
+    assert v.status == "failed" and "no better than turned" in v.reasons[0]
+    assert verdict(_probe_result({}, chance_t=CHANCE_MIN_T + 1)).status == "good"
+    # On a handful of frames the t says too little: the rule is left out.
+    assert verdict(_probe_result({}, chance_t=2.0, n_frames=4)).status == "good"
+
+
+def test_the_chance_level_tells_the_ground_truth_from_a_camera_turned_round(sim_frames):
+    images, scans, gt = sim_frames
+    frames = prepare(images, scans)
+    at_gt = chance_agreement(frames, gt)
+    assert at_gt["frames"] == len(images) and at_gt["t"] > 2 * CHANCE_MIN_T, at_gt
+    # A hand-eye flipped about the camera's vertical axis (as on a simulated straight drive,
+    # 174 deg off): the camera looks at what lies behind it.
+    flipped = Calibration(gt.camera, make_pose(rotvec_to_matrix(np.deg2rad([0.0, 174.0, 0.0])), np.zeros(3))
+                          @ gt.T_cam_lidar)
+    assert chance_agreement(frames, flipped)["t"] < CHANCE_MIN_T
 
 
 def test_a_direction_the_edges_do_not_see_makes_the_verdict_uncertain_never_good():

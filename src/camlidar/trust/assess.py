@@ -50,6 +50,13 @@ FAIL_LIMITS = (0.10, 1.0, 8.0)
 # verdict counts only offsets beyond it; the uncertainty keeps them whole.
 RESOLUTION_PX = 1.0
 FAIL_MIN_T = 3.0  # the preferred calibration's per-frame gains must stand out (paired t)
+# The contours must meet the edges better than by chance (edge_probe.chance_agreement: paired t
+# over the frames). Measured on 12 frames each: ground truths of 11 drives (KITTI 0000, 0009,
+# 0009 re-imaged, 8 simulated) t 9.9-49.8; results 174 deg off t 2.2 and 16 deg off t -1.7;
+# results 1-2.6 m off with the rotation within 3 deg still 4.7-17 (the edges of near and far
+# objects then still line up in part: those are left to the rules above).
+CHANCE_MIN_T = 4.0
+CHANCE_MIN_FRAMES = 6  # fewer: a ground truth's t (2.9-14 per square root of a frame) can fall below it
 LENS_GOOD_SIGMAS = 1.5  # good needs the lens's sigma (px) times this within the 5 px
 MAX_PROBE_FRAMES = 20  # held-out frames probed: ~10 s on one core with the bootstrap
 BOOTSTRAP = 20
@@ -213,6 +220,12 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
                                         "frames it used"]
     if pr.n_frames < 3:
         return Verdict("uncertain", [*pr.notes, *concerns] or ["too few frames with LiDAR contours in the image"])
+    ch_t = pr.chance.get("t", float("nan"))
+    if math.isfinite(ch_t) and ch_t < CHANCE_MIN_T and pr.chance.get("frames", 0) >= CHANCE_MIN_FRAMES:
+        reasons.append(f"on {pr.chance['frames']} frames {frames_are}, the LiDAR contours meet the image edges no "
+                       f"better than turned 3-10 deg away (edge strength {pr.chance['score']:.3f} against "
+                       f"{pr.chance['chance']:.3f} by chance, paired t {ch_t:.1f}): the calibration lines nothing up")
+        return Verdict("failed", reasons + dependent + list(concerns))
     clear = math.isfinite(pr.gain_t) and pr.gain_t >= FAIL_MIN_T
     measured = (("translation", est["translation_m"] * 100, FAIL_LIMITS[0] * 100, "cm", 1),
                 ("rotation", est["rotation_deg"], FAIL_LIMITS[1], "deg", 2),

@@ -49,6 +49,10 @@ MAX_LEVER_ARM_M = 2.0
 # A translation the search found on the refinement frames is kept only if frames it did not use
 # agree (paired t of their per-frame gains, see held_out_gain).
 HELD_OUT_MIN_T = 2.0
+# The chance level of the agreement (chance_agreement): the same contours turned this far away
+# (rad; about the camera's x, pitch, and y, yaw), where they meet edges only by chance.
+CHANCE_TURNS_RAD: tuple[tuple[float, float], ...] = (
+    (0.0, 0.09), (0.0, -0.09), (0.0, 0.17), (0.0, -0.17), (0.05, 0.0), (-0.05, 0.0))
 
 
 @dataclass
@@ -77,6 +81,7 @@ class ProbeResult:
     best: Calibration | None = None
     evaluations: int = 0
     notes: list[str] = field(default_factory=list)
+    chance: dict = field(default_factory=dict)  # chance_agreement at the given calibration
 
     def to_dict(self) -> dict:
         return {
@@ -84,6 +89,7 @@ class ProbeResult:
             "units": self.units, "score_given": self.score_given, "score_best": self.score_best,
             "gain_t": self.gain_t, "shift_px": self.shift_px, "n_frames": self.n_frames,
             "n_points": self.n_points, "evaluations": self.evaluations, "notes": self.notes,
+            "chance": self.chance,
         }
 
 
@@ -160,6 +166,48 @@ class _Scorer:
         base, moved = self.pixels(np.zeros(7)), self.pixels(delta)
         disp = np.concatenate([np.linalg.norm(m[0] - b[0], axis=1) for m, b in zip(moved, base)])
         return float(np.mean(disp)) if len(disp) else 0.0
+
+
+    def frame_means(self, delta: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per frame: the mean edge strength of the contour points in the image, and their count."""
+        means, counts = np.zeros(len(self.frames)), np.zeros(len(self.frames))
+        cam = self.calib.camera
+        for i, ((uv, ok), f) in enumerate(zip(self.pixels(delta), self.frames)):
+            ok = ok & cam.in_image(uv)
+            if ok.sum() < 10:
+                continue
+            q = uv[ok].astype(np.float32)
+            means[i] = float(cv2.remap(f.edge_maps[sigma], q[:, 0:1], q[:, 1:2], cv2.INTER_LINEAR).mean())
+            counts[i] = ok.sum()
+        return means, counts
+
+
+def chance_agreement(frames: Sequence[ProbeFrame], calib: Calibration) -> dict:
+    """How much better the contours meet the edges at ``calib`` than turned well away from it.
+
+    Turned 3-10 deg, the contours meet the edges only by chance (the same points, the same edge
+    maps). A calibration whose agreement is not clearly above that level lines nothing up:
+    per frame, the mean edge strength per contour point at ``calib`` against the mean over the
+    turned calibrations, and the paired t of the difference over the frames.
+    """
+    sc = _Scorer(frames, calib)
+    fine = LEVELS_SIGMA_PX[-1]
+    given, n_given = sc.frame_means(np.zeros(7), fine)
+    turned = []
+    for rx, ry in CHANCE_TURNS_RAD:
+        m, n = sc.frame_means(np.array([rx, ry, 0, 0, 0, 0, 0]), fine)
+        turned.append(np.where(n > 0, m, np.nan))
+    turned_a = np.array(turned)
+    seen = np.isfinite(turned_a).any(axis=0)
+    chance = np.full(len(frames), np.nan)
+    chance[seen] = np.nanmean(turned_a[:, seen], axis=0)
+    ok = (n_given > 0) & seen
+    d = given[ok] - chance[ok]
+    sd = float(d.std(ddof=1)) if len(d) >= MIN_FRAMES else 0.0
+    t = float(d.mean() / (sd / np.sqrt(len(d)))) if sd > 0 else float("nan")
+    return {"score": float(given[ok].mean()) if ok.any() else float("nan"),
+            "chance": float(chance[ok].mean()) if ok.any() else float("nan"),
+            "t": t, "frames": int(ok.sum())}
 
 
 def _pattern_search(score, x0: np.ndarray, step: float, min_step: float, max_evals: int = 2000) -> np.ndarray:
@@ -257,6 +305,7 @@ def probe(frames: Sequence[ProbeFrame], calib: Calibration, *, bootstrap: int = 
         score_given=float(given_sums.sum() / total), score_best=float(best_sums.sum() / total),
         gain_t=_paired_t(given_sums, best_sums, sc.counts), shift_px=sc.shift_px(d_best),
         n_frames=n_frames, n_points=int(total), best=perturbed(calib, d_best), evaluations=sc.evaluations,
+        chance=chance_agreement(frames, calib),
     )
 
 
