@@ -179,3 +179,29 @@ def test_consistent_frames_cut_a_reconstruction_that_breaks():
     stretched = cam.copy()
     stretched[12:, :3, 3] = stretched[11, :3, 3] + 2.0 * (stretched[12:, :3, 3] - stretched[11, :3, 3])
     assert consistent_frames(stretched, lidar).tolist() == list(range(12))
+
+
+def test_a_model_whose_scale_jumps_is_cut_though_its_rotations_agree():
+    from camlidar.init.initialize import judge_cut
+
+    rng = np.random.default_rng(14)
+    lidar = _drive(20, rng, "turns")
+    cam = _camera_poses(lidar, X_TRUE, 0.3, rng, rot_noise=np.deg2rad(0.02), trans_noise=0.003)
+    # From frame 6 on the model's steps are half as long (a scale jump, as SfM left on the
+    # simulated roof-rig drives): every rotation still agrees.
+    jumped = cam.copy()
+    jumped[6:, :3, 3] = jumped[5, :3, 3] + 0.5 * (jumped[6:, :3, 3] - jumped[5, :3, 3])
+    run = consistent_frames(jumped, lidar)
+    assert run.tolist() == list(range(5, 20))
+    first, keep, rep = judge_cut(jumped, lidar, len(run))
+    assert first.diagnostics["rotation_residual_deg_median"] < 1.0  # the rotations do not show it
+    assert rep["scale_break"] and not keep
+    # A model bent a little everywhere (a wrong lens: every step turned 0.4 deg too far), whose
+    # longest agreeing run is short, is kept whole as before.
+    bent = cam.copy()
+    for k in range(1, 20):
+        bent[k] = make_pose(bent[k][:3, :3] @ rotvec_to_matrix([0, np.deg2rad(0.4) * k, 0]), bent[k][:3, 3])
+    run_b = consistent_frames(bent, lidar)
+    assert len(run_b) < 20
+    _, keep_b, rep_b = judge_cut(bent, lidar, len(run_b))
+    assert keep_b and not rep_b["scale_break"]

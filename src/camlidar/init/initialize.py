@@ -46,6 +46,9 @@ from camlidar.outputs import jsonable as _jsonable
 from camlidar.outputs import staged_output
 
 MIN_TRAVEL_M = 0.5  # below this the drive is taken as standing still: SfM has no baseline
+# A model cut at a jump of its scale keeps at least this many frames (and half of them); shorter
+# runs determine less than the whole model (see _sfm_attempt).
+MIN_CUT_FRAMES = 6
 DENSE_MAX_POINTS = 20000  # all of a drive's dense tracks (~9 000): the point is more observations
 
 
@@ -171,6 +174,26 @@ def retry_n_init(n_init: int, n_frames: int) -> int | None:
     return n if 8 <= n < min(n_init, n_frames) else None
 
 
+def judge_cut(cam_poses: np.ndarray, lidar_poses: np.ndarray, n_run: int) -> tuple[HandEyeResult, bool, dict]:
+    """Whether a model whose motion agrees with the LiDAR's over only ``n_run`` consecutive frames is
+    kept whole; returns the hand-eye of all its frames, the decision and what it rests on.
+
+    Cut only a model that no rigid mounting fits: one slightly bent by a wrong lens disagrees a
+    little everywhere, and its longest agreeing run can be a few frames of straight driving that
+    determine less than the whole (simulated wide s-curve seed 14: cut to 3 frames, the
+    extrinsic went from 2.8 to 162 deg off). A jump of the model's scale is a break no lens
+    explains, and the rotations do not show it: kept whole, the hand-eye scale of the simulated
+    roof-rig drives s41 and s42 came out 0.5x and 1/11 of what most of their frames say (their
+    models jump by that between two frames), and everything after it failed (1.1 m off).
+    """
+    first = hand_eye(cam_poses, lidar_poses)
+    fit_all = first.diagnostics["rotation_residual_deg_median"]
+    by_length = consistent_frames(cam_poses, lidar_poses, angle_tol_deg=360.0)
+    scale_break = len(by_length) < len(cam_poses) and n_run >= max(MIN_CUT_FRAMES, len(cam_poses) // 2)
+    keep = fit_all <= MODEL_WRONG_ROT_RESIDUAL_DEG and not scale_break
+    return first, keep, {"hand_eye_fit_all_frames_deg": fit_all, "scale_break": bool(scale_break)}
+
+
 @dataclass
 class _SfMAttempt:
     sfm: SfMResult | None
@@ -215,14 +238,9 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
     first = None  # the hand-eye of the frames used, without ground planes
     failure = None
     if len(run) < len(reg):
-        # Cut only a model that no rigid mounting fits: one slightly bent by a wrong lens
-        # disagrees a little everywhere, and its longest agreeing run can be a few frames
-        # of straight driving that determine less than the whole (simulated wide s-curve
-        # seed 14: cut to 3 frames, the extrinsic went from 2.8 to 162 deg off).
-        first = hand_eye(all_poses, lidar_at_images[reg])
-        fit_all = first.diagnostics["rotation_residual_deg_median"]
-        report["hand_eye_fit_all_frames_deg"] = fit_all
-        if fit_all <= MODEL_WRONG_ROT_RESIDUAL_DEG:
+        first, keep_whole, cut_report = judge_cut(all_poses, lidar_at_images[reg], len(run))
+        report.update(cut_report)
+        if keep_whole:
             run = reg
     if len(run) < len(reg):
         if len(run) >= 3:
