@@ -17,7 +17,7 @@ from camlidar.geometry.pointcloud import estimate_normals, point_to_plane_icp
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
 from camlidar.init.sfm import SfMResult
 from camlidar.init.sfm_checks import rotation_disagreement_deg
-from camlidar.init.structure import LocalMap, align_structure
+from camlidar.init.structure import FOCAL_SCAN, LocalMap, align_structure
 from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
 from camlidar.init.surface_priors import pp_frame_rotation, widen_rotation_prior
 from camlidar.metrics import rotation_error_deg, translation_error
@@ -114,6 +114,33 @@ def test_structure_registration_recovers_scale_and_rotation():
     assert abs(s1 / s_true - 1) < 0.003
     assert rotation_error_deg(T_TRUE, t1) < 0.05
     assert translation_error(T_TRUE, t1) < 0.01
+
+
+def test_the_registrations_focal_scan_finds_how_much_a_wrong_focal_length_widened_the_model():
+    # A model built with a focal length 22 % short, as SfM leaves it on a straight drive: the
+    # depths right, the scene 1 / 0.78 as wide and high (in the cameras' common orientation).
+    sfm, maps, _, s_true = _street()
+    _, t0 = _start()
+    c0 = sfm.poses[0]
+    widen = np.array([1 / 0.78, 1 / 0.78, 1.0])
+
+    def wide(x):  # SfM world -> camera 0 axes, widened, back
+        return ((x - c0[:3, 3]) @ c0[:3, :3] * widen) @ c0[:3, :3].T + c0[:3, 3]
+
+    poses = {k: make_pose(p[:3, :3], wide(p[:3, 3][None])[0]) for k, p in sfm.poses.items()}
+    wrong = SfMResult(sfm.camera, poses, wide(sfm.points), 0.3, sfm.n_input, observations=sfm.observations,
+                      point_errors=sfm.point_errors)
+    _, _, plain = align_structure(wrong, maps, t0, s_true)
+    t1, _, stats = align_structure(wrong, maps, t0, s_true, lateral_scales=FOCAL_SCAN)
+    assert plain["lateral_scale"] == 1.0
+    # Within 10 % (here 0.85: the surface adjustment after it takes the focal length the rest of
+    # the way; on the cached straight drives the scan was within 4 %).
+    assert abs(stats["lateral_scale"] - 0.78) < 0.1, stats["focal_scan"]
+    assert stats["inlier_fraction"] > 1.5 * plain["inlier_fraction"]
+    assert rotation_error_deg(T_TRUE, t1) < 1.0
+    # The exact model: the scan keeps its focal length.
+    _, _, exact = align_structure(sfm, maps, t0, s_true, lateral_scales=FOCAL_SCAN)
+    assert exact["lateral_scale"] == 1.0, exact["focal_scan"]
 
 
 def test_surface_bundle_adjustment_recovers_intrinsics_and_extrinsic():

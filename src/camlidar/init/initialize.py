@@ -37,7 +37,7 @@ from camlidar.init.motion import MotionResult, compensate
 from camlidar.init.odometry import poses_at_image_times, refine_poses
 from camlidar.init.progress import Stages
 from camlidar.init.sfm import SfMError, SfMResult, run_sfm
-from camlidar.init.structure import align_structure, build_local_maps
+from camlidar.init.structure import FOCAL_SCAN, align_structure, build_local_maps
 from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
 from camlidar.init.surface_priors import PP_GUESS_STD_FRAC, widen_rotation_prior
 from camlidar.init.tracks import triangulate_tracks
@@ -101,9 +101,15 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         return T, cam, rep, ["structure alignment skipped: the camera and LiDAR motions disagree"]
     reg = sorted(sfm.poses)
     maps = build_local_maps(reg, lidar_poses, lambda k: drive[k].load_scan(), view_dir=T[2, :3], progress=adv)
-    t1, s1, st1 = align_structure(sfm, maps, T, he.scale)
+    # Without turns neither SfM nor the turns measure the focal length: the registration scans it.
+    straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
+    t1, s1, st1 = align_structure(sfm, maps, T, he.scale, lateral_scales=FOCAL_SCAN if straight else ())
     adv()
     rep["registration"] = st1
+    m = st1.get("lateral_scale", 1.0)
+    if m != 1.0:
+        cam = Camera(cam.fx / m, cam.fy / m, cam.cx, cam.cy, cam.distortion, width=cam.width, height=cam.height)
+        rep["focal_from_surfaces"] = {"lateral_scale": m, "fx": cam.fx, "sfm_fx": sfm.camera.fx}
     if st1.get("failed"):
         return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
                              "near one): extrinsic from the motion alone"]
@@ -112,16 +118,15 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         prior = widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height))
         rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
     # Without turns the surfaces fix neither the principal point nor the translation well.
-    straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
     rep["prior_coupled_to_principal_point"] = not straight
-    tracks, scale, maps_ba, ba_options = sfm, s1, maps, {}
+    tracks, scale, maps_ba, ba_options = sfm, s1, maps, {"lateral_scale": m}
     if config.dense_tracks and not straight:
         # Every frame between the SfM frames, the cameras at the odometry's poses (see init.tracks).
         frames_all = list(range(min(reg), max(reg) + 1))
         cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
         tracks = triangulate_tracks(drive, frames_all, cam, cam_poses, verbose=config.verbose)
         maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
-        scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}
+        scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}  # triangulated with ``cam``
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
     try:
         ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam, t1, scale, rotation_prior=prior,
@@ -144,17 +149,21 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     warns = unusual_lens_warnings(ba.camera)
     if straight:
         # Without turns the pitch, the principal point's cy and the SfM points' placement trade
-        # freely, and the halves agree on a wrong translation (simulated straight drive: 46 cm
-        # off, claimed to 5 cm, against 27 cm for no translation at all): keep the motion's.
+        # freely, and the halves once agreed on a wrong translation (simulated straight drive: 46
+        # cm off, claimed to 5 cm): it is not claimed. But it is the better value: with the focal
+        # length from the registration's scan, on four straight drives 3.3-10 cm off where the
+        # motion's (none) was 27-148 cm off (KITTI 0009 and re-imaged, simulated van and roof rigs).
         claimed = np.zeros(3, dtype=bool)
         rep["translation_claimed"] = claimed.tolist()
-        warns.append("on a nearly straight drive the SfM points on the LiDAR surfaces do not fix the translation: "
-                     "it comes from the motion alignment")
-    elif not claimed.all():
-        warns.append("the SfM points on the LiDAR surfaces fix the translation only partly (estimated error "
-                     + ", ".join(f"{100 * v:.0f}" for v in err) + " cm along camera x, y, z): the rest comes from "
-                     "the motion")
-    t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])
+        warns.append("on a nearly straight drive the SfM points on the LiDAR surfaces give the translation but "
+                     "cannot confirm it: it is not determined")
+        t = ba.T_cam_lidar[:3, 3]
+    else:
+        if not claimed.all():
+            warns.append("the SfM points on the LiDAR surfaces fix the translation only partly (estimated error "
+                         + ", ".join(f"{100 * v:.0f}" for v in err) + " cm along camera x, y, z): the rest comes "
+                         "from the motion")
+        t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])
     return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
 
 

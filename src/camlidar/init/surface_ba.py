@@ -327,6 +327,7 @@ def lidar_bundle_adjust(
     max_points: int = 3000,
     seed: int = 0,
     couple_principal_point: bool = True,
+    lateral_scale: float = 1.0,
 ) -> SurfaceBAResult:
     """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2 k3) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
 
@@ -346,12 +347,16 @@ def lidar_bundle_adjust(
     point within 5 px on 8 of 10 instead of 4; on a straight drive, where the surfaces do not
     fix the principal point, the pair wanders (3.0 deg against 2.1): leave it off there
     (benchmarks/results_init.md, session 8).
+
+    ``lateral_scale``: the m of the registration's focal-length scan
+    (:data:`camlidar.init.structure.FOCAL_SCAN`): the SfM points start with x, y times m in their
+    camera's frame (``camera`` should then have SfM's focal length over m).
     """
     rng = np.random.default_rng(seed)
     frames = [k for k in sorted(sfm.poses) if k in maps]
     prob, pts_idx = _problem(sfm, frames, lidar_poses, rng, max_points)
     ref_row = _first_rows(prob)
-    pts_w = _start_points(sfm, prob, pts_idx, ref_row, T_cam_lidar, scale)
+    pts_w = _start_points(sfm, prob, pts_idx, ref_row, T_cam_lidar, scale, lateral_scale)
     if rotation_prior is None:
         rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
     r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
@@ -387,14 +392,15 @@ def _problem(sfm, frames: list[int], lidar_poses: np.ndarray, rng: np.random.Gen
 
 
 def _start_points(sfm, prob: _Problem, pts_idx: np.ndarray, ref_row: np.ndarray, T_cam_lidar: np.ndarray,  # noqa: N803
-                  scale: float) -> np.ndarray:
+                  scale: float, lateral_scale: float = 1.0) -> np.ndarray:
     """Each track point through its first frame's SfM pose, scaled, into the LiDAR world (M,3)."""
     x_inv = invert(T_cam_lidar)
     pts_w = np.zeros((len(pts_idx), 3))
+    stretch = np.array([lateral_scale, lateral_scale, 1.0]) * scale
     for r in np.unique(ref_row):
         sel = np.nonzero(ref_row == r)[0]
         pose = sfm.poses[int(prob.frames[r])]  # camera-to-world (SfM)
-        pc = (sfm.points[pts_idx[sel]] - pose[:3, 3]) @ pose[:3, :3] * scale
+        pc = (sfm.points[pts_idx[sel]] - pose[:3, 3]) @ pose[:3, :3] * stretch
         pl = pc @ x_inv[:3, :3].T + x_inv[:3, 3]
         w = prob.w_from_l[r]
         pts_w[sel] = pl @ w[:3, :3].T + w[:3, 3]
