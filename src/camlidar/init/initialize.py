@@ -106,10 +106,13 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     t1, s1, st1 = align_structure(sfm, maps, T, he.scale, lateral_scales=FOCAL_SCAN if straight else ())
     adv()
     rep["registration"] = st1
+    # The scan's focal length is the surface adjustment's start only: where the adjustment's
+    # checks refuse its result, the camera stays SfM's.
     m = st1.get("lateral_scale", 1.0)
+    cam_ba = cam
     if m != 1.0:
-        cam = Camera(cam.fx / m, cam.fy / m, cam.cx, cam.cy, cam.distortion, width=cam.width, height=cam.height)
-        rep["focal_from_surfaces"] = {"lateral_scale": m, "fx": cam.fx, "sfm_fx": sfm.camera.fx}
+        cam_ba = Camera(cam.fx / m, cam.fy / m, cam.cx, cam.cy, cam.distortion, width=cam.width, height=cam.height)
+        rep["focal_from_surfaces"] = {"lateral_scale": m, "fx": cam_ba.fx, "sfm_fx": sfm.camera.fx}
     if st1.get("failed"):
         return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
                              "near one): extrinsic from the motion alone"]
@@ -124,12 +127,12 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         # Every frame between the SfM frames, the cameras at the odometry's poses (see init.tracks).
         frames_all = list(range(min(reg), max(reg) + 1))
         cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
-        tracks = triangulate_tracks(drive, frames_all, cam, cam_poses, verbose=config.verbose)
+        tracks = triangulate_tracks(drive, frames_all, cam_ba, cam_poses, verbose=config.verbose)
         maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
         scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}  # triangulated with ``cam``
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
     try:
-        ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam, t1, scale, rotation_prior=prior,
+        ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam_ba, t1, scale, rotation_prior=prior,
                                  couple_principal_point=not straight, **ba_options)
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]

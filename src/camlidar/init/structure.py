@@ -189,7 +189,10 @@ def align_structure(sfm, maps: dict[int, LocalMap], T_start: np.ndarray, scale_s
             share[m] = (0.0 if st_m.get("failed") else st_m["inlier_fraction"], p_m, st_m)
         m_top = max(share, key=lambda m: share[m][0])
         base = 0.0 if stats.get("failed") else stats["inlier_fraction"]
-        if share[m_top][0] > (1.0 + FOCAL_SCAN_MIN_GAIN) * base:
+        # Best at an end of the scan is no located maximum (a simulated roof rig: still rising
+        # at 0.7 where the truth was 0.78).
+        inside = m_top not in (min(share), max(share))
+        if inside and share[m_top][0] > (1.0 + FOCAL_SCAN_MIN_GAIN) * base:
             m_best, (_, p, stats) = m_top, share[m_top]
         stats = {**stats, "focal_scan": {"lateral_scales": list(share), "on_surface": [v[0] for v in share.values()],
                                          "at_1": base, "chosen": m_best}}
