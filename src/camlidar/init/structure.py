@@ -32,9 +32,10 @@ ICP_DISTANCES = (1.0, 0.5, 0.3, 0.2, 0.1)  # association gates, metres
 # motion's scale) but the sideways extent in proportion to the focal length it assumed, so a
 # model built with f0 instead of f is the true scene with x and y times f / f0. The
 # registration is redone with x, y times m for each m below (f = f0 / m: 0.7-1.4) and the m
-# that puts most points on a surface wins, if by this margin over m = 1. Cached inputs of three
-# straight drives (SfM focal length held at a guess 22 % short on two simulated ones, 6 % long
-# on KITTI 0009): peaks at m 0.75, 0.75, 1.05 for true m 0.776, 0.776, 1.060.
+# that puts most points on a surface wins, if by this margin over m = 1. Cached inputs of four
+# straight drives (SfM focal length held at a guess 22 % short on two simulated ones, 6-7 % long
+# on KITTI 0009 rectified and re-imaged): peaks at m 0.77, 0.74, 1.04, 1.04 for true m 0.776,
+# 0.776, 1.060, 1.067.
 FOCAL_SCAN = tuple(float(v) for v in np.exp(np.arange(np.log(0.7), np.log(1.41), 0.05)))
 FOCAL_SCAN_MIN_GAIN = 0.1  # relative gain of the share of points on a surface over m = 1
 
