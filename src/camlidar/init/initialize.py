@@ -129,7 +129,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
         tracks = triangulate_tracks(drive, frames_all, cam_ba, cam_poses, verbose=config.verbose)
         maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
-        scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}  # triangulated with ``cam``
+        scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
     try:
         ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam_ba, t1, scale, rotation_prior=prior,

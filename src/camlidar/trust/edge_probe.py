@@ -138,16 +138,21 @@ class _Scorer:
         return [c.camera.project(transform_points(c.T_cam_lidar, p)) for p in self.cam_points]
 
     def frame_sums(self, delta: np.ndarray, sigma: float) -> np.ndarray:
+        return self.frame_strengths(delta, sigma)[0]
+
+    def frame_strengths(self, delta: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per frame: the summed edge strength of the contour points in the image, and their count."""
         self.evaluations += 1
-        out = np.zeros(len(self.frames))
+        sums, counts = np.zeros(len(self.frames)), np.zeros(len(self.frames))
         cam = self.calib.camera
         for i, ((uv, ok), f) in enumerate(zip(self.pixels(delta), self.frames)):
             ok = ok & cam.in_image(uv)
             if not ok.any():
                 continue
             q = uv[ok].astype(np.float32)
-            out[i] = float(cv2.remap(f.edge_maps[sigma], q[:, 0:1], q[:, 1:2], cv2.INTER_LINEAR).sum())
-        return out
+            sums[i] = float(cv2.remap(f.edge_maps[sigma], q[:, 0:1], q[:, 1:2], cv2.INTER_LINEAR).sum())
+            counts[i] = ok.sum()
+        return sums, counts
 
     def units(self) -> np.ndarray:
         """Per direction: the change that moves the points by one pixel on average."""
@@ -168,19 +173,6 @@ class _Scorer:
         return float(np.mean(disp)) if len(disp) else 0.0
 
 
-    def frame_means(self, delta: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-        """Per frame: the mean edge strength of the contour points in the image, and their count."""
-        means, counts = np.zeros(len(self.frames)), np.zeros(len(self.frames))
-        cam = self.calib.camera
-        for i, ((uv, ok), f) in enumerate(zip(self.pixels(delta), self.frames)):
-            ok = ok & cam.in_image(uv)
-            if ok.sum() < 10:
-                continue
-            q = uv[ok].astype(np.float32)
-            means[i] = float(cv2.remap(f.edge_maps[sigma], q[:, 0:1], q[:, 1:2], cv2.INTER_LINEAR).mean())
-            counts[i] = ok.sum()
-        return means, counts
-
 
 def chance_agreement(frames: Sequence[ProbeFrame], calib: Calibration) -> dict:
     """How much better the contours meet the edges at ``calib`` than turned well away from it.
@@ -190,24 +182,27 @@ def chance_agreement(frames: Sequence[ProbeFrame], calib: Calibration) -> dict:
     per frame, the mean edge strength per contour point at ``calib`` against the mean over the
     turned calibrations, and the paired t of the difference over the frames.
     """
-    sc = _Scorer(frames, calib)
+    return _chance(_Scorer(frames, calib))
+
+
+def _chance(sc: _Scorer, min_points: int = 10) -> dict:
+    """chance_agreement on a scorer (frames with fewer than ``min_points`` contour points in the
+    image, at the calibration or at every turn, are left out)."""
     fine = LEVELS_SIGMA_PX[-1]
-    given, n_given = sc.frame_means(np.zeros(7), fine)
+    sums, n_given = sc.frame_strengths(np.zeros(7), fine)
+    given = np.where(n_given >= min_points, sums / np.maximum(n_given, 1), np.nan)
     turned = []
     for rx, ry in CHANCE_TURNS_RAD:
-        m, n = sc.frame_means(np.array([rx, ry, 0, 0, 0, 0, 0]), fine)
-        turned.append(np.where(n > 0, m, np.nan))
+        t_sums, n = sc.frame_strengths(np.array([rx, ry, 0, 0, 0, 0, 0]), fine)
+        turned.append(np.where(n >= min_points, t_sums / np.maximum(n, 1), np.nan))
     turned_a = np.array(turned)
-    seen = np.isfinite(turned_a).any(axis=0)
-    chance = np.full(len(frames), np.nan)
-    chance[seen] = np.nanmean(turned_a[:, seen], axis=0)
-    ok = (n_given > 0) & seen
-    d = given[ok] - chance[ok]
-    sd = float(d.std(ddof=1)) if len(d) >= MIN_FRAMES else 0.0
-    t = float(d.mean() / (sd / np.sqrt(len(d)))) if sd > 0 else float("nan")
+    ok = np.isfinite(given) & np.isfinite(turned_a).any(axis=0)
+    chance = np.zeros(len(given))
+    chance[ok] = np.nanmean(turned_a[:, ok], axis=0)
+    given = np.where(ok, given, 0.0)
     return {"score": float(given[ok].mean()) if ok.any() else float("nan"),
             "chance": float(chance[ok].mean()) if ok.any() else float("nan"),
-            "t": t, "frames": int(ok.sum())}
+            "t": _paired_t(chance, given, ok.astype(np.float64)), "frames": int(ok.sum())}
 
 
 def _pattern_search(score, x0: np.ndarray, step: float, min_step: float, max_evals: int = 2000) -> np.ndarray:
@@ -305,7 +300,7 @@ def probe(frames: Sequence[ProbeFrame], calib: Calibration, *, bootstrap: int = 
         score_given=float(given_sums.sum() / total), score_best=float(best_sums.sum() / total),
         gain_t=_paired_t(given_sums, best_sums, sc.counts), shift_px=sc.shift_px(d_best),
         n_frames=n_frames, n_points=int(total), best=perturbed(calib, d_best), evaluations=sc.evaluations,
-        chance=chance_agreement(frames, calib),
+        chance=_chance(sc),
     )
 
 
