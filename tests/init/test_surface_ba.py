@@ -285,3 +285,37 @@ def test_tracks_that_slide_over_the_scene_are_left_out(monkeypatch):
     res = lidar_bundle_adjust(sfm, maps, poses, cam0, t0, s_true * 1.01)
     assert res.diagnostics["sliding_points"] < 0.01 * res.n_points
     assert translation_error(T_TRUE, res.T_cam_lidar) < 0.005
+
+
+def test_surface_priors_jacobian_matches_finite_differences_with_the_tangential_prior():
+    # The tangential rows hold p1, p2 near zero (a pitched camera's keystone is otherwise taken
+    # up by p1 on straight drives); every row's Jacobian must match its residual's change.
+    from camlidar.init.surface_priors import FREE_INTRINSICS, SurfacePriors
+
+    cam = Camera(CAM.fx, CAM.fy * 1.001, CAM.cx + 3, CAM.cy - 5, (-0.3, 0.1, 0.0015, -0.0009, 0.01),
+                 width=CAM.width, height=CAM.height)
+    r0 = rotvec_to_matrix(np.array([0.01, -0.02, 0.005])) @ R_CL
+    whiten = np.diag(1.0 / np.deg2rad([0.2, 1.0, 3.0])) @ rotvec_to_matrix(np.array([0.1, 0.2, -0.3]))
+    R = rotvec_to_matrix(np.array([0.003, 0.002, -0.001])) @ r0  # noqa: N806
+    for couple in (False, True):
+        pri = SurfacePriors(np.array([CAM.cx, CAM.cy]), r0, whiten, couple, tangential_std=0.002)
+        r, j = pri.residuals(cam, R)
+        assert r.shape == (8,) and np.allclose(r[6:], np.array([0.0015, -0.0009]) / 0.002)
+        g = len(FREE_INTRINSICS)
+        for col in range(g + 3):  # intrinsics, then the rotation (left perturbation)
+            h = 1e-6 if col >= g or col >= 4 else 1e-3
+            if col < g:
+                p = cam.params.copy()
+                p[FREE_INTRINSICS[col]] += h
+                rp, _ = pri.residuals(cam.with_params(p), R)
+            else:
+                d = np.zeros(3)
+                d[col - g] = h
+                rp, _ = pri.residuals(cam, rotvec_to_matrix(d) @ R)
+            # The rotation rows use the small-angle Jacobian (exact at R0; 0.2 deg away, 0.1 %),
+            # and the coupled rotation leaves out its 1/fy dependence (2.6e-3 here); a tangential
+            # row is 500 per unit of p.
+            tol = 1e-2 * max(1.0, np.abs(j[:, col]).max())
+            assert np.allclose((rp - r) / h, j[:, col], atol=tol), (couple, col)
+    off = SurfacePriors(np.array([CAM.cx, CAM.cy]), r0, whiten, False)
+    assert np.allclose(off.residuals(cam, R)[0][6:], 0.0)

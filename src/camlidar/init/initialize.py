@@ -117,7 +117,11 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
                              "near one): extrinsic from the motion alone"]
     prior = (T[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes)
-    if not sfm.principal_point_refined:
+    # Under forward motion alone SfM's principal point is no measurement even where it refined
+    # it: cy against the pitch (cx against the yaw) is as free in SfM's bundle adjustment as
+    # here (KITTI 0009: SfM's cy 17 px off; the prior, held to its frame within 0.1 deg, kept
+    # the adjustment there, 1.46 deg off; widened, 0.81 deg and cy 10 px off).
+    if not sfm.principal_point_refined or straight:
         prior = widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height))
         rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
     # Without turns the surfaces fix neither the principal point nor the translation well.

@@ -23,7 +23,7 @@ from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, ro
 from camlidar.init.handeye import MAX_RIG_TRANSLATION_M
 from camlidar.init.sfm_checks import plausibility_problems
 from camlidar.init.structure import LocalMap
-from camlidar.init.surface_priors import FREE_INTRINSICS, ROT_PRIOR_FLOOR_DEG, SurfacePriors
+from camlidar.init.surface_priors import FREE_INTRINSICS, ROT_PRIOR_FLOOR_DEG, TANGENTIAL_PRIOR, SurfacePriors
 
 SIGMA_PX = 1.0
 SIGMA_SURFACE_M = 0.03
@@ -328,6 +328,7 @@ def lidar_bundle_adjust(
     seed: int = 0,
     couple_principal_point: bool = True,
     lateral_scale: float = 1.0,
+    tangential_prior: float | None = TANGENTIAL_PRIOR,
 ) -> SurfaceBAResult:
     """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2 k3) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
 
@@ -348,6 +349,9 @@ def lidar_bundle_adjust(
     fix the principal point, the pair wanders (3.0 deg against 2.1): leave it off there
     (benchmarks/results_init.md, session 8).
 
+    ``tangential_prior``: 1-sigma of p1, p2 about zero (see
+    :data:`camlidar.init.surface_priors.TANGENTIAL_PRIOR`; None: no prior).
+
     ``lateral_scale``: the m of the registration's focal-length scan
     (:data:`camlidar.init.structure.FOCAL_SCAN`): the SfM points start with x, y times m in their
     camera's frame (``camera`` should then have SfM's focal length over m).
@@ -361,7 +365,7 @@ def lidar_bundle_adjust(
         rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
     r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
     whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
-    pri = SurfacePriors(np.array([camera.cx, camera.cy]), r_pri, whiten, couple_principal_point)
+    pri = SurfacePriors(np.array([camera.cx, camera.cy]), r_pri, whiten, couple_principal_point, tangential_prior)
     start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
     st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pri)
     cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806

@@ -29,6 +29,13 @@ ROT_PRIOR_FLOOR_DEG = 0.1
 # A principal point nobody measured: its guess's 1-sigma error as a share of the larger image
 # side (KITTI camera 02: 11 / 15 px from the centre of 1242x375; the simulated KITTI lens: cy 31 px).
 PP_GUESS_STD_FRAC = 0.05
+# Real lenses' decentering distortion p1, p2: a few 1e-4 to 1.4e-3 (KITTI's cameras). A pitch
+# and a shift of cy move distant points alike but for a keystone (1.1 px mean over the KITTI
+# image at 1.5 deg), and p1 takes up a third of it (p2 likewise for the yaw and cx): on straight
+# drives the adjustment's cy then wandered with p1 -0.005 (simulated roof rig: cy 26 px, 1.66
+# deg off; held to 2e-3: 13 px, 1.08 deg). Tighter priors bias lenses that have KITTI's p1
+# (1e-3: 2.2 px more cy error on a simulated turning drive; 2e-3: none).
+TANGENTIAL_PRIOR: float | None = 0.002
 
 
 def pp_frame_rotation(d_pp: np.ndarray, fx: float, fy: float) -> np.ndarray:
@@ -49,19 +56,26 @@ class SurfacePriors:
     R0: np.ndarray  # rotation of the motion alignment
     rot_whiten: np.ndarray  # (3,3): rows = principal axes (camera frame) / their sigma (radians)
     couple_pp: bool = True  # the prior's rotation follows the principal point (see lidar_bundle_adjust)
+    tangential_std: float | None = None  # 1-sigma of p1, p2 about zero (None: no prior)
 
     def residuals(self, cam: Camera, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
-        """Whitened prior residuals (6,) and their Jacobian (6, n_globals) in the global parameters
+        """Whitened prior residuals (8,) and their Jacobian (8, n_globals) in the global parameters
         (the free intrinsics, rotation, translation) at the camera ``cam`` and rotation ``R``."""
         rot = matrix_to_rotvec(R @ self.R0.T)
         if self.couple_pp:
             rot = rot + pp_frame_rotation(self.pp0 - np.array([cam.cx, cam.cy]), cam.fx, cam.fy)
+        tan = (np.asarray(cam.distortion[2:4], float) / self.tangential_std if self.tangential_std
+               else np.zeros(2))
         r = np.concatenate([(np.array([cam.cx, cam.cy]) - self.pp0) / PP_PRIOR_PX,
                             self.rot_whiten @ rot,
-                            [(cam.fy - cam.fx) / (cam.fx * ASPECT_PRIOR)]])
+                            [(cam.fy - cam.fx) / (cam.fx * ASPECT_PRIOR)], tan])
         free = list(FREE_INTRINSICS)
         g = len(free)
-        j = np.zeros((6, g + 6))
+        j = np.zeros((8, g + 6))
+        if self.tangential_std:
+            for row, name in ((6, 6), (7, 7)):
+                if name in free:
+                    j[row, free.index(name)] = 1.0 / self.tangential_std
         # Columns of the intrinsics that are free (the priors on fixed ones are constant).
         for row, name in ((0, 2), (1, 3)):
             if name in free:
