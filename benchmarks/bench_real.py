@@ -89,9 +89,9 @@ def main() -> None:
         drive, gt, what = prepare(name, args.work, args.frames)
         r = run_calibrate(drive, args.work / "runs" / name, gt)
         rows.append(row(name, what, r))
+        print(rows[-1], flush=True)  # before the sort, which puts rows kept from the file after it
         rows.sort(key=lambda x: NAMES.index(x.split("|")[1].strip()) if x.split("|")[1].strip() in NAMES else 99)
         write(args, rows)
-        print(rows[-1], flush=True)
 
 
 def write(args, rows: list[str]) -> None:

@@ -319,3 +319,23 @@ def test_surface_priors_jacobian_matches_finite_differences_with_the_tangential_
             assert np.allclose((rp - r) / h, j[:, col], atol=tol), (couple, col)
     off = SurfacePriors(np.array([CAM.cx, CAM.cy]), r0, whiten, False)
     assert np.allclose(off.residuals(cam, R)[0][6:], 0.0)
+
+
+def test_the_rotation_prior_is_widened_on_straight_drives_also_where_sfm_refined_the_principal_point():
+    # Forward motion leaves SfM's principal point as free as a guess (KITTI 0009: cy 17 px
+    # off, refined), so only a turning drive's refined principal point keeps the prior tight.
+    from camlidar.init.handeye import HandEyeResult
+    from camlidar.init.initialize import surface_rotation_prior
+
+    he = HandEyeResult(T_TRUE, 3.2, np.array([0.08, 0.07, 0.05]), np.eye(3), np.full(3, 0.1), np.eye(3),
+                       np.zeros(3, dtype=bool), {"max_rotation_deg": 2.0})
+    for refined, straight, widened in ((True, False, False), (True, True, True), (False, False, True),
+                                       (False, True, True)):
+        (r, std, axes), was = surface_rotation_prior(he, CAM, refined, straight)
+        assert was == widened and np.allclose(r, T_TRUE[:3, :3])
+        cov = axes.T @ np.diag(std**2) @ axes
+        sd = np.rad2deg(np.sqrt(np.diag(cov)))
+        if widened:  # about x and y by a principal point 5 % of the image width off (62 px: 4.9 deg)
+            assert sd[0] > 4.0 and sd[1] > 4.0 and sd[2] < 0.11, sd
+        else:  # as the hand-eye measured it
+            assert np.allclose(sd, [0.08, 0.07, 0.05]), sd

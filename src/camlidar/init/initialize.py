@@ -89,6 +89,22 @@ def _camera_dict(cam: Camera) -> dict:
     return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "distortion": [float(v) for v in cam.distortion]}
 
 
+def surface_rotation_prior(he: HandEyeResult, cam: Camera, principal_point_refined: bool, straight: bool
+                           ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], bool]:
+    """The surface adjustment's rotation prior (R, std (3,) rad, axes) from the hand-eye, and
+    whether it was widened for a principal point that was not measured.
+
+    Under forward motion alone SfM's principal point is no measurement even where it refined
+    it: cy against the pitch (cx against the yaw) is as free in SfM's bundle adjustment as in
+    the surface adjustment (KITTI 0009: SfM's cy 17 px off; the prior, held to SfM's frame
+    within 0.1 deg, kept the adjustment there, 1.46 deg off; widened, 0.81 deg and cy 10 px off).
+    """
+    prior = (he.T_cam_lidar[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes)
+    if principal_point_refined and not straight:
+        return prior, False
+    return widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height)), True
+
+
 def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: HandEyeResult, adv,
                      config: InitConfig):
     """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure)."""
@@ -116,13 +132,8 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     if st1.get("failed"):
         return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
                              "near one): extrinsic from the motion alone"]
-    prior = (T[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes)
-    # Under forward motion alone SfM's principal point is no measurement even where it refined
-    # it: cy against the pitch (cx against the yaw) is as free in SfM's bundle adjustment as
-    # here (KITTI 0009: SfM's cy 17 px off; the prior, held to its frame within 0.1 deg, kept
-    # the adjustment there, 1.46 deg off; widened, 0.81 deg and cy 10 px off).
-    if not sfm.principal_point_refined or straight:
-        prior = widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height))
+    prior, widened = surface_rotation_prior(he, cam, sfm.principal_point_refined, straight)
+    if widened:
         rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
     # Without turns the surfaces fix neither the principal point nor the translation well.
     rep["prior_coupled_to_principal_point"] = not straight
