@@ -54,3 +54,26 @@ def test_poses_at_extrapolates_where_interpolate_poses_clamps():
     got = poses_at(times, poses, q)
     np.testing.assert_allclose(got[0], interpolate_poses(times, poses, q[:1])[0], atol=1e-4)
     assert got[1][0, 3] == pytest.approx(11.0 * (q[1] - 100.0), abs=1e-6)
+
+
+def test_deskew_follows_a_turn_at_speed_to_a_tenth_of_a_millimetre():
+    # 12 m/s in a 12 m turn (1 rad/s), scans at 10 Hz, points up to 20 m away: the spline
+    # through the poses is within 3e-5 m of the arc; a parabola through the three nearest
+    # poses (the deskew before session 16) was 7.5e-4 m off, a line cuts the corner by more.
+    def pose(t):
+        a = 1.0 * t
+        return make_pose(rotvec_to_matrix([0.0, 0.0, a]), [12.0 * np.sin(a), 12.0 * (1 - np.cos(a)), 0.0])
+
+    times = np.arange(0.0, 2.01, 0.1) + 100.0
+    poses = np.array([pose(t - 100.0) for t in times])
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(-20, 20, 200), rng.uniform(-20, 20, 200), rng.uniform(-2, 2, 200)])
+    dt = rng.uniform(-0.05, 0.05, 200)
+    for k in (0, 1, 10, 19, 20):
+        got = deskew(x, dt, times, poses, k, times[k])
+        want = np.array([(invert(pose(times[k] - 100.0)) @ pose(times[k] - 100.0 + d) @ np.r_[p, 1.0])[:3]
+                         for p, d in zip(x, dt)])
+        # Past the first and last pose the end's velocity and rate continue: half the turn's
+        # 12 m/s^2 times (50 ms)^2 off, 1.5 cm.
+        tol = 1e-4 if 0 < k < len(times) - 1 else 0.02
+        assert np.abs(got - want).max() < tol, (k, np.abs(got - want).max())

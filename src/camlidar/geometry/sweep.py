@@ -8,9 +8,8 @@ exposure) needs each point's time and the sensor's motion over the sweep:
 
     X_ref = T(t_ref)^-1 · T(t_i) · X_i
 
-with ``T(t)`` the LiDAR's world pose, here interpolated through the poses of neighbouring scans
-(quadratic in time through three, see :func:`relative_motion`) and extrapolated at the ends of
-a drive.
+with ``T(t)`` the LiDAR's world pose, here a cubic spline through the poses of the scans (see
+:func:`relative_motion`) and extrapolated at the ends of a drive.
 
 Times are seconds relative to the scan's own timestamp. A :class:`SweepModel` gives them from
 the azimuth when the data has no per-point times (KITTI raw's velodyne scans: the sweep's
@@ -22,6 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.interpolate import CubicSpline
+from scipy.spatial.transform import Rotation, RotationSpline
 
 from camlidar.geometry.transforms import invert, matrix_to_rotvec
 
@@ -96,45 +97,68 @@ def _rodrigues(rv: np.ndarray) -> np.ndarray:
     return out
 
 
+# Samples of the trajectory per sweep: each point's motion is interpolated linearly between
+# them (0.4 ms apart over a 0.1 s sweep: under 1e-6 m off the spline at 12 m/s in a 12 m turn).
+SPLINE_SAMPLES = 257
+
+
+def _spline(times: np.ndarray, poses: np.ndarray) -> tuple[CubicSpline, RotationSpline]:
+    return CubicSpline(times, poses[:, :3, 3]), RotationSpline(times, Rotation.from_matrix(poses[:, :3, :3]))
+
+
 def relative_motion(times: np.ndarray, poses: np.ndarray, k: int, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``T_k^-1 · T(times[k] + dt)`` for offsets ``dt`` (N,): rotations (N,3,3) and translations (N,3).
 
-    Where scan k has a neighbour on both sides, the rotation vector and the position in scan
-    k's frame are quadratic in time through the three poses: a car's motion is smooth, and a
-    straight line between scans cuts the corner of a turn (simulated turns at 12 m/s: poses
-    deskewed linearly between the true ones refined to 0.56 cm over 3 frames, against 0.12 cm
-    for instant scans). At the ends of a drive, linear towards the one neighbour,
-    extrapolated with its constant velocity.
+    With three scans or more, ``T(t)`` is a C2 cubic spline through all the poses (positions,
+    and scipy's RotationSpline for the rotations), continued past the first and last with
+    their velocity and angular rate. A car's motion is smooth, and a straight line between
+    scans cuts the corner of a turn (simulated turns at 12 m/s: poses deskewed linearly between
+    the true ones refined to 0.56 cm over 3 frames, against 0.12 cm for instant scans); a
+    parabola through the three nearest poses, which it replaced, still left `calibrate` 1.40
+    cm / 0.091 deg / 1.52 px off on a simulated turning drive with the true poses, where the
+    spline gave 0.88 / 0.036 / 0.52 and instant scans 0.99 / 0.027 / 0.53
+    (benchmarks/results_sweep_sim.md, session 16). With two scans, linear, extrapolated.
     """
     dt = np.asarray(dt, dtype=np.float64).ravel()
     n = len(poses)
     rot = np.empty((len(dt), 3, 3))
     trans = np.empty((len(dt), 3))
-    if n < 2:
+    if n < 2 or len(dt) == 0:
         rot[:] = np.eye(3)
         trans[:] = 0.0
         return rot, trans
+    times = np.asarray(times, dtype=np.float64)
     back = invert(poses[k])
-    if 0 < k < n - 1:
-        t_a, t_b = float(times[k - 1] - times[k]), float(times[k + 1] - times[k])
-        rel_a, rel_b = back @ poses[k - 1], back @ poses[k + 1]
-        # Lagrange weights of the parabola through (t_a, A), (0, 0), (t_b, B).
-        w_a = dt * (dt - t_b) / (t_a * (t_a - t_b))
-        w_b = dt * (dt - t_a) / (t_b * (t_b - t_a))
-        rv = w_a[:, None] * matrix_to_rotvec(rel_a[:3, :3]) + w_b[:, None] * matrix_to_rotvec(rel_b[:3, :3])
-        rot[:] = _rodrigues(rv)
-        trans[:] = w_a[:, None] * rel_a[:3, 3] + w_b[:, None] * rel_b[:3, 3]
+    if n == 2:
+        j = 1 - k
+        rel = back @ poses[j]
+        f = dt / float(times[j] - times[k])
+        rot[:] = _rodrigues(f[:, None] * matrix_to_rotvec(rel[:3, :3])[None, :])
+        trans[:] = f[:, None] * rel[:3, 3][None, :]
         return rot, trans
-    j = k + 1 if k == 0 else k - 1
-    rel = back @ poses[j]
-    f = dt / float(times[j] - times[k])
-    rot[:] = _rodrigues(f[:, None] * matrix_to_rotvec(rel[:3, :3])[None, :])
-    trans[:] = f[:, None] * rel[:3, 3][None, :]
+    pos, rsp = _spline(times, np.asarray(poses, dtype=np.float64))
+    lo, hi = float(dt.min()), float(dt.max())
+    grid = np.linspace(lo, hi, SPLINE_SAMPLES) if hi > lo else np.array([lo])
+    t = times[k] + grid
+    inside = np.clip(t, times[0], times[-1])
+    beyond = t - inside
+    p = pos(inside) + beyond[:, None] * pos(inside, 1)
+    # RotationSpline's angular rate is in the body frame: R(t + h) = R(t) exp(h w).
+    r = rsp(inside) * Rotation.from_rotvec(beyond[:, None] * rsp(inside, 1))
+    rv = (Rotation.from_matrix(back[:3, :3]) * r).as_rotvec()  # in scan k's frame, small over a sweep
+    tr = (p - poses[k][:3, 3]) @ back[:3, :3].T
+    if len(grid) == 1:
+        rv_i, tr_i = np.repeat(rv, len(dt), axis=0), np.repeat(tr, len(dt), axis=0)
+    else:
+        rv_i = np.stack([np.interp(dt, grid, rv[:, c]) for c in range(3)], axis=1)
+        tr_i = np.stack([np.interp(dt, grid, tr[:, c]) for c in range(3)], axis=1)
+    rot[:] = _rodrigues(rv_i)
+    trans[:] = tr_i
     return rot, trans
 
 
 def poses_at(times: np.ndarray, poses: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """World poses (K,4,4) at ``query`` times, linear between the nearest scans' poses and
+    """World poses (K,4,4) at ``query`` times, on the spline through the scans' poses and
     extrapolated beyond the first and last (see :func:`relative_motion`)."""
     times = np.asarray(times, dtype=np.float64)
     out = np.empty((len(query), 4, 4))
