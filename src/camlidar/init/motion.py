@@ -5,8 +5,8 @@ points in front of the camera were measured up to ±14 cm apart, and a camera tr
 10 ms after the scan's timestamp (KITTI drive 0009) sees the world from 11 cm further on.
 :func:`compensate` runs the LiDAR odometry (KISS-ICP) on the scans as recorded, then again
 on the scans deskewed to their own timestamps with the previous pass's trajectory
-(interpolated through neighbouring scans' poses, quadratic in time: see
-:func:`camlidar.geometry.sweep.relative_motion`; and ``MAX_PASSES``); each point is
+(a cubic spline through the scans' poses: see :func:`camlidar.geometry.sweep.relative_motion`;
+and ``MAX_PASSES``); each point is
 then moved along the last pass's trajectory from the instant it was measured to the image's. The first pass is
 biased little, because consecutive scans at a steady speed are distorted alike (KITTI drive
 0009: steps of 1.09-1.16 m against 1.1 m). Everything after (SfM's LiDAR checks, the hand-eye, the surface
