@@ -102,8 +102,32 @@ def _rodrigues(rv: np.ndarray) -> np.ndarray:
 SPLINE_SAMPLES = 257
 
 
-def _spline(times: np.ndarray, poses: np.ndarray) -> tuple[CubicSpline, RotationSpline]:
-    return CubicSpline(times, poses[:, :3, 3]), RotationSpline(times, Rotation.from_matrix(poses[:, :3, :3]))
+class PoseSpline:
+    """A C2 trajectory through poses (M>=2,4,4) at ``times``: a cubic spline of the positions and
+    scipy's RotationSpline of the rotations, continued past the first and last time with their
+    velocity and angular rate. The simulator's continuous trajectory and the deskew share it."""
+
+    def __init__(self, times: np.ndarray, poses: np.ndarray):
+        self.times = np.asarray(times, dtype=np.float64)
+        poses = np.asarray(poses, dtype=np.float64)
+        self.pos = CubicSpline(self.times, poses[:, :3, 3])
+        self.rot = RotationSpline(self.times, Rotation.from_matrix(poses[:, :3, :3]))
+
+    def rotation_position(self, t: np.ndarray) -> tuple[Rotation, np.ndarray]:
+        """Rotations and positions (K,3) at times ``t`` (K,)."""
+        t = np.atleast_1d(np.asarray(t, dtype=np.float64))
+        inside = np.clip(t, self.times[0], self.times[-1])
+        beyond = t - inside  # 0 inside the span, signed distance past its end outside
+        p = self.pos(inside) + beyond[:, None] * self.pos(inside, 1)
+        # RotationSpline's angular rate is in the body frame: R(t + h) = R(t) exp(h w).
+        return self.rot(inside) * Rotation.from_rotvec(beyond[:, None] * self.rot(inside, 1)), p
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        """Poses (K,4,4) at times ``t`` (K,)."""
+        r, p = self.rotation_position(t)
+        out = np.tile(np.eye(4), (len(p), 1, 1))
+        out[:, :3, :3], out[:, :3, 3] = r.as_matrix(), p
+        return out
 
 
 def relative_motion(times: np.ndarray, poses: np.ndarray, k: int, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -136,15 +160,9 @@ def relative_motion(times: np.ndarray, poses: np.ndarray, k: int, dt: np.ndarray
         rot[:] = _rodrigues(f[:, None] * matrix_to_rotvec(rel[:3, :3])[None, :])
         trans[:] = f[:, None] * rel[:3, 3][None, :]
         return rot, trans
-    pos, rsp = _spline(times, np.asarray(poses, dtype=np.float64))
     lo, hi = float(dt.min()), float(dt.max())
     grid = np.linspace(lo, hi, SPLINE_SAMPLES) if hi > lo else np.array([lo])
-    t = times[k] + grid
-    inside = np.clip(t, times[0], times[-1])
-    beyond = t - inside
-    p = pos(inside) + beyond[:, None] * pos(inside, 1)
-    # RotationSpline's angular rate is in the body frame: R(t + h) = R(t) exp(h w).
-    r = rsp(inside) * Rotation.from_rotvec(beyond[:, None] * rsp(inside, 1))
+    r, p = PoseSpline(times, poses).rotation_position(times[k] + grid)
     rv = (Rotation.from_matrix(back[:3, :3]) * r).as_rotvec()  # in scan k's frame, small over a sweep
     tr = (p - poses[k][:3, 3]) @ back[:3, :3].T
     if len(grid) == 1:
@@ -160,9 +178,12 @@ def relative_motion(times: np.ndarray, poses: np.ndarray, k: int, dt: np.ndarray
 def poses_at(times: np.ndarray, poses: np.ndarray, query: np.ndarray) -> np.ndarray:
     """World poses (K,4,4) at ``query`` times, on the spline through the scans' poses and
     extrapolated beyond the first and last (see :func:`relative_motion`)."""
+    query = np.asarray(query, dtype=np.float64)
+    if len(poses) >= 3:
+        return PoseSpline(times, poses)(query)
     times = np.asarray(times, dtype=np.float64)
     out = np.empty((len(query), 4, 4))
-    for i, tq in enumerate(np.asarray(query, dtype=np.float64)):
+    for i, tq in enumerate(query):
         k = int(np.argmin(np.abs(times - tq)))
         rot, trans = relative_motion(times, poses, k, np.array([tq - times[k]]))
         rel = np.eye(4)

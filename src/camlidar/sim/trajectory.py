@@ -17,12 +17,11 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 from scipy.ndimage import gaussian_filter1d
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation, RotationSpline
 
 from camlidar.errors import CamlidarError
+from camlidar.geometry.sweep import PoseSpline
 from camlidar.geometry.transforms import make_pose
 
 KINDS = ("straight", "turns", "scurve", "stop-and-go", "random")
@@ -125,11 +124,8 @@ class Trajectory:
         return float(v[moving].mean()) if moving.any() else 0.0
 
     @functools.cached_property
-    def _splines(self) -> tuple[CubicSpline, RotationSpline] | None:
-        if len(self.times) < 2:
-            return None
-        return CubicSpline(self.times, self.poses[:, :3, 3]), RotationSpline(
-            self.times, Rotation.from_matrix(self.poses[:, :3, :3]))
+    def _spline(self) -> PoseSpline | None:
+        return PoseSpline(self.times, self.poses) if len(self.times) >= 2 else None
 
     def pose_at(self, times: np.ndarray) -> np.ndarray:
         """T_world_vehicle (N,4,4) at any ``times`` (N,) seconds.
@@ -146,21 +142,13 @@ class Trajectory:
         creeping back by under 3 cm/s (< 7 mm over a sweep; 3 seeds of 200 frames).
         """
         t = np.atleast_1d(np.asarray(times, dtype=np.float64))
-        out = np.tile(np.eye(4), (len(t), 1, 1))
-        splines = self._splines
-        if splines is None:
+        if self._spline is None:
+            out = np.tile(np.eye(4), (len(t), 1, 1))
             v = 0.0 if self.speeds is None else float(self.speeds[0])
             out[:, :3, :3] = self.poses[0, :3, :3]
             out[:, :3, 3] = self.poses[0, :3, 3] + (t - self.times[0])[:, None] * v * self.poses[0, :3, 0]
             return out
-        pos, rot = splines
-        t0, t1 = float(self.times[0]), float(self.times[-1])
-        inside = np.clip(t, t0, t1)
-        beyond = t - inside  # 0 inside the span, signed distance past its end outside
-        out[:, :3, 3] = pos(inside) + beyond[:, None] * pos(inside, 1)
-        # RotationSpline's angular rate is in the body frame: R(t + h) = R(t) exp(h w).
-        r = rot(inside) * Rotation.from_rotvec(beyond[:, None] * rot(inside, 1))
-        out[:, :3, :3] = r.as_matrix()
+        out = self._spline(t)
         # At the frames' own times the spline is the pose up to rounding; make it exact, so
         # that the image rendered at a frame's time and poses.txt agree bit for bit.
         k = np.clip(np.searchsorted(self.times, t), 0, len(self.times) - 1)
