@@ -323,7 +323,9 @@ def test_surface_priors_jacobian_matches_finite_differences_with_the_tangential_
 
 def test_the_rotation_prior_is_widened_on_straight_drives_also_where_sfm_refined_the_principal_point():
     # Forward motion leaves SfM's principal point as free as a guess (KITTI 0009: cy 17 px
-    # off, refined), so only a turning drive's refined principal point keeps the prior tight.
+    # off, refined), so only a turning drive's refined principal point keeps the prior tight;
+    # and without turns the roll about the optical axis is not held to the hand-eye's either
+    # (its 0.05 deg there was 0.2-2.4 deg off on six straight drives).
     from camlidar.init.handeye import HandEyeResult
     from camlidar.init.initialize import surface_rotation_prior
 
@@ -336,6 +338,8 @@ def test_the_rotation_prior_is_widened_on_straight_drives_also_where_sfm_refined
         cov = axes.T @ np.diag(std**2) @ axes
         sd = np.rad2deg(np.sqrt(np.diag(cov)))
         if widened:  # about x and y by a principal point 5 % of the image width off (62 px: 4.9 deg)
-            assert sd[0] > 4.0 and sd[1] > 4.0 and sd[2] < 0.11, sd
+            assert sd[0] > 4.0 and sd[1] > 4.0, sd
+            # about z: the hand-eye's 0.05 deg at the 0.1 deg floor, or at 1 deg on a straight drive
+            assert abs(sd[2] - (1.0 if straight else 0.1)) < 0.01, sd
         else:  # as the hand-eye measured it
             assert np.allclose(sd, [0.08, 0.07, 0.05]), sd

@@ -39,7 +39,12 @@ from camlidar.init.progress import Stages
 from camlidar.init.sfm import SfMError, SfMResult, run_sfm
 from camlidar.init.structure import FOCAL_SCAN, align_structure, build_local_maps
 from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
-from camlidar.init.surface_priors import PP_GUESS_STD_FRAC, widen_rotation_prior
+from camlidar.init.surface_priors import (
+    PP_GUESS_STD_FRAC,
+    ROT_PRIOR_FLOOR_DEG,
+    STRAIGHT_ROT_PRIOR_FLOOR_DEG,
+    widen_rotation_prior,
+)
 from camlidar.init.tracks import triangulate_tracks
 from camlidar.metrics import rotation_error_deg, translation_error
 from camlidar.outputs import jsonable as _jsonable
@@ -92,7 +97,8 @@ def _camera_dict(cam: Camera) -> dict:
 def surface_rotation_prior(he: HandEyeResult, cam: Camera, principal_point_refined: bool, straight: bool
                            ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], bool]:
     """The surface adjustment's rotation prior (R, std (3,) rad, axes) from the hand-eye, and
-    whether it was widened for a principal point that was not measured.
+    whether it was widened for a principal point that was not measured (and, on a straight
+    drive, for a roll the motion does not measure: STRAIGHT_ROT_PRIOR_FLOOR_DEG).
 
     Under forward motion alone SfM's principal point is no measurement even where it refined
     it: cy against the pitch (cx against the yaw) is as free in SfM's bundle adjustment as in
@@ -102,7 +108,8 @@ def surface_rotation_prior(he: HandEyeResult, cam: Camera, principal_point_refin
     prior = (he.T_cam_lidar[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes)
     if principal_point_refined and not straight:
         return prior, False
-    return widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height)), True
+    floor = STRAIGHT_ROT_PRIOR_FLOOR_DEG if straight else ROT_PRIOR_FLOOR_DEG
+    return widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height), floor), True
 
 
 def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: HandEyeResult, adv,

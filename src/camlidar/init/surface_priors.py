@@ -26,6 +26,16 @@ FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7, 8)
 PP_PRIOR_PX = 50.0
 ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
 ROT_PRIOR_FLOOR_DEG = 0.1
+# Without turns the hand-eye's rotation about the direction of travel (nearly the optical axis)
+# rests on the road normals (SfM's ground points, 5 % of its points on a simulated drive) and
+# on steering corrections of a degree or two; its formal 1-sigma there, 0.07-0.12 deg, is no
+# error bar: on six straight drives it was 0.2-2.4 deg off (KITTI 0009 1.7, re-imaged 0.2;
+# simulated roof, van and KITTI rigs 0.7, 2.4, 1.1, 0.2). The surfaces determine that roll
+# (it turns the image about its centre, which no intrinsic mimics). Surface adjustments of
+# those six drives on their captured inputs, prior floor 0.1 -> 1 deg: rotation 0.81 -> 0.34,
+# 1.16 -> 1.29, 1.08 -> 0.45, 1.56 -> 0.29, 0.41 -> 0.24, 0.38 -> 0.38 deg (mean 0.90 ->
+# 0.50; 0.5 and 2 deg within 0.1 deg of 1 on each).
+STRAIGHT_ROT_PRIOR_FLOOR_DEG = 1.0
 # A principal point nobody measured: its guess's 1-sigma error as a share of the larger image
 # side (KITTI camera 02: 11 / 15 px from the centre of 1242x375; the simulated KITTI lens: cy 31 px).
 PP_GUESS_STD_FRAC = 0.05
@@ -93,7 +103,8 @@ class SurfacePriors:
 
 
 def widen_rotation_prior(
-    prior: tuple[np.ndarray, np.ndarray, np.ndarray], camera: Camera, pp_std_px: float
+    prior: tuple[np.ndarray, np.ndarray, np.ndarray], camera: Camera, pp_std_px: float,
+    floor_deg: float = ROT_PRIOR_FLOOR_DEG,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The motion alignment's rotation prior, made as uncertain as a principal point ``pp_std_px`` unknown.
 
@@ -105,7 +116,7 @@ def widen_rotation_prior(
     session 7).
     """
     r, std, axes = (np.asarray(v, float) for v in prior)
-    cov = axes.T @ np.diag(np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG)) ** 2) @ axes
+    cov = axes.T @ np.diag(np.maximum(std, np.deg2rad(floor_deg)) ** 2) @ axes
     cov += np.diag([np.arctan(pp_std_px / camera.fy) ** 2, np.arctan(pp_std_px / camera.fx) ** 2, 0.0])
     w, v = np.linalg.eigh(cov)
     return r, np.sqrt(w), v.T
