@@ -343,3 +343,26 @@ def test_the_rotation_prior_is_widened_on_straight_drives_also_where_sfm_refined
             assert abs(sd[2] - (1.0 if straight else 0.1)) < 0.01, sd
         else:  # as the hand-eye measured it
             assert np.allclose(sd, [0.08, 0.07, 0.05]), sd
+
+
+def test_halves_on_a_straight_drive_are_compared_where_distant_points_land():
+    # Along the valley (cy 12 px lower, the frame pitched to match) the rotations alone differ
+    # by ~0.95 deg but every distant point lands where it did; a true pitch between the halves
+    # is seen either way.
+    from dataclasses import replace
+
+    d_pp = np.array([-5.0, -12.0])
+    cam_b = CAM
+    cam_a = replace(CAM, cx=CAM.cx + d_pp[0], cy=CAM.cy + d_pp[1])
+    r_b = T_TRUE[:3, :3]
+    r_a = rotvec_to_matrix(pp_frame_rotation(d_pp, CAM.fx, CAM.fy)) @ r_b
+    alone = np.rad2deg(np.linalg.norm(d_pp) / CAM.fx)
+    assert abs(sba.halves_rotation_spread_deg(cam_a, r_a, cam_b, r_b, True) - alone) < 0.01
+    assert sba.halves_rotation_spread_deg(cam_a, r_a, cam_b, r_b, False) < 1e-6
+    pitched = rotvec_to_matrix(np.array([np.deg2rad(0.5), 0.0, 0.0])) @ r_a
+    assert abs(sba.halves_rotation_spread_deg(cam_a, pitched, cam_b, r_b, False) - 0.5) < 0.01
+    # and a distant point projects alike through both valley ends
+    x = r_b.T @ np.array([3.0, 1.0, 60.0])  # a LiDAR point 60 m ahead
+    uv_a, _ = cam_a.project((r_a @ x)[None])
+    uv_b, _ = cam_b.project((r_b @ x)[None])
+    assert np.linalg.norm(uv_a - uv_b) < 0.3

@@ -23,7 +23,13 @@ from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, ro
 from camlidar.init.handeye import MAX_RIG_TRANSLATION_M
 from camlidar.init.sfm_checks import plausibility_problems
 from camlidar.init.structure import LocalMap
-from camlidar.init.surface_priors import FREE_INTRINSICS, ROT_PRIOR_FLOOR_DEG, TANGENTIAL_PRIOR, SurfacePriors
+from camlidar.init.surface_priors import (
+    FREE_INTRINSICS,
+    ROT_PRIOR_FLOOR_DEG,
+    TANGENTIAL_PRIOR,
+    SurfacePriors,
+    pp_frame_rotation,
+)
 
 SIGMA_PX = 1.0
 SIGMA_SURFACE_M = 0.03
@@ -329,6 +335,7 @@ def lidar_bundle_adjust(
     couple_principal_point: bool = True,
     lateral_scale: float = 1.0,
     tangential_prior: float | None = TANGENTIAL_PRIOR,
+    principal_point_determined: bool = True,
 ) -> SurfaceBAResult:
     """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2 k3) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
 
@@ -352,6 +359,10 @@ def lidar_bundle_adjust(
     ``tangential_prior``: 1-sigma of p1, p2 about zero (see
     :data:`camlidar.init.surface_priors.TANGENTIAL_PRIOR`; None: no prior).
 
+    ``principal_point_determined`` False (a straight drive): the two halves of the frames are
+    compared on the rotation with their principal points' difference folded in
+    (:func:`halves_rotation_spread_deg`), not on the rotation alone.
+
     ``lateral_scale``: the m of the registration's focal-length scan
     (:data:`camlidar.init.structure.FOCAL_SCAN`): the SfM points start with x, y times m in their
     camera's frame (``camera`` should then have SfM's focal length over m).
@@ -372,15 +383,34 @@ def lidar_bundle_adjust(
 
     (ca, ta), (cb, tb) = _halves(prob, maps, st, pri)
     spread_t = np.abs(ta[:3, 3] - tb[:3, 3])
-    spread_r = float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(ta[:3, :3].T @ tb[:3, :3]))))
+    spread_r = halves_rotation_spread_deg(ca, ta[:3, :3], cb, tb[:3, :3], principal_point_determined)
     spread_f = float(abs(ca.fx - cb.fx) / cam_f.fx)
     warnings = _result_warnings(stats, prob.n_points, spread_r, spread_f, cam_f, T_f, r_pri)
     diag = {**stats, "frames": frames, "formal_std": np.sqrt(np.abs(np.diag(cov))).tolist(),
             "halves_translation_m": [ta[:3, 3].tolist(), tb[:3, 3].tolist()],
-            "halves_fx": [ca.fx, cb.fx]}
+            "halves_fx": [ca.fx, cb.fx], "halves_principal_point": [[ca.cx, ca.cy], [cb.cx, cb.cy]],
+            "halves_rotation_alone_deg": halves_rotation_spread_deg(ca, ta[:3, :3], cb, tb[:3, :3], True)}
     return SurfaceBAResult(cam_f, T_f, prob.n_points, len(prob.obs_f), stats["on_surface"],
                            stats["median_reprojection_px"], stats["median_surface_m"], spread_t, spread_r, spread_f,
                            warnings, diag)
+
+
+def halves_rotation_spread_deg(cam_a: Camera, r_a: np.ndarray, cam_b: Camera, r_b: np.ndarray,
+                               principal_point_determined: bool = True) -> float:
+    """How far two solutions' rotations disagree, degrees.
+
+    Where the principal point is not determined (a straight drive) a pitch and a shift of cy,
+    a yaw and a shift of cx, move distant points alike, and two halves of the frames may settle
+    anywhere along that valley: what they must agree on is the rotation with their principal
+    points' difference folded in (:func:`~camlidar.init.surface_priors.pp_frame_rotation`),
+    where the distant points land. (KITTI 0009 with the straight drive's 1 deg rotation prior:
+    the halves 1.24 deg apart on the rotation alone, and the adjustment was refused for the
+    motion alignment, which left 28.6 cm and 2.1 deg.)
+    """
+    d = matrix_to_rotvec(r_a @ r_b.T)
+    if not principal_point_determined:
+        d = d - pp_frame_rotation(np.array([cam_a.cx - cam_b.cx, cam_a.cy - cam_b.cy]), cam_b.fx, cam_b.fy)
+    return float(np.rad2deg(np.linalg.norm(d)))
 
 
 def _problem(sfm, frames: list[int], lidar_poses: np.ndarray, rng: np.random.Generator,
