@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import subprocess
+import sys
 from pathlib import Path
 
 from _runs import CAMLIDAR, notes, run_calibrate
@@ -29,13 +30,23 @@ ROOT = Path(__file__).resolve().parents[1]
 # name: (camera preset, trajectory, seed); all hdl64 at 12 m/s
 DRIVES = {"r31": ("kitti", "scurve", 31), "r32": ("wide", "scurve", 32), "r33": ("kitti", "turns", 33)}
 VARIANTS = (("rolling", "rolling", []), ("rolling, --no-motion-compensation", "rolling", ["--no-motion-compensation"]),
-            ("instant", "instant", []))
+            ("instant", "instant", []), ("instant, firings half a step later", "instant-offset", []))
+# "instant-offset": the instant drive with the LiDAR's firings half an azimuth step later (same
+# world, trajectory and images, other points on the same surfaces): what the sampling alone
+# changes in a calibrate result, against which the rolling-instant difference is read.
+_OFFSET_SIM = ("import dataclasses, sys; from camlidar.sim.lidar import lidar_preset; "
+               "from camlidar.sim.drive import simulate_drive; m = lidar_preset('hdl64'); "
+               "m = dataclasses.replace(m, azimuth_offset_deg=m.azimuth_step_deg / 2); "
+               "simulate_drive(sys.argv[1], frames=int(sys.argv[2]), seed=int(sys.argv[3]), camera=sys.argv[4], "
+               "lidar=m, trajectory=sys.argv[5], speed=12.0, sweep='instant', progress=False, force=True)")
 
 
 def simulate(work: Path, name: str, sweep: str, frames: int) -> Path:
     cam, traj, seed = DRIVES[name]
     out = work / "drives" / f"{name}_{sweep}"
-    if not (out / "ground_truth.yaml").is_file():
+    if sweep == "instant-offset" and not (out / "ground_truth.yaml").is_file():
+        subprocess.run([sys.executable, "-c", _OFFSET_SIM, str(out), str(frames), str(seed), cam, traj], check=True)
+    elif not (out / "ground_truth.yaml").is_file():
         subprocess.run([CAMLIDAR, "simulate", str(out), "--frames", str(frames), "--seed", str(seed), "--camera", cam,
                         "--trajectory", traj, "--speed", "12", "--sweep", sweep, "--force"], check=True)
     return out
@@ -56,17 +67,18 @@ def main() -> None:
     for name in args.only:
         for label, sweep, extra in [v for v in VARIANTS if v[0] in args.variants]:
             drive = simulate(args.work, name, sweep, args.frames)
-            out = args.work / "runs" / f"{name}_{label.split(',')[0]}{'_nomc' if extra else ''}"
+            out = args.work / "runs" / f"{name}_{sweep}{'_nomc' if extra else ''}"
             r = run_calibrate(drive, out, Calibration.load(drive / "ground_truth.yaml"), extra)
             err, wall, rss = r, r["wall_s"], r["peak_mb"]
             odo = r["log"]["initialization"].get("lidar_odometry", {})
-            rows.append(f"| {name} ({DRIVES[name][0]}, {DRIVES[name][1]}, seed {DRIVES[name][2]}) | {label} | "
-                        f"{err['translation_cm']:.2f} | {err['rotation_deg']:.3f} | {err['reprojection_px']:.2f} | "
-                        f"{odo.get('path_length_m', float('nan')):.1f} m, {odo.get('passes', 1)} passes | "
-                        f"{wall:.0f} | {rss:.0f} |")
+            row = (f"| {name} ({DRIVES[name][0]}, {DRIVES[name][1]}, seed {DRIVES[name][2]}) | {label} | "
+                   f"{err['translation_cm']:.2f} | {err['rotation_deg']:.3f} | {err['reprojection_px']:.2f} | "
+                   f"{odo.get('path_length_m', float('nan')):.1f} m, {odo.get('passes', 1)} passes | "
+                   f"{wall:.0f} | {rss:.0f} |")
+            rows.append(row)
             rows.sort(key=lambda x: (x.split()[1], [v[0] for v in VARIANTS].index(x.split("|")[2].strip())))
             write(args, rows, commit.strip())
-            print(rows[-1], flush=True)
+            print(row, flush=True)
 
 
 def write(args, rows: list[str], commit: str) -> None:

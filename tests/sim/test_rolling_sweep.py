@@ -311,3 +311,22 @@ def test_rig_presets_and_lever_arms_place_the_lidar(tmp_path):
     gt = Calibration.load(out / "ground_truth.yaml")
     assert 1.35 < np.linalg.norm(gt.T_cam_lidar[:3, 3]) < 1.6
     assert gt.extras["simulation"]["rig"] == "van"
+
+
+def test_an_azimuth_offset_turns_every_firing_and_its_time_with_it():
+    from dataclasses import replace as _replace
+
+    from camlidar.sim.lidar import beam_directions, firing_times, lidar_preset
+
+    base = lidar_preset("vlp32")
+    moved = _replace(base, azimuth_offset_deg=base.azimuth_step_deg / 2)
+    az0 = np.arctan2(beam_directions(base)[:, 1], beam_directions(base)[:, 0])
+    az1 = np.arctan2(beam_directions(moved)[:, 1], beam_directions(moved)[:, 0])
+    turn = np.rad2deg(np.angle(np.exp(1j * (az1 - az0))))
+    assert np.allclose(turn, base.azimuth_step_deg / 2, atol=1e-9)
+    assert np.allclose(beam_directions(moved)[:, 2], beam_directions(base)[:, 2])  # same beams
+    # a clockwise head reaches the later azimuths earlier: each firing's time moves by half a step's time
+    dt = firing_times(moved) - firing_times(base)
+    inside = np.abs(dt) < 0.5 * base.sweep.period_s
+    assert inside.mean() > 0.99
+    assert np.allclose(np.abs(dt[inside]), base.sweep.period_s / base.azimuth_steps / 2, rtol=1e-3)

@@ -46,6 +46,9 @@ class LidarModel:
     # How the head turns (10 Hz, clockwise, from behind; stamped facing forward, where the
     # camera is triggered); only a rolling sweep uses it.
     sweep: SweepModel = field(default_factory=SweepModel)
+    # Azimuth of the first firing, degrees: moving it by a fraction of a step samples the same
+    # surfaces at other points (benchmarks/bench_sweep_sim.py measures what that alone changes).
+    azimuth_offset_deg: float = 0.0
 
     @property
     def n_beams(self) -> int:
@@ -90,7 +93,7 @@ def lidar_preset(name: str) -> LidarModel:
 def beam_directions(model: LidarModel) -> np.ndarray:
     """Unit directions (azimuth-major: all beams of one firing, then the next) in the LiDAR frame."""
     el = np.radians(np.asarray(model.elevations_deg))
-    az = np.arange(model.azimuth_steps) * (2 * np.pi / model.azimuth_steps)
+    az = np.arange(model.azimuth_steps) * (2 * np.pi / model.azimuth_steps) + np.radians(model.azimuth_offset_deg)
     ce, se = np.cos(el), np.sin(el)
     d = np.stack([np.cos(az)[:, None] * ce[None, :], np.sin(az)[:, None] * ce[None, :],
                   np.broadcast_to(se[None, :], (len(az), len(el)))], axis=2).reshape(-1, 3)
