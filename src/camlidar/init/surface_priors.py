@@ -30,11 +30,11 @@ ROT_PRIOR_FLOOR_DEG = 0.1
 # rests on the road normals (SfM's ground points, 5 % of its points on a simulated drive) and
 # on steering corrections of a degree or two; its formal 1-sigma there, 0.07-0.12 deg, is no
 # error bar: on six straight drives it was 0.2-2.4 deg off (KITTI 0009 1.7, re-imaged 0.2;
-# simulated roof, van and KITTI rigs 0.7, 2.4, 1.1, 0.2). The surfaces determine that roll
+# simulated: roof rig 0.7, van rig 2.4, KITTI rig 1.1 and 0.2). The surfaces determine that roll
 # (it turns the image about its centre, which no intrinsic mimics). Surface adjustments of
 # those six drives on their captured inputs, prior floor 0.1 -> 1 deg: rotation 0.81 -> 0.34,
 # 1.16 -> 1.29, 1.08 -> 0.45, 1.56 -> 0.29, 0.41 -> 0.24, 0.38 -> 0.38 deg (mean 0.90 ->
-# 0.50; 0.5 and 2 deg within 0.1 deg of 1 on each).
+# 0.50; 0.5 and 2 deg within 0.11 deg of 1 on each: benchmarks/results_real.md, session 17).
 STRAIGHT_ROT_PRIOR_FLOOR_DEG = 1.0
 # A principal point nobody measured: its guess's 1-sigma error as a share of the larger image
 # side (KITTI camera 02: 11 / 15 px from the centre of 1242x375; the simulated KITTI lens: cy 31 px).
