@@ -30,13 +30,15 @@ ROOT = Path(__file__).resolve().parents[1]
 # name: (camera preset, trajectory, seed); all hdl64 at 12 m/s
 DRIVES = {"r31": ("kitti", "scurve", 31), "r32": ("wide", "scurve", 32), "r33": ("kitti", "turns", 33)}
 VARIANTS = (("rolling", "rolling", []), ("rolling, --no-motion-compensation", "rolling", ["--no-motion-compensation"]),
-            ("instant", "instant", []), ("instant, firings half a step later", "instant-offset", []))
-# "instant-offset": the instant drive with the LiDAR's firings half an azimuth step later (same
-# world, trajectory and images, other points on the same surfaces): what the sampling alone
-# changes in a calibrate result, against which the rolling-instant difference is read.
+            ("instant", "instant", []), ("instant, firings half a step later", "instant-offset", []),
+            ("instant, firings a quarter step later", "instant-offset-0.25", []),
+            ("instant, firings three quarters of a step later", "instant-offset-0.75", []))
+# "instant-offset[-F]": the instant drive with the LiDAR's firings F (default 0.5) of an azimuth
+# step later (same world, trajectory and images, other points on the same surfaces): what the
+# sampling alone changes in a calibrate result, against which the rolling-instant difference is read.
 _OFFSET_SIM = ("import dataclasses, sys; from camlidar.sim.lidar import lidar_preset; "
                "from camlidar.sim.drive import simulate_drive; m = lidar_preset('hdl64'); "
-               "m = dataclasses.replace(m, azimuth_offset_deg=m.azimuth_step_deg / 2); "
+               "m = dataclasses.replace(m, azimuth_offset_deg=m.azimuth_step_deg * float(sys.argv[6])); "
                "simulate_drive(sys.argv[1], frames=int(sys.argv[2]), seed=int(sys.argv[3]), camera=sys.argv[4], "
                "lidar=m, trajectory=sys.argv[5], speed=12.0, sweep='instant', progress=False, force=True)")
 
@@ -44,8 +46,10 @@ _OFFSET_SIM = ("import dataclasses, sys; from camlidar.sim.lidar import lidar_pr
 def simulate(work: Path, name: str, sweep: str, frames: int) -> Path:
     cam, traj, seed = DRIVES[name]
     out = work / "drives" / f"{name}_{sweep}"
-    if sweep == "instant-offset" and not (out / "ground_truth.yaml").is_file():
-        subprocess.run([sys.executable, "-c", _OFFSET_SIM, str(out), str(frames), str(seed), cam, traj], check=True)
+    if sweep.startswith("instant-offset") and not (out / "ground_truth.yaml").is_file():
+        fraction = sweep.removeprefix("instant-offset").lstrip("-") or "0.5"
+        subprocess.run([sys.executable, "-c", _OFFSET_SIM, str(out), str(frames), str(seed), cam, traj, fraction],
+                       check=True)
     elif not (out / "ground_truth.yaml").is_file():
         subprocess.run([CAMLIDAR, "simulate", str(out), "--frames", str(frames), "--seed", str(seed), "--camera", cam,
                         "--trajectory", traj, "--speed", "12", "--sweep", sweep, "--force"], check=True)
