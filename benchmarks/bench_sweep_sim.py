@@ -19,12 +19,14 @@ from __future__ import annotations
 import argparse
 import datetime
 import subprocess
-import sys
+from dataclasses import replace
 from pathlib import Path
 
 from _runs import CAMLIDAR, notes, run_calibrate
 
 from camlidar.data.calibration import Calibration
+from camlidar.sim.drive import simulate_drive
+from camlidar.sim.lidar import lidar_preset
 
 ROOT = Path(__file__).resolve().parents[1]
 # name: (camera preset, trajectory, seed); all hdl64 at 12 m/s
@@ -33,24 +35,23 @@ VARIANTS = (("rolling", "rolling", []), ("rolling, --no-motion-compensation", "r
             ("instant", "instant", []), ("instant, firings half a step later", "instant-offset", []),
             ("instant, firings a quarter step later", "instant-offset-0.25", []),
             ("instant, firings three quarters of a step later", "instant-offset-0.75", []))
-# "instant-offset[-F]": the instant drive with the LiDAR's firings F (default 0.5) of an azimuth
-# step later (same world, trajectory and images, other points on the same surfaces): what the
-# sampling alone changes in a calibrate result, against which the rolling-instant difference is read.
-_OFFSET_SIM = ("import dataclasses, sys; from camlidar.sim.lidar import lidar_preset; "
-               "from camlidar.sim.drive import simulate_drive; m = lidar_preset('hdl64'); "
-               "m = dataclasses.replace(m, azimuth_offset_deg=m.azimuth_step_deg * float(sys.argv[6])); "
-               "simulate_drive(sys.argv[1], frames=int(sys.argv[2]), seed=int(sys.argv[3]), camera=sys.argv[4], "
-               "lidar=m, trajectory=sys.argv[5], speed=12.0, sweep='instant', progress=False, force=True)")
+# The instant drive with the LiDAR's firings this share of an azimuth step later (same world,
+# trajectory and images, other points on the same surfaces): what the sampling alone changes in
+# a calibrate result, against which the rolling-instant difference is read.
+FIRING_OFFSETS = {"instant-offset": 0.5, "instant-offset-0.25": 0.25, "instant-offset-0.75": 0.75}
 
 
 def simulate(work: Path, name: str, sweep: str, frames: int) -> Path:
     cam, traj, seed = DRIVES[name]
     out = work / "drives" / f"{name}_{sweep}"
-    if sweep.startswith("instant-offset") and not (out / "ground_truth.yaml").is_file():
-        fraction = sweep.removeprefix("instant-offset").lstrip("-") or "0.5"
-        subprocess.run([sys.executable, "-c", _OFFSET_SIM, str(out), str(frames), str(seed), cam, traj, fraction],
-                       check=True)
-    elif not (out / "ground_truth.yaml").is_file():
+    if (out / "ground_truth.yaml").is_file():
+        return out
+    if sweep in FIRING_OFFSETS:
+        lidar = lidar_preset("hdl64")
+        lidar = replace(lidar, azimuth_offset_deg=lidar.azimuth_step_deg * FIRING_OFFSETS[sweep])
+        simulate_drive(out, frames=frames, seed=seed, camera=cam, lidar=lidar, trajectory=traj, speed=12.0,
+                       sweep="instant", progress=False, force=True)
+    else:
         subprocess.run([CAMLIDAR, "simulate", str(out), "--frames", str(frames), "--seed", str(seed), "--camera", cam,
                         "--trajectory", traj, "--speed", "12", "--sweep", sweep, "--force"], check=True)
     return out

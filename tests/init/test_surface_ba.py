@@ -227,7 +227,7 @@ def test_rotation_prior_coupled_to_the_principal_point_lets_the_surfaces_fix_bot
     tight = (pitched[:3, :3], np.deg2rad([0.05, 0.05, 0.05]), np.eye(3))
     coupled = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=tight)
     alone = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=tight,
-                                couple_principal_point=False)
+                                principal_point_determined=False)
     assert abs(alone.camera.cy - CAM.cy) > 5.0  # a prior on R alone holds the pitch, and cy with it
     assert abs(coupled.camera.cy - CAM.cy) < 2.0, coupled.camera.cy - CAM.cy
     assert rotation_error_deg(T_TRUE, coupled.T_cam_lidar) < 0.1
@@ -240,14 +240,14 @@ def test_prior_widened_for_an_unmeasured_principal_point_lets_the_surfaces_fix_c
     cam0, pitched = _pitched_by_sfm_pp(25.0)
     tight = (pitched[:3, :3], np.deg2rad([0.05, 0.05, 0.05]), np.eye(3))
     held = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=tight,
-                               couple_principal_point=False)  # the widening alone
+                               principal_point_determined=False)  # the widening alone
     wide = widen_rotation_prior(tight, cam0, 0.05 * CAM.width)
     # Widened about the camera's x and y axes only (the principal point's two directions).
     cov = wide[2].T @ np.diag(wide[1] ** 2) @ wide[2]
     assert np.rad2deg(np.sqrt(cov[0, 0])) > 3.0 and np.rad2deg(np.sqrt(cov[1, 1])) > 3.0
     assert abs(np.rad2deg(np.sqrt(cov[2, 2])) - 0.1) < 1e-6  # the floor of ROT_PRIOR_FLOOR_DEG
     freed = lidar_bundle_adjust(sfm, maps, poses, cam0, pitched, s_true, rotation_prior=wide,
-                                couple_principal_point=False)
+                                principal_point_determined=False)
     assert abs(held.camera.cy - CAM.cy) > 10.0  # the tight prior keeps the wrong pitch, and cy with it
     assert abs(freed.camera.cy - CAM.cy) < 3.0, freed.camera.cy - CAM.cy
     assert rotation_error_deg(T_TRUE, freed.T_cam_lidar) < 0.15

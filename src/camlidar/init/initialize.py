@@ -155,8 +155,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
     try:
         ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam_ba, t1, scale, rotation_prior=prior,
-                                 couple_principal_point=not straight, principal_point_determined=not straight,
-                                 **ba_options)
+                                 principal_point_determined=not straight, **ba_options)
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()

@@ -332,10 +332,9 @@ def lidar_bundle_adjust(
     rotation_prior: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     max_points: int = 3000,
     seed: int = 0,
-    couple_principal_point: bool = True,
+    principal_point_determined: bool = True,
     lateral_scale: float = 1.0,
     tangential_prior: float | None = TANGENTIAL_PRIOR,
-    principal_point_determined: bool = True,
 ) -> SurfaceBAResult:
     """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2 k3) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
 
@@ -347,21 +346,20 @@ def lidar_bundle_adjust(
     shift and a small rotation look alike to distant points, so the surfaces alone leave
     that pair weakly determined).
 
-    ``couple_principal_point``: the motion alignment measured the rotation of SfM's camera
-    frame, which SfM's principal-point error turns (:func:`pp_frame_rotation`), so the prior
-    holds R together with the principal point as SfM had them: as the adjustment moves the
-    principal point, the prior's rotation moves with it and the surfaces decide the pair. On
-    the cached inputs of ten simulated drives with turns: rotation 0.38 -> 0.19 deg, principal
-    point within 5 px on 8 of 10 instead of 4; on a straight drive, where the surfaces do not
-    fix the principal point, the pair wanders (3.0 deg against 2.1): leave it off there
-    (benchmarks/results_init.md, session 8).
+    ``principal_point_determined``: whether the drive's motion lets the surfaces fix the
+    principal point (False on a straight drive). Where it does, the prior is coupled to it: the
+    motion alignment measured the rotation of SfM's camera frame, which SfM's principal-point
+    error turns (:func:`pp_frame_rotation`), so the prior holds R together with the principal
+    point as SfM had them; as the adjustment moves the principal point, the prior's rotation
+    moves with it and the surfaces decide the pair. On the cached inputs of ten simulated
+    drives with turns: rotation 0.38 -> 0.19 deg, principal point within 5 px on 8 of 10
+    instead of 4; on a straight drive the pair wanders coupled (3.0 deg against 2.1), so the
+    prior holds R alone there (benchmarks/results_init.md, session 8). Where it does not, the
+    two halves of the frames are compared on the rotation with their principal points'
+    difference folded in (:func:`halves_rotation_spread_deg`), not on the rotation alone.
 
     ``tangential_prior``: 1-sigma of p1, p2 about zero (see
     :data:`camlidar.init.surface_priors.TANGENTIAL_PRIOR`; None: no prior).
-
-    ``principal_point_determined`` False (a straight drive): the two halves of the frames are
-    compared on the rotation with their principal points' difference folded in
-    (:func:`halves_rotation_spread_deg`), not on the rotation alone.
 
     ``lateral_scale``: the m of the registration's focal-length scan
     (:data:`camlidar.init.structure.FOCAL_SCAN`): the SfM points start with x, y times m in their
@@ -376,20 +374,23 @@ def lidar_bundle_adjust(
         rotation_prior = (np.asarray(T_cam_lidar, float)[:3, :3], np.full(3, np.deg2rad(5.0)), np.eye(3))
     r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
     whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
-    pri = SurfacePriors(np.array([camera.cx, camera.cy]), r_pri, whiten, couple_principal_point, tangential_prior)
+    pri = SurfacePriors(np.array([camera.cx, camera.cy]), r_pri, whiten, principal_point_determined,
+                        tangential_prior)
     start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
     st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pri)
     cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806
 
     (ca, ta), (cb, tb) = _halves(prob, maps, st, pri)
     spread_t = np.abs(ta[:3, 3] - tb[:3, 3])
-    spread_r = halves_rotation_spread_deg(ca, ta[:3, :3], cb, tb[:3, :3], principal_point_determined)
+    spread_alone = halves_rotation_spread_deg(ca, ta[:3, :3], cb, tb[:3, :3])
+    spread_r = (spread_alone if principal_point_determined
+                else halves_rotation_spread_deg(ca, ta[:3, :3], cb, tb[:3, :3], False))
     spread_f = float(abs(ca.fx - cb.fx) / cam_f.fx)
     warnings = _result_warnings(stats, prob.n_points, spread_r, spread_f, cam_f, T_f, r_pri)
     diag = {**stats, "frames": frames, "formal_std": np.sqrt(np.abs(np.diag(cov))).tolist(),
             "halves_translation_m": [ta[:3, 3].tolist(), tb[:3, 3].tolist()],
             "halves_fx": [ca.fx, cb.fx], "halves_principal_point": [[ca.cx, ca.cy], [cb.cx, cb.cy]],
-            "halves_rotation_alone_deg": halves_rotation_spread_deg(ca, ta[:3, :3], cb, tb[:3, :3], True)}
+            "halves_rotation_alone_deg": spread_alone}
     return SurfaceBAResult(cam_f, T_f, prob.n_points, len(prob.obs_f), stats["on_surface"],
                            stats["median_reprojection_px"], stats["median_surface_m"], spread_t, spread_r, spread_f,
                            warnings, diag)
