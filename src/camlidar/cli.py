@@ -391,7 +391,8 @@ def _calibrate_rig(dataset: Path, out: Path, cfg: CalibrateConfig, cameras: list
     res = calibrate_rig(dataset, out, cfg, cameras, force=force, command="camlidar " + " ".join(sys.argv[1:]))
     failed = False
     for cam, o in res.cameras.items():
-        typer.echo(f"{cam}: {verdict_line(o.assessment.verdict, o.assessment.estimated_error)}")
+        a = o.assessment
+        typer.echo(f"{cam}: {verdict_line(a.verdict, a.estimated_error, a.not_determined)}")
         failed |= o.assessment.verdict.status == "failed"
     for key, r in res.relative.items():
         ep = r["epipolar"]
@@ -413,7 +414,7 @@ def _print_result(res, errors: dict | None = None) -> None:
     for w in res.warnings:
         typer.echo(f"warning: {w}")
     typer.echo(f"report: {res.out_dir / 'report.html'}")
-    typer.echo(verdict_line(res.assessment.verdict, res.assessment.estimated_error))
+    typer.echo(verdict_line(res.assessment.verdict, res.assessment.estimated_error, res.assessment.not_determined))
 
 
 def _exit_on_verdict(verdict) -> None:
@@ -462,7 +463,7 @@ def check(
         typer.echo(f"warning: {w}")
     if res.out_dir is not None:
         typer.echo(f"check: {res.out_dir / 'check.yaml'}")
-    typer.echo(verdict_line(a.verdict, a.estimated_error))
+    typer.echo(verdict_line(a.verdict, a.estimated_error, a.not_determined))
     _exit_on_verdict(a.verdict)
 
 

@@ -412,3 +412,14 @@ def test_run_time_is_calibrates_own_total_not_the_sum_with_it():
     text = render_report(data)
     assert "1 min 27 s" in text and "2 min 53 s" not in text
     assert "173.2" not in text
+
+
+def test_the_banner_says_what_the_estimated_error_leaves_out():
+    from camlidar.report.sections import _trust_banner
+
+    est = {"translation_m": 0.021, "rotation_deg": 0.037, "reprojection_px": 0.66}
+    v = {"status": "uncertain", "reasons": ["not determined: cx, cy"], "estimated_error": est, "frames": [1, 2, 3]}
+    _, free = _trust_banner({**v, "not_determined": {"cx": "no turns", "cy": "no turns"}}, [])
+    _, fixed = _trust_banner({**v, "not_determined": {"k1": "held"}}, [])
+    assert "0.04 deg" in free and "without the rotation ry, rx traded against cx, cy" in free
+    assert "0.04 deg" in fixed and "without the rotation" not in fixed

@@ -16,6 +16,7 @@ from camlidar.trust.assess import (
     CHANCE_MIN_T,
     FAIL_LIMITS,
     assess,
+    estimated_error,
     held_out_frames,
     uncertainty,
     unclaimed_translation,
@@ -133,6 +134,24 @@ def test_without_turns_the_principal_point_is_not_determined_and_the_rotation_ca
     # KITTI drive 0009: cy 17.5 px off with the pitch 1.3 deg off the other way: within 2 sigma.
     assert 2 * unc["rx"] > np.deg2rad(1.3)
     assert verdict(pr, not_determined=nd).status == "uncertain"
+
+
+def test_the_estimated_error_says_it_leaves_out_the_rotation_a_free_principal_point_takes():
+    # The estimate is the held-out edges' offset: a yaw with the cx shift that undoes it moves
+    # no edge (re-imaged KITTI 0009: 0.04 deg estimated, 1.28 deg off). The line must say so
+    # where the principal point is not determined, and only there.
+    from camlidar.report.summary import verdict_line
+
+    calib = kitti_like_calibration()
+    pr = _probe_result({"rx": 0.5})
+    est = estimated_error(pr)
+    _, nd_straight = uncertainty(calib, pr, {}, pp_unsplit_px=20.0)
+    _, nd_turns = uncertainty(calib, pr, {})
+    line = verdict_line(verdict(pr, not_determined=nd_straight), est, nd_straight)
+    assert "without the rotation ry, rx traded against cx, cy" in line
+    assert line.index("without the rotation") < line.index("):")  # inside the estimate's brackets
+    assert "cx" not in nd_turns and "without the rotation" not in verdict_line(verdict(pr), est, nd_turns)
+    assert "without the rotation" not in verdict_line(verdict(pr), est)
 
 
 @pytest.mark.slow

@@ -24,6 +24,7 @@ from camlidar.report.model import (
     report_sigmas,
     report_values,
 )
+from camlidar.report.summary import estimate_leaves_out
 
 _VERDICT = {
     "error": ("bad", "Do not use this calibration without checking the problems below"),
@@ -166,8 +167,10 @@ def _trust_banner(v: dict, counts: list[str]) -> tuple[str, str]:
     e = v.get("estimated_error") or {}
     est = ""
     if e:
+        left_out = estimate_leaves_out(v.get("not_determined"))
         est = (f"estimated error {100 * e.get('translation_m', 0.0):.1f} cm, {e.get('rotation_deg', 0.0):.2f} deg, "
-               f"contours {e.get('reprojection_px', 0.0):.1f} px off (from {len(v.get('frames', []))} held-out frames)")
+               f"contours {e.get('reprojection_px', 0.0):.1f} px off (from {len(v.get('frames', []))} held-out frames"
+               + (f"; {left_out}" if left_out else "") + ")")
     reasons = "".join(f"<li>{esc(r)}</li>" for r in v.get("reasons", []))
     html = (esc(text) + (f' <span class="count">({", ".join(counts)})</span>' if counts else "")
             + (f'<div class="count">{esc(est)}</div>' if est else "")

@@ -40,11 +40,30 @@ def _sigma(std: dict, key: str, unit, fmt: str) -> str:
     return "not determined" if s is None or math.isnan(s) else format(unit(s), fmt)
 
 
-def verdict_line(verdict, estimated_error: dict[str, float] | None = None) -> str:
-    """The CLI's last line: the verdict, the estimated error and the first reasons."""
+# A principal-point component and the rotation that moves the image as it does.
+_PP_ROTATION = (("cx", "ry"), ("cy", "rx"))
+
+
+def estimate_leaves_out(not_determined: dict[str, str] | None) -> str:
+    """What the estimated error does not contain: the rotation traded against a principal point
+    that is not determined. The estimate is where the held-out edges would move the image, and
+    a rotation with a principal-point shift that undoes it moves them nowhere (re-imaged KITTI
+    0009: estimated 0.04 deg, 0.7 px; the result was 1.28 deg and 21 px off, cx 21 px and the
+    yaw 1.27 deg the other way). Empty where both are determined."""
+    pairs = [(pp, rot) for pp, rot in _PP_ROTATION if pp in (not_determined or {})]
+    if not pairs:
+        return ""
+    rots, pps = ", ".join(r for _, r in pairs), ", ".join(p for p, _ in pairs)
+    return f"without the rotation {rots} traded against {pps}, which the edges do not see"
+
+
+def verdict_line(verdict, estimated_error: dict[str, float] | None = None,
+                 not_determined: dict[str, str] | None = None) -> str:
+    """The CLI's last line: the verdict, the estimated error (and what it leaves out) and the first reasons."""
     e = estimated_error or {}
+    left_out = estimate_leaves_out(not_determined)
     est = (f" (estimated error {100 * e['translation_m']:.1f} cm, {e['rotation_deg']:.2f} deg, contours "
-           f"{e['reprojection_px']:.1f} px)" if e else "")
+           f"{e['reprojection_px']:.1f} px" + (f", {left_out}" if left_out else "") + ")" if e else "")
     more = len(verdict.reasons) - 3
     reasons = "; ".join(verdict.reasons[:3]) + (f"; +{more} more" if more > 0 else "")
     return f"verdict: {verdict.status}{est}" + (f": {reasons}" if reasons else "")
