@@ -24,6 +24,9 @@ ROTATION: tuple[str, ...] = ("rx", "ry", "rz")
 TRANSLATION: tuple[str, ...] = ("tx", "ty", "tz")
 EXTRINSICS: tuple[str, ...] = ROTATION + TRANSLATION
 ALL: tuple[str, ...] = INTRINSICS + EXTRINSICS
+# A principal-point shift moves the image as a rotation about the other image axis does:
+# the rotation each principal-point component trades against.
+PP_ROTATION: dict[str, str] = {"cx": "ry", "cy": "rx"}
 
 # Names a user or a stage may give for a set of parameters (``--free``, a stage's limits).
 GROUPS: dict[str, tuple[str, ...]] = {

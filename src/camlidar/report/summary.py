@@ -40,17 +40,13 @@ def _sigma(std: dict, key: str, unit, fmt: str) -> str:
     return "not determined" if s is None or math.isnan(s) else format(unit(s), fmt)
 
 
-# A principal-point component and the rotation that moves the image as it does.
-_PP_ROTATION = (("cx", "ry"), ("cy", "rx"))
-
-
 def estimate_leaves_out(not_determined: dict[str, str] | None) -> str:
     """What the estimated error does not contain: the rotation traded against a principal point
     that is not determined. The estimate is where the held-out edges would move the image, and
     a rotation with a principal-point shift that undoes it moves them nowhere (re-imaged KITTI
     0009: estimated 0.04 deg, 0.7 px; the result was 1.28 deg and 21 px off, cx 21 px and the
     yaw 1.27 deg the other way). Empty where both are determined."""
-    pairs = [(pp, rot) for pp, rot in _PP_ROTATION if pp in (not_determined or {})]
+    pairs = [(pp, rot) for pp, rot in params.PP_ROTATION.items() if pp in (not_determined or {})]
     if not pairs:
         return ""
     rots, pps = ", ".join(r for _, r in pairs), ", ".join(p for p, _ in pairs)

@@ -169,7 +169,7 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
             if out.get(k) is not None:
                 out[k] = math.hypot(out[k], split)
     if pp_unsplit_px is not None:
-        for rot, f in (("ry", cam.fx), ("rx", cam.fy)):
+        for rot, f in ((params.PP_ROTATION["cx"], cam.fx), (params.PP_ROTATION["cy"], cam.fy)):
             if out.get(rot) is not None:
                 out[rot] = math.hypot(out[rot], pp_unsplit_px / f)
     f_rel = probe_part("f")
@@ -180,7 +180,8 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
     for k, f in (("fx", cam.fx), ("fy", cam.fy)):
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel, aspect)
     # A principal-point error moves the image as a rotation about the other axis does.
-    for k, rot, f in (("cx", "ry", cam.fx), ("cy", "rx", cam.fy)):
+    for k, f in (("cx", cam.fx), ("cy", cam.fy)):
+        rot = params.PP_ROTATION[k]
         rot_s = out.get(rot)
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * rot_s) if rot_s is not None else None
         if rot_s is None:
