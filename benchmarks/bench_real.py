@@ -16,6 +16,10 @@ notes below "## Notes" too).
 Run (nothing else heavy at the same time; 5-12 min per drive on 2 cores):
 
     .venv/bin/python benchmarks/bench_real.py --work /tmp/real [--only k0000 k0009 ...] [--frames 30]
+
+With ``--camera-given`` each drive's true camera is given alone (``--init CAMERA.yaml``, the
+camera held, the extrinsic found for it): what a user with a target calibration of the camera
+gets. Rows go to ``benchmarks/results_real_camera.md``.
 """
 
 from __future__ import annotations
@@ -82,12 +86,20 @@ def main() -> None:
     ap.add_argument("--work", type=Path, required=True)
     ap.add_argument("--only", nargs="*", default=list(NAMES), choices=NAMES)
     ap.add_argument("--frames", type=int, default=30, help="frames of the simulated drives")
-    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks/results_real.md")
+    ap.add_argument("--camera-given", action="store_true", help="give each drive's true camera alone (--init)")
+    ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
+    if args.out is None:
+        args.out = ROOT / ("benchmarks/results_real_camera.md" if args.camera_given else "benchmarks/results_real.md")
     rows = keep_rows(args.out, "| ", set(args.only) | {"drive", "---"})
     for name in args.only:
         drive, gt, what = prepare(name, args.work, args.frames)
-        r = run_calibrate(drive, args.work / "runs" / name, gt)
+        extra, out = [], args.work / "runs" / name
+        if args.camera_given:
+            given = args.work / f"{name}_camera.yaml"
+            Calibration(gt.camera, None).save(given)
+            extra, out = ["--init", str(given)], args.work / "runs" / f"{name}-camera"
+        r = run_calibrate(drive, out, gt, extra)
         rows.append(row(name, what, r))
         print(rows[-1], flush=True)  # before the sort, which puts rows kept from the file after it
         rows.sort(key=lambda x: NAMES.index(x.split("|")[1].strip()) if x.split("|")[1].strip() in NAMES else 99)
@@ -95,12 +107,16 @@ def main() -> None:
 
 
 def write(args, rows: list[str]) -> None:
+    given = args.camera_given
     lines = [
-        "# calibrate with no guess on real drives and on simulated drives with large lever arms",
+        ("# calibrate with the true camera given alone" if given else
+         "# calibrate with no guess") + " on real drives and on simulated drives with large lever arms",
         "",
         f"{datetime.date.today()}, commit {git_commit(ROOT)}, 2-core CPU box. Command: "
-        f"`.venv/bin/python benchmarks/bench_real.py --work DIR --frames {args.frames}`; each row is "
-        "`camlidar calibrate DRIVE --out OUT` (no --init), errors against the ground truth.",
+        f"`.venv/bin/python benchmarks/bench_real.py --work DIR --frames {args.frames}"
+        + (" --camera-given" if given else "") + "`; each row is `camlidar calibrate DRIVE --out OUT"
+        + (" --init CAMERA.yaml` (the true camera alone: held, the extrinsic found for it)" if given else
+           "` (no --init)") + ", errors against the ground truth.",
         "",
         "| drive | what | translation [cm] | rotation [°] | lens [px] | SfM registered | SfM fx / cx / cy [px] | "
         "translation claimed (camera axes) | edge search of the rest | verdict | wall [s] | peak RSS [MB] |",

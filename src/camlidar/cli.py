@@ -120,6 +120,8 @@ def initialize(
     out: Path = typer.Option(..., "--out", help="Output folder for initial.yaml and initialize.json."),
     n_frames: int = typer.Option(20, "--n-frames", min=3, help="Number of frames N_init for SfM and hand-eye."),
     camera_guess: Path = typer.Option(None, "--camera", help="Optional calibration.yaml whose camera seeds SfM."),
+    hold_camera: bool = typer.Option(False, "--hold-camera", help="The --camera is known: keep it as it is and "
+                                     "find the extrinsic for it."),
     image_topic: str | None = IMAGE_TOPIC,
     lidar_topic: str | None = LIDAR_TOPIC,
     features: str | None = FEATURES,
@@ -136,7 +138,8 @@ def initialize(
     init_cfg.validate("the command line")
     result, (yaml_p, json_p) = initialize_job(dataset, out, init_cfg,
                                               camera_guess=camera_guess, force=force,
-                                              image_topic=image_topic, lidar_topic=lidar_topic)
+                                              image_topic=image_topic, lidar_topic=lidar_topic,
+                                              hold_camera=hold_camera)
     c = result.calibration.camera
     sfm = result.report["sfm"]
     typer.echo(f"camera: fx={c.fx:.2f} fy={c.fy:.2f} cx={c.cx:.2f} cy={c.cy:.2f} "
@@ -327,7 +330,9 @@ def write_bag_cmd(
 def calibrate(
     dataset: Path = typer.Argument(..., help="A drive: generic folder, KITTI raw *_sync folder or ROS bag."),
     out: Path = typer.Option(..., "--out", "-o", help="Folder for the results."),
-    init: Path | None = typer.Option(None, "--init", help="calibration.yaml: its sections replace the init."),
+    init: Path | None = typer.Option(None, "--init", help="calibration.yaml: its sections replace the init. A "
+                                     "camera alone is taken as known: it is kept as it is and the extrinsic is "
+                                     "found for it."),
     config: Path | None = CONFIG,
     camera: list[str] | None = typer.Option(None, "--camera", help="KITTI raw camera folder (default: image_02) "
                                             "or a folder's images_NAME; repeat for several cameras beside one "
@@ -337,8 +342,8 @@ def calibrate(
                                                  "for several cameras, as --camera."),
     lidar_topic: str | None = LIDAR_TOPIC,
     camera_info_topic: str | None = typer.Option(None, "--camera-info-topic", help="ROS bag: a CameraInfo topic "
-                                                 "whose lens starts the calibration (the extrinsic is still found "
-                                                 "with no guess; --init's camera takes precedence)."),
+                                                 "whose lens is taken as known, as --init's camera (the extrinsic "
+                                                 "is found for it with no guess; --init's camera takes precedence)."),
     frames: str | None = FRAMES,
     n_frames: int | None = N_FRAMES,
     seed: int | None = SEED,

@@ -196,7 +196,8 @@ class CalibrationPipeline:
     def refine(self, images: list[np.ndarray], scans: list[np.ndarray], initial: _Initial,
                predictor: Predictor) -> RefineResult:
         n_total = self.config.refine.n_total
-        refinement = Refinement(images, scans, initial.calibration, predictor, self.config.refine,
+        cfg = replace(self.config.refine, n_intr=0) if self.camera_held else self.config.refine
+        refinement = Refinement(images, scans, initial.calibration, predictor, cfg,
                                 init_uncertainty=init_uncertainty(initial.report))
         with self.timed("refinement"), Progress(console=self.console, transient=True) as bar:
             task = bar.add_task("coupled refinement", total=n_total)
@@ -260,6 +261,7 @@ class CalibrationPipeline:
         with self.timed("assessment"), self.console.status("checking on held-out frames"):
             # Nothing is marked held: a parameter the final solve held was estimated before it,
             # so it gets the uncertainty the evidence gives, not a sigma of 0.
+            # The user's held camera is the exception: it was never estimated here (assess_run).
             trust = assess_run((), (), final, frames=held.frames, used=frames,
                                init_report=initial.report, warnings=self.warnings, formal=refined.std,
                                pp_prior_sigma_px=self.config.refine.pp_prior_sigma_px, seed=self.config.refine.seed,
@@ -296,6 +298,16 @@ class CalibrationPipeline:
         return log
 
     # --------------------------------------------------------------------------------- helpers
+    @property
+    def camera_held(self) -> bool:
+        """A camera given without an extrinsic (``--init``, ``--camera-info-topic``) is taken as known:
+        the initialization finds the extrinsic for it and the refinement keeps it (its extrinsic
+        was found for another camera before, and the pair was inconsistent: KITTI 0009 re-imaged
+        with its true lens given, 65 cm and 1.4 deg off after the edge search, against 4 cm and
+        1.3 deg with no guess at all)."""
+        user = self.user_init
+        return user is not None and user.camera is not None and user.T_cam_lidar is None
+
     def _user_complete(self) -> bool:
         user = self.user_init
         return user is not None and user.camera is not None and user.T_cam_lidar is not None
@@ -307,11 +319,13 @@ class CalibrationPipeline:
                             {"source": "--init (complete)", "lidar_odometry": motion.report})
         res = initialize(motion.drive, self.config.init, progress=self.progress,
                          camera=None if user is None else user.camera,
-                         T_init=None if user is None else user.T_cam_lidar, motion=motion)
+                         T_init=None if user is None else user.T_cam_lidar, motion=motion,
+                         hold_camera=self.camera_held)
         cam = res.calibration.camera if user is None or user.camera is None else user.camera
         t = res.calibration.T_cam_lidar if user is None or user.T_cam_lidar is None else user.T_cam_lidar
         report = dict(res.report)
-        report["source"] = "initialize" if user is None else "initialize + --init sections"
+        report["source"] = ("initialize" if user is None else "initialize, the --init camera held" if self.camera_held
+                            else "initialize + --init sections")
         return _Initial(Calibration(cam, np.asarray(t, dtype=np.float64).copy()), report, list(res.warnings), res.drive)
 
     @contextmanager
@@ -333,14 +347,18 @@ def calibrate(dataset: str | Path, out: str | Path, config: CalibrateConfig | No
 
 def initialize_job(dataset: str | Path, out: str | Path, config: InitConfig | None = None, *,
                    camera_guess: str | Path | None = None, force: bool = False, progress: bool = True,
-                   image_topic: str | None = None, lidar_topic: str | None = None
+                   image_topic: str | None = None, lidar_topic: str | None = None, hold_camera: bool = False
                    ) -> tuple[InitResult, tuple[Path, Path]]:
-    """``camlidar initialize``: the initialization alone, written to initial.yaml and initialize.json."""
+    """``camlidar initialize``: the initialization alone, written to initial.yaml and initialize.json
+    (``hold_camera``: ``camera_guess``'s camera is known, see :func:`camlidar.init.initialize.initialize`)."""
     out = Path(out)
     check_output_dir(out, ("initial.yaml", "initialize.json"), force)  # fail before any heavy work
     drive = open_dataset(dataset, image_topic=image_topic, lidar_topic=lidar_topic)
     camera = Calibration.load(camera_guess).camera if camera_guess is not None else None
-    result = initialize(drive, config, progress=progress, camera=camera)
+    if hold_camera and camera is None:
+        raise InputError(camera_guess or "--hold-camera", "a camera to hold is needed: give --camera FILE with a "
+                         "camera section")
+    result = initialize(drive, config, progress=progress, camera=camera, hold_camera=hold_camera)
     return result, write_outputs(result, out, force=True)
 
 

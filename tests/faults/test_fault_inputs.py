@@ -109,6 +109,17 @@ def test_broken_init_is_refused(case, spec, needle, drive4, tmp_path, capsys):
     assert_refused(run_cli(["calibrate", drive4, "--out", out, "--init", init], capsys), needle, out=out)
 
 
+def test_holding_a_camera_that_is_not_given_is_refused(drive4, tmp_path, capsys):
+    out = tmp_path / "out"
+    res = run_cli(["initialize", drive4, "--out", out, "--hold-camera"], capsys)
+    assert_refused(res, "--hold-camera", "a camera to hold is needed", out=out)
+    extrinsic_only = tmp_path / "extrinsic.yaml"
+    extrinsic_only.write_text(yaml.safe_dump({"lidar_to_camera": yaml.safe_load(
+        (drive4 / "ground_truth.yaml").read_text())["lidar_to_camera"]}))
+    res = run_cli(["initialize", drive4, "--out", out, "--camera", extrinsic_only, "--hold-camera"], capsys)
+    assert_refused(res, str(extrinsic_only), "a camera to hold is needed", out=out)
+
+
 @pytest.mark.parametrize("spec,needle", [("0:40", "outside the drive"), ("3:1", "selects no frame"),
                                          ("a:b", "--frames")], ids=["out-of-range", "empty", "not-a-spec"])
 def test_frames_spec_is_refused_before_any_work(spec, needle, drive4, tmp_path, capsys):

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 
+from camlidar import params
 from camlidar.config import InitConfig
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
@@ -16,15 +17,22 @@ from camlidar.init.initialize import initialize
 from camlidar.metrics import rotation_error_deg, translation_error
 
 
-@pytest.mark.slow
-def test_initialize_cli_on_a_small_simulated_turning_drive(tmp_path):
-    # Deferred: the CLI's imports (typer, ~0.3 s) and the simulator's (trimesh, ~1-3 s).
-    from camlidar.cli import main
+@pytest.fixture(scope="module")
+def turning_drive(tmp_path_factory):
+    # Deferred: the simulator's imports (trimesh, ~1-3 s).
     from camlidar.sim.drive import camera_preset, simulate_drive
 
     cam = camera_preset("pinhole").scaled(0.6)
-    drive = simulate_drive(tmp_path / "sim", frames=24, seed=0, camera=cam, lidar="vlp32", trajectory="turns",
-                           progress=False)
+    return simulate_drive(tmp_path_factory.mktemp("turning") / "sim", frames=24, seed=0, camera=cam, lidar="vlp32",
+                          trajectory="turns", progress=False)
+
+
+@pytest.mark.slow
+def test_initialize_cli_on_a_small_simulated_turning_drive(turning_drive, tmp_path):
+    # Deferred: the CLI's imports (typer, ~0.3 s).
+    from camlidar.cli import main
+
+    drive = turning_drive
     out = tmp_path / "init"
     assert main(["initialize", str(drive), "--out", str(out), "--n-frames", "16"]) == 0
     est = Calibration.load(out / "initial.yaml")
@@ -41,6 +49,34 @@ def test_initialize_cli_on_a_small_simulated_turning_drive(tmp_path):
     assert translation_error(gt.T_cam_lidar, est.T_cam_lidar) < 0.25
     # A second run without --force must refuse to overwrite.
     assert main(["initialize", str(drive), "--out", str(out)]) == 2
+
+
+@pytest.mark.slow
+def test_calibrate_holds_a_camera_given_alone_and_finds_the_extrinsic_for_it(turning_drive, tmp_path):
+    # A camera given without an extrinsic is known (a target calibration, a CameraInfo): SfM maps
+    # with it held, the surface adjustment frees only the extrinsic, the refinement keeps it. It
+    # used to seed SfM only, whose camera the extrinsic was then found for and paired with the
+    # given one (KITTI 0009 re-imaged, its true lens given: 65 cm and 1.4 deg off).
+    from camlidar.cli import main
+
+    drive = turning_drive
+    gt = Calibration.load(drive / "ground_truth.yaml")
+    given, cfg, out = tmp_path / "camera.yaml", tmp_path / "config.yaml", tmp_path / "cal"
+    Calibration(gt.camera, None).save(given)
+    cfg.write_text("init:\n  n_frames: 16\n")
+    rc = main(["calibrate", str(drive), "--out", str(out), "--init", str(given), "--config", str(cfg),
+               "--iterations", "1", "--matcher", "edges", "--n-frames", "4"])
+    assert rc == 0
+    est = Calibration.load(out / "calibration.yaml")
+    assert est.camera.params.tolist() == gt.camera.params.tolist()
+    log = json.loads((out / "log.json").read_text())
+    assert log["initialization"]["camera_held"] and log["initialization"]["sfm"]["strategy"] == "held"
+    assert log["initialization"]["structure"]["used"], log["initialization"]["structure"]["warnings"]
+    assert rotation_error_deg(gt.T_cam_lidar, est.T_cam_lidar) < 0.3
+    assert translation_error(gt.T_cam_lidar, est.T_cam_lidar) < 0.05
+    # Not estimated here, so not given an uncertainty of its own, nor called undetermined.
+    assert set(log["assessment"]["held"]) == set(params.INTRINSICS)
+    assert not set(log["assessment"]["not_determined"]) & set(params.INTRINSICS)
 
 
 @pytest.mark.slow

@@ -143,6 +143,23 @@ def test_the_registrations_focal_scan_finds_how_much_a_wrong_focal_length_widene
     assert exact["lateral_scale"] == 1.0, exact["focal_scan"]
 
 
+def test_a_held_camera_stays_as_given_and_the_extrinsic_is_found_for_it():
+    sfm, maps, poses, s_true = _street()
+    _, t0 = _start()
+    res = lidar_bundle_adjust(sfm, maps, poses, CAM, t0, s_true * 1.01, hold_camera=True)
+    assert not res.warnings, res.warnings
+    assert res.camera == CAM
+    assert len(res.diagnostics["formal_std"]) == 6  # the extrinsic alone
+    assert rotation_error_deg(T_TRUE, res.T_cam_lidar) < 0.05
+    assert translation_error(T_TRUE, res.T_cam_lidar) < 0.015
+    # Held means held: a camera 6 px off in cx stays so, and the rotation takes it up (a yaw
+    # of about 6 / fx), as it would for any fixed-intrinsics tool.
+    off = Camera(CAM.fx, CAM.fy, CAM.cx + 6, CAM.cy, CAM.distortion, width=CAM.width, height=CAM.height)
+    res_off = lidar_bundle_adjust(sfm, maps, poses, off, t0, s_true * 1.01, hold_camera=True)
+    assert res_off.camera == off
+    assert 0.2 < rotation_error_deg(T_TRUE, res_off.T_cam_lidar) < 0.8
+
+
 def test_surface_bundle_adjustment_recovers_intrinsics_and_extrinsic():
     sfm, maps, poses, s_true = _street()
     cam0, t0 = _start()

@@ -94,7 +94,8 @@ def _camera_dict(cam: Camera) -> dict:
     return {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy, "distortion": [float(v) for v in cam.distortion]}
 
 
-def surface_rotation_prior(he: HandEyeResult, cam: Camera, principal_point_refined: bool, straight: bool
+def surface_rotation_prior(he: HandEyeResult, cam: Camera, principal_point_refined: bool, straight: bool,
+                           principal_point_known: bool = False
                            ) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], bool]:
     """The surface adjustment's rotation prior (R, std (3,) rad, axes) from the hand-eye, and
     whether it was widened for a principal point that was not measured (and, on a straight
@@ -104,17 +105,21 @@ def surface_rotation_prior(he: HandEyeResult, cam: Camera, principal_point_refin
     it: cy against the pitch (cx against the yaw) is as free in SfM's bundle adjustment as in
     the surface adjustment (KITTI 0009: SfM's cy 17 px off; the prior, held to SfM's frame
     within 0.1 deg, kept the adjustment there, 1.46 deg off; widened, 0.81 deg and cy 10 px off).
+    ``principal_point_known``: the camera is the user's, held: only the straight drive's roll
+    floor widens the prior.
     """
     prior = (he.T_cam_lidar[:3, :3], np.deg2rad(he.rotation_std_deg), he.rotation_axes)
     if principal_point_refined and not straight:
         return prior, False
     floor = STRAIGHT_ROT_PRIOR_FLOOR_DEG if straight else ROT_PRIOR_FLOOR_DEG
-    return widen_rotation_prior(prior, cam, PP_GUESS_STD_FRAC * max(cam.width, cam.height), floor), True
+    pp_std = 0.0 if principal_point_known else PP_GUESS_STD_FRAC * max(cam.width, cam.height)
+    return widen_rotation_prior(prior, cam, pp_std, floor), True
 
 
 def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: HandEyeResult, adv,
-                     config: InitConfig):
-    """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure)."""
+                     config: InitConfig, hold_camera: bool = False):
+    """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure);
+    ``hold_camera``: SfM's camera is the user's, held there too."""
     T, cam = he.T_cam_lidar, sfm.camera  # noqa: N806
     rep: dict = {"used": False}
     if he.diagnostics["rotation_residual_deg_median"] > MODEL_WRONG_ROT_RESIDUAL_DEG:
@@ -126,7 +131,8 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     maps = build_local_maps(reg, lidar_poses, lambda k: drive[k].load_scan(), view_dir=T[2, :3], progress=adv)
     # Without turns neither SfM nor the turns measure the focal length: the registration scans it.
     straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
-    t1, s1, st1 = align_structure(sfm, maps, T, he.scale, lateral_scales=FOCAL_SCAN if straight else ())
+    t1, s1, st1 = align_structure(sfm, maps, T, he.scale,
+                                  lateral_scales=FOCAL_SCAN if straight and not hold_camera else ())
     adv()
     rep["registration"] = st1
     # The scan's focal length is the surface adjustment's start only: where the adjustment's
@@ -139,7 +145,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     if st1.get("failed"):
         return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
                              "near one): extrinsic from the motion alone"]
-    prior, widened = surface_rotation_prior(he, cam, sfm.principal_point_refined, straight)
+    prior, widened = surface_rotation_prior(he, cam, sfm.principal_point_refined, straight, hold_camera)
     if widened:
         rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
     # Without turns the surfaces fix neither the principal point nor the translation well.
@@ -155,7 +161,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
     try:
         ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam_ba, t1, scale, rotation_prior=prior,
-                                 principal_point_determined=not straight, **ba_options)
+                                 principal_point_determined=not straight, hold_camera=hold_camera, **ba_options)
     except ValueError as exc:
         return T, cam, rep, [f"surface bundle adjustment not run: {exc}"]
     adv()
@@ -171,7 +177,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     if ba.warnings:
         return T, cam, rep, ["surface bundle adjustment not used: " + w for w in ba.warnings]
     rep["used"] = True
-    warns = unusual_lens_warnings(ba.camera)
+    warns = [] if hold_camera else unusual_lens_warnings(ba.camera)
     if straight:
         # Without turns the pitch, the principal point's cy and the SfM points' placement trade
         # freely, and the halves once agreed on a wrong translation (simulated straight drive: 46
@@ -240,7 +246,8 @@ class _SfMAttempt:
 
 
 def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar_at_images: np.ndarray, *,
-                 camera: Camera | None, focal_hint: float | None, config: InitConfig) -> _SfMAttempt:
+                 camera: Camera | None, focal_hint: float | None, config: InitConfig,
+                 hold_camera: bool = False) -> _SfMAttempt:
     """SfM on ``indices``, its model checked against the LiDAR's motion and cut to the part that agrees."""
     warnings: list[str] = []
     with st.stage(stage, total=4) as adv:
@@ -248,7 +255,7 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
             sfm = run_sfm(drive, indices, max_image_size=config.max_image_size, camera=camera,
                           on_step=lambda s: adv(description=s), focal_hint=focal_hint,
                           lidar_poses={k: lidar_at_images[k] for k in indices}, verbose=config.verbose,
-                          features=config.features)
+                          features=config.features, hold_camera=hold_camera)
         except SfMError as e:
             return _SfMAttempt(None, [], None, [], {"error": str(e)}, str(e), e)
     cam = sfm.camera
@@ -320,6 +327,7 @@ def initialize(
     T_init: np.ndarray | None = None,  # noqa: N803
     progress: bool = True,
     motion: MotionResult | None = None,
+    hold_camera: bool = False,
 ) -> InitResult:
     """Initial intrinsics and extrinsic for ``drive`` without any user guess.
 
@@ -328,10 +336,17 @@ def initialize(
     SfM; ``T_init`` (optional) is a known extrinsic: it is kept as the output and the motion
     alignment is reported beside it. ``motion`` (optional): the drive's LiDAR odometry and
     motion-compensated scans from :func:`camlidar.init.motion.compensate`, when the caller
-    has them already; otherwise they are computed here.
+    has them already; otherwise they are computed here. ``hold_camera``: ``camera`` is known
+    (a target calibration, the camera's CameraInfo): SfM maps with it held and the surface
+    adjustment frees only the extrinsic, so the result's camera is ``camera`` and its
+    extrinsic is the one for that camera. A camera that only seeds SfM leaves the principal
+    point to trade against the rotation as with none (KITTI 0009 re-imaged, its true lens
+    given as a seed: cx 23 px and the rotation 1.3 deg off; held: 0.1 deg).
     """
     config = InitConfig() if config is None else config
     config.validate()
+    if hold_camera and camera is None:
+        raise CamlidarError("holding the camera needs a camera (--init with a camera section, or --camera)")
     if len(drive) < 3:
         raise CamlidarError(f"{drive.root}: initialization needs at least 3 frames, the drive has {len(drive)}")
     drive.check_image_sizes()
@@ -341,7 +356,7 @@ def initialize(
         _lidar_motion(run, motion)
         drive = run.drive  # motion-compensated from here on
         hint = _focal_hint(run) if camera is None else None
-        att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config))
+        att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config, hold_camera=hold_camera))
         sfm, reg, first = att.sfm, att.reg, att.first
         run.warnings += att.warnings
         report["sfm"] = att.report
@@ -351,7 +366,7 @@ def initialize(
         he = _hand_eye_stage(run, sfm, cam_poses, lid_poses, g_cam, g_lidar, up_l)
         with st.stage("structure alignment", total=len(reg) + 2) as adv:
             T, cam, sa_report, sa_warnings = _structure_stage(drive, sfm, run.lidar_at_images, he, adv,  # noqa: N806
-                                                              config)
+                                                              config, hold_camera)
         report["structure"] = sa_report
         run.warnings += sa_warnings
         if sa_report.get("used") and all(sa_report.get("translation_claimed", [])):
@@ -367,7 +382,8 @@ def initialize(
     # rotation (benchmarks/results_init.md: 6-12 px off on simulated KITTI-lens drives).
     coupling = rotation_pp_coupling(cam)
     report["principal_point_coupling"] = coupling
-    if (text := coupling_warning(coupling)) is not None:
+    report["camera_held"] = hold_camera
+    if not hold_camera and (text := coupling_warning(coupling)) is not None:
         run.warnings.append(text)
     report["stage_times_s"] = st.times
     report["warnings"] = run.warnings

@@ -146,6 +146,7 @@ class MappingRun:
     lidar_poses: dict[int, np.ndarray] | None = None
     on_step: Callable[[str], None] | None = None
     verbose: bool = False  # COLMAP's own log
+    hold: bool = False  # the database's camera is known: map with it held, never free it
     models: list[tuple[float, str, object]] = field(default_factory=list)  # (rank, strategy, model)
     attempts: list[dict] = field(default_factory=list)  # every try: strategy, start, registered, ...
 
@@ -197,6 +198,20 @@ class MappingRun:
         good = stage == "all" and agree and dis is not None and rec.num_reg_images() >= 0.9 * self.n_frames
         return good, agree
 
+    def held_attempt(self) -> None:
+        """Map with the intrinsics held at the database's camera (a known one) and never freed."""
+        self._step("mapping, known intrinsics")
+        rec = _map(self.db, self.img_dir, self.work / "held", 1, self.seed, refine_intrinsics=False)
+        if rec is None:
+            return
+        err = rec.compute_mean_reprojection_error()
+        dis = self.disagreement(rec)
+        agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
+        self.models.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), "held", rec))
+        self.attempts.append({"strategy": "held", "start": None, "seed": self.seed,
+                              "registered": rec.num_reg_images(), "reproj_px": err,
+                              "rotation_disagreement_deg": dis})
+
     def incremental_attempt(self, trial: int, n_trials: int, ff: float | None, seed: int) -> bool:
         """COLMAP's incremental mapping refining the intrinsics as it goes; True when good enough to stop."""
         w, h = self.size
@@ -224,6 +239,11 @@ def map_best_model(run: MappingRun, starts: list[float | None], focal_hint: floa
     database's camera) of the incremental tries; ``focal_hint`` (a measured focal length, its
     own first start) is tried first, with the intrinsics held while mapping.
     """
+    if run.hold:
+        # A known camera: refining it on forward motion only makes it worse (KITTI 0009 re-imaged,
+        # its true lens given: incremental mapping took fx 6.5 % and cy 22 px away).
+        run.held_attempt()
+        return run.best()
     # A focal length measured from the LiDAR's turns is trusted first: mapping with it
     # held fixed avoids the two-view intrinsics BA that fails under forward motion.
     done = False

@@ -79,6 +79,8 @@ class SfMResult:
     @property
     def principal_point_refined(self) -> bool:
         """False when SfM kept the principal point at its start (the image centre or a given camera)."""
+        if self.strategy == "held":
+            return True  # a known camera's: nothing to refine
         if not self.strategy.startswith("fixed-then-"):
             return True  # incremental mapping refines it (ba_refine_principal_point)
         return INTRINSIC_STAGES.get(self.strategy.removeprefix("fixed-then-"), (False, False, False))[1]
@@ -117,10 +119,13 @@ def run_sfm(
     features: str = "sift",
     xfeat_window: int = DEFAULT_WINDOW,
     xfeat_keypoints: int = DEFAULT_TOP_K,
+    hold_camera: bool = False,
 ) -> SfMResult:
     """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
 
-    ``camera`` (optional) is an initial guess of the intrinsics; SfM still refines it.
+    ``camera`` (optional) is an initial guess of the intrinsics; SfM still refines it, unless
+    ``hold_camera``: then it is known, mapped with held and returned as given (COLMAP's OPENCV
+    model has no k3: the mapping uses the other eight, 0.16 px RMS off on the KITTI lens).
     ``max_image_size`` bounds the longer side of the images given to SfM. ``num_threads`` for
     feature extraction and matching: more are faster, but then runs differ (the default 1
     repeats bit for bit). ``lidar_poses``
@@ -137,6 +142,8 @@ def run_sfm(
     colmap_log_level(verbose)  # COLMAP's per-image log lines would drown the progress bars
     if len(indices) < 3:
         raise SfMError(f"structure-from-motion needs at least 3 frames, got {len(indices)}")
+    if hold_camera and camera is None:
+        raise ValueError("hold_camera needs a camera")
     kind = resolve_features(features)
     width, height = drive.image_size()
     factor = min(1.0, max_image_size / max(width, height))
@@ -151,7 +158,8 @@ def run_sfm(
         start = None if camera is None else colmap_opencv_params(camera.scaled(small[0] / width) if factor < 1
                                                                  else camera)
         sfm = _SfMRun(tmp_p, img_dir, names, indices, (width, height), small, camera, start, min_registered,
-                      num_threads, seed, focal_factors, retries, None, lidar_poses, focal_hint, verbose)
+                      num_threads, seed, focal_factors, retries, None, lidar_poses, focal_hint, verbose,
+                      hold_camera)
         # COLMAP's calls run minutes each without returning to Python: in a worker process, so
         # that Ctrl-C stops them and this folder is removed (camlidar.init.worker).
         return call_in_worker(_features_and_mapping, sfm, kind, t0, xfeat_window, xfeat_keypoints,
@@ -200,6 +208,7 @@ class _SfMRun:
     lidar_poses: dict[int, np.ndarray] | None
     focal_hint: float | None
     verbose: bool
+    hold: bool = False  # the camera is known: mapped with held, returned as given
 
     def run(self, kind: str, t0: float, window: int = DEFAULT_WINDOW, top_k: int = DEFAULT_TOP_K) -> SfMResult:
         """Features ``kind`` ("sift" or "xfeat"), matches and mapping in a folder of their own."""
@@ -222,7 +231,7 @@ class _SfMRun:
             starts = [hint, *starts]  # for the incremental tries; its fixed try comes first
         n = len(self.indices)
         run = MappingRun(db, self.img_dir, work, self.small, self.names, n, self.seed, self.lidar_poses,
-                         self.on_step, self.verbose)
+                         self.on_step, self.verbose, self.hold)
         best = map_best_model(run, starts, hint, self.retries, self.min_registered)
         timings["mapping_s"] = time.perf_counter() - t2
         if best is None:
@@ -235,6 +244,10 @@ class _SfMRun:
         res = _sfm_result(rec, strategy, self.names, self.full, self.small, self.lidar_poses, n, timings,
                           run.attempts)
         res.features, res.match_stats = kind, stats
+        if self.hold:
+            res.camera = self.camera  # with its k3, which COLMAP's model did not carry
+            # Only what the model says of it: the given lens itself is the user's.
+            res.problems = [p for p in res.problems if p.startswith("its turns disagree")]
         return res
 
     def _sift(self, db: Path, timings: dict[str, float], t0: float) -> None:

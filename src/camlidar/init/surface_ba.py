@@ -25,6 +25,7 @@ from camlidar.init.sfm_checks import plausibility_problems
 from camlidar.init.structure import LocalMap
 from camlidar.init.surface_priors import (
     FREE_INTRINSICS,
+    HELD_INTRINSICS,
     ROT_PRIOR_FLOOR_DEG,
     TANGENTIAL_PRIOR,
     SurfacePriors,
@@ -152,7 +153,7 @@ def _residuals(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, 
     if not jac:
         return r_o, r_s, r_pp, valid
     j_pt = j_pt * valid[:, None, None] / SIGMA_PX
-    j_g = np.concatenate([j_in[:, :, list(FREE_INTRINSICS)] * valid[:, None, None] / SIGMA_PX,
+    j_g = np.concatenate([j_in[:, :, list(pri.free)] * valid[:, None, None] / SIGMA_PX,
                           -np.einsum("oij,ojk->oik", j_pt, skew(xl @ st.R.T)), j_pt], axis=2)  # (O,2,G)
     j_p = np.einsum("oij,ojk->oik", j_pt, st.R[None] @ lw[:, :3, :3])  # (O,2,3)
     return r_o, r_s, r_pp, valid, j_g, j_p, j_pri
@@ -162,10 +163,10 @@ def _robust_cost(r_o, r_s, r_pp) -> float:
     return float(np.log1p(np.einsum("ij,ij->i", r_o, r_o)).sum() + np.log1p(r_s**2).sum() + (r_pp**2).sum())
 
 
-def _apply(st: _State, dg: np.ndarray, dp: np.ndarray) -> _State:
+def _apply(st: _State, dg: np.ndarray, dp: np.ndarray, free: tuple[int, ...]) -> _State:
     params = st.camera.params.copy()
-    g = len(FREE_INTRINSICS)
-    params[list(FREE_INTRINSICS)] += dg[:g]
+    g = len(free)
+    params[list(free)] += dg[:g]
     return _State(st.camera.with_params(params), rotvec_to_matrix(dg[g:g + 3]) @ st.R, st.t + dg[g + 3:g + 6],
                   st.points + dp)
 
@@ -180,7 +181,7 @@ def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, iterati
     m = prob.n_points
     lam = 1e-3
     cost = _robust_cost(*_residuals(prob, st, surf, pri, jac=False)[:3])
-    ng = len(FREE_INTRINSICS) + 6
+    ng = len(pri.free) + 6
     cov = np.full((ng, ng), np.nan)
     for _ in range(iterations):
         r_o, r_s, r_pp, valid, j_g, j_p, j_pri = _residuals(prob, st, surf, pri, jac=True)
@@ -211,7 +212,7 @@ def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, iterati
             rhs = g - np.einsum("mij,mj->i", bc, gp)
             dg = -np.linalg.solve(s_mat, rhs)
             dp = -np.einsum("mij,mj->mi", cinv, gp + np.einsum("mji,j->mi", b, dg))
-            new = _apply(st, dg, dp)
+            new = _apply(st, dg, dp, pri.free)
             new_cost = _robust_cost(*_residuals(prob, new, surf, pri, jac=False)[:3])
             if np.isfinite(new_cost) and new_cost < cost:
                 st, lam, improved = new, max(lam / 3, 1e-7), True
@@ -289,7 +290,7 @@ def _sliding(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, mi
 
 def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: SurfacePriors):
     surf = None
-    cov = np.full((len(FREE_INTRINSICS) + 6,) * 2, np.nan)
+    cov = np.full((len(pri.free) + 6,) * 2, np.nan)
     for gate in gates:
         surf = _associate(st.points, ref_row, prob, maps, gate)
         surf.ok &= _observed(prob)
@@ -335,6 +336,7 @@ def lidar_bundle_adjust(
     principal_point_determined: bool = True,
     lateral_scale: float = 1.0,
     tangential_prior: float | None = TANGENTIAL_PRIOR,
+    hold_camera: bool = False,
 ) -> SurfaceBAResult:
     """Refine ``camera`` (fx fy cx cy k1 k2 p1 p2 k3) and ``T_cam_lidar`` on the SfM tracks and LiDAR surfaces.
 
@@ -361,6 +363,9 @@ def lidar_bundle_adjust(
     ``tangential_prior``: 1-sigma of p1, p2 about zero (see
     :data:`camlidar.init.surface_priors.TANGENTIAL_PRIOR`; None: no prior).
 
+    ``hold_camera``: ``camera`` is known (the user's): only the extrinsic and the points are
+    adjusted, and the result's camera is ``camera`` itself.
+
     ``lateral_scale``: the m of the registration's focal-length scan
     (:data:`camlidar.init.structure.FOCAL_SCAN`): the SfM points start with x, y times m in their
     camera's frame (``camera`` should then have SfM's focal length over m).
@@ -375,7 +380,7 @@ def lidar_bundle_adjust(
     r_pri, std, axes = (np.asarray(v, float) for v in rotation_prior)
     whiten = np.diag(1.0 / np.maximum(std, np.deg2rad(ROT_PRIOR_FLOOR_DEG))) @ axes
     pri = SurfacePriors(np.array([camera.cx, camera.cy]), r_pri, whiten, principal_point_determined,
-                        tangential_prior)
+                        tangential_prior, HELD_INTRINSICS if hold_camera else FREE_INTRINSICS)
     start = _State(camera, np.asarray(T_cam_lidar, float)[:3, :3], np.asarray(T_cam_lidar, float)[:3, 3], pts_w)
     st, cov, stats = _run(prob, maps, start, ref_row, GATES_M, pri)
     cam_f, T_f = st.camera, make_pose(st.R, st.t)  # noqa: N806

@@ -23,6 +23,8 @@ from camlidar.geometry.transforms import matrix_to_rotvec
 # rotation absorbed (wide simulated drives: cx 6-8 px and 0.44 deg off with k3 held at zero,
 # 0.4-1.1 px and 0.05-0.09 deg with it free).
 FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7, 8)
+# A camera the user gave as known (``calibrate --init`` with a camera alone): nothing is freed.
+HELD_INTRINSICS: tuple[int, ...] = ()
 PP_PRIOR_PX = 50.0
 ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
 ROT_PRIOR_FLOOR_DEG = 0.1
@@ -67,6 +69,7 @@ class SurfacePriors:
     rot_whiten: np.ndarray  # (3,3): rows = principal axes (camera frame) / their sigma (radians)
     couple_pp: bool = True  # the prior's rotation follows the principal point (see lidar_bundle_adjust)
     tangential_std: float | None = None  # 1-sigma of p1, p2 about zero (None: no prior)
+    free: tuple[int, ...] = FREE_INTRINSICS  # the intrinsics adjusted (the globals' first columns)
 
     def residuals(self, cam: Camera, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # noqa: N803
         """Whitened prior residuals (8,) and their Jacobian (8, n_globals) in the global parameters
@@ -79,7 +82,7 @@ class SurfacePriors:
         r = np.concatenate([(np.array([cam.cx, cam.cy]) - self.pp0) / PP_PRIOR_PX,
                             self.rot_whiten @ rot,
                             [(cam.fy - cam.fx) / (cam.fx * ASPECT_PRIOR)], tan])
-        free = list(FREE_INTRINSICS)
+        free = list(self.free)
         g = len(free)
         j = np.zeros((8, g + 6))
         if self.tangential_std:

@@ -275,6 +275,7 @@ def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Cal
     unc, nd = uncertainty(calib, pr, formal, unclaimed_translation, pp_unsplit_px, halves_rotation_deg)
     for k in held:
         unc[k] = 0.0
+        nd.pop(k, None)
     lens_px = lens_sigma_px(calib, unc) if formal is not None else None
     v = verdict(pr, independent=independent, not_determined=nd, concerns=concerns, frames_are=frames_are,
                 lens_px=lens_px)
@@ -337,10 +338,14 @@ def assess_run(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib:
                probe_result: ProbeResult | None = None,
                probe_frames: Sequence[ProbeFrame] | None = None) -> Assessment:
     """:func:`assess` of a calibrate run's result on held-out ``frames`` (``used``: the
-    refinement's), with what its initialization report and warnings say."""
+    refinement's), with what its initialization report and warnings say. A camera the user gave
+    and the run held (the report's ``camera_held``) was not estimated here: its parameters are
+    marked held (sigma 0), and the principal point's trade with the rotation does not apply."""
+    camera_given = bool(init_report.get("camera_held"))
     return assess(images, scans, calib, frames=frames, formal=formal, independent=not set(frames) & set(used),
                   unclaimed_translation=unclaimed_translation(init_report), concerns=concerns_from(warnings),
-                  seed=seed, pp_unsplit_px=pp_unsplit(init_report, pp_prior_sigma_px, calib.camera),
+                  held=params.INTRINSICS if camera_given else (), seed=seed,
+                  pp_unsplit_px=None if camera_given else pp_unsplit(init_report, pp_prior_sigma_px, calib.camera),
                   halves_rotation_deg=halves_rotation(init_report), probe_result=probe_result,
                   probe_frames=probe_frames)
 
