@@ -341,7 +341,7 @@ def initialize(
     adjustment frees only the extrinsic, so the result's camera is ``camera`` and its
     extrinsic is the one for that camera. A camera that only seeds SfM leaves the principal
     point to trade against the rotation as with none (KITTI 0009 re-imaged, its true lens
-    given as a seed: cx 23 px and the rotation 1.3 deg off; held: 0.1 deg).
+    given as a seed: cx 23 px and the rotation 1.4 deg off; held: 0.12 deg).
     """
     config = InitConfig() if config is None else config
     config.validate()
