@@ -37,7 +37,7 @@ def _fake_initialize(drive4: Path):
     """initialize() replaced by the drive's ground truth at once: these cases are about the writing."""
     calib = Calibration.load(drive4 / "ground_truth.yaml")
 
-    def fake(drive, config=None, progress=True, camera=None):
+    def fake(drive, config=None, progress=True, camera=None, hold_camera=False):
         return InitResult(calib, {"sfm": {"registered": 4, "input_frames": 4, "mean_reprojection_px": 0.5}})
 
     return fake
