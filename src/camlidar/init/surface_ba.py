@@ -49,10 +49,10 @@ SLIDE_CHI2: float | None = 16.0  # a track whose residuals trend with time by mo
 # last. They are the third partner of the principal point and the rotation along the valley
 # (a yaw and a cx shift differ by a term in x^2, p2 makes one), and while the wide gates still
 # pair tracks with wrong surfaces they took up what those left: on the captured inputs of four
-# drives the final cost came out lower on each (1423 -> 1417, 1695 -> 1685, 1474 -> 1474,
-# 7483 -> 7410), the rotation of the simulated turning drive s42 0.201 -> 0.091 deg (cx -3.6 ->
-# -1.6 px), KITTI 0009 re-imaged 1.283 -> 1.130, rectified 0.427 -> 0.454, s41 0.943 -> 0.925
-# (benchmarks/results_valley.md, session 19).
+# drives the final cost came out lower on three, the same on one (1423 -> 1417, 1695 -> 1685,
+# 1473.9 -> 1474.1, 7483 -> 7410); the rotation of the simulated turning drive s42 0.201 ->
+# 0.091 deg (cx -3.6 -> -1.6 px), KITTI 0009 re-imaged 1.283 -> 1.130, rectified 0.427 ->
+# 0.454, s41 0.943 -> 0.925 (benchmarks/results_valley.md, session 19).
 TANGENTIAL_WIDE_GATES: float | None = 1e-4
 
 
