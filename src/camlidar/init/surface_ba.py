@@ -14,7 +14,7 @@ gates); the spread of the result is measured by solving again on each half of th
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -45,15 +45,6 @@ MAX_ROT_CHANGE_DEG = 5.0  # from the motion alignment's rotation
 # Real lenses keep p1, p2 within a few 1e-3 (KITTI's cameras: 1e-3 and below).
 MAX_USUAL_TANGENTIAL = 0.01
 SLIDE_CHI2: float | None = 16.0  # a track whose residuals trend with time by more is left out (_sliding)
-# p1, p2 held near zero (this 1-sigma) through the wide gates, freed (TANGENTIAL_PRIOR) at the
-# last. They are the third partner of the principal point and the rotation along the valley
-# (a yaw and a cx shift differ by a term in x^2, p2 makes one), and while the wide gates still
-# pair tracks with wrong surfaces they took up what those left: on the captured inputs of four
-# drives the final cost came out lower on three, the same on one (1423 -> 1417, 1695 -> 1685,
-# 1473.9 -> 1474.1, 7483 -> 7410); the rotation of the simulated turning drive s42 0.201 ->
-# 0.091 deg (cx -3.6 -> -1.6 px), KITTI 0009 re-imaged 1.283 -> 1.130, rectified 0.427 ->
-# 0.454, s41 0.943 -> 0.925 (benchmarks/results_valley.md, session 19).
-TANGENTIAL_WIDE_GATES: float | None = 1e-4
 
 
 @dataclass
@@ -300,18 +291,16 @@ def _sliding(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, mi
 def _run(prob: _Problem, maps, st: _State, ref_row: np.ndarray, gates, pri: SurfacePriors):
     surf = None
     cov = np.full((len(pri.free) + 6,) * 2, np.nan)
-    for i, gate in enumerate(gates):
-        wide = i < len(gates) - 1 and TANGENTIAL_WIDE_GATES is not None and pri.tangential_std is not None
-        gate_pri = replace(pri, tangential_std=TANGENTIAL_WIDE_GATES) if wide else pri
+    for gate in gates:
         surf = _associate(st.points, ref_row, prob, maps, gate)
         surf.ok &= _observed(prob)
-        st, cov = _lm(prob, st, surf, gate_pri)
+        st, cov = _lm(prob, st, surf, pri)
         if SLIDE_CHI2 is not None:
-            bad = _sliding(prob, st, surf, gate_pri)
+            bad = _sliding(prob, st, surf, pri)
             if bad.any():
                 prob.obs_on &= ~bad[prob.obs_p]
                 surf.ok &= ~bad
-                st, cov = _lm(prob, st, surf, gate_pri)
+                st, cov = _lm(prob, st, surf, pri)
     r_o, r_s, r_pri, valid = _residuals(prob, st, surf, pri, jac=False)
     rep = np.linalg.norm(r_o[valid], axis=1) * SIGMA_PX
     surf_res = np.abs(r_s[surf.ok]) * SIGMA_SURFACE_M
