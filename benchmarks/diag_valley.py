@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from bench_real import NAMES, prepare
@@ -97,8 +98,6 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", default=["k0009", "k0009-lens", "s41", "s42", "s43", "s44"], choices=NAMES)
     ap.add_argument("--frames", type=int, default=30, help="frames of a simulated drive made here")
     args = ap.parse_args()
-    from pathlib import Path
-
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     for name in args.only:

@@ -142,8 +142,6 @@ def run_sfm(
     colmap_log_level(verbose)  # COLMAP's per-image log lines would drown the progress bars
     if len(indices) < 3:
         raise SfMError(f"structure-from-motion needs at least 3 frames, got {len(indices)}")
-    if hold_camera and camera is None:
-        raise ValueError("hold_camera needs a camera")
     kind = resolve_features(features)
     width, height = drive.image_size()
     factor = min(1.0, max_image_size / max(width, height))
@@ -242,12 +240,8 @@ class _SfMRun:
             rec = final_ba(rec, self.small[0], self.small[1], self.verbose)
         _check_model(rec, n, self.min_registered, run.attempts)
         res = _sfm_result(rec, strategy, self.names, self.full, self.small, self.lidar_poses, n, timings,
-                          run.attempts)
+                          run.attempts, self.camera if self.hold else None)
         res.features, res.match_stats = kind, stats
-        if self.hold:
-            res.camera = self.camera  # with its k3, which COLMAP's model did not carry
-            # Only what the model says of it: the given lens itself is the user's.
-            res.problems = [p for p in res.problems if p.startswith("its turns disagree")]
         return res
 
     def _sift(self, db: Path, timings: dict[str, float], t0: float) -> None:
@@ -286,18 +280,25 @@ def _check_model(rec, n_input: int, min_registered: int, attempts: list[dict]) -
 
 def _sfm_result(rec, strategy: str, names: dict[str, int], full: tuple[int, int], small: tuple[int, int],
                 lidar_poses: dict[int, np.ndarray] | None, n_input: int, timings: dict[str, float],
-                attempts: list[dict]) -> SfMResult:
-    """The model at full resolution, with the problems that make it less than believable."""
+                attempts: list[dict], held: Camera | None = None) -> SfMResult:
+    """The model at full resolution, with the problems that make it less than believable.
+
+    ``held``: the known camera the model was mapped with; it is the result's camera (with its
+    k3, which COLMAP's model did not carry), and only what the model says of it is a problem
+    (the lens itself is the user's)."""
     (width, height), (small_w, small_h) = full, small
-    cam_small = camera_from_colmap(next(iter(rec.cameras.values())), small_w, small_h)
-    cam_full = cam_small
-    if small_w != width or small_h != height:
-        s = cam_small.scaled(width / small_w)
-        cam_full = Camera(s.fx, s.fy, s.cx, s.cy, s.distortion, width=width, height=height)
+    if held is not None:
+        cam_full = held
+    else:
+        cam_small = camera_from_colmap(next(iter(rec.cameras.values())), small_w, small_h)
+        cam_full = cam_small
+        if small_w != width or small_h != height:
+            s = cam_small.scaled(width / small_w)
+            cam_full = Camera(s.fx, s.fy, s.cx, s.cy, s.distortion, width=width, height=height)
     poses = model_poses(rec, names)
     points, point_errors, observations = model_tracks(rec, names, width / small_w)
     reproj = float(rec.compute_mean_reprojection_error()) * (width / small_w)
-    problems = plausibility_problems(cam_full)
+    problems = [] if held is not None else plausibility_problems(cam_full)
     dis = rotation_disagreement_deg(poses, lidar_poses)
     if dis is not None and dis >= MAX_ROTATION_DISAGREEMENT_DEG:
         problems.append(f"its turns disagree with the LiDAR's by {dis:.1f} deg (median): the focal length is "
