@@ -7,12 +7,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from camlidar.alignment import edge_alignment, lidar_edge_points, paired_gain_t, pooled_score, prepare_frames
+from camlidar.alignment import (
+    edge_alignment,
+    lidar_edge_points,
+    paired_gain_t,
+    pooled_score,
+    prepare_frames,
+    seen_by_camera,
+)
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import open_folder
 from camlidar.data.kitti import load_ground_truth, open_kitti_raw
 from camlidar.geometry.transforms import make_pose, pose_from_rotvec
 from camlidar.sim.drive import simulate_drive
+from fixtures.synthetic import kitti_like_calibration
 
 
 def _perturbed(gt: Calibration, rot_deg=(0, 0, 0), trans_m=(0, 0, 0)) -> Calibration:
@@ -74,3 +82,20 @@ def test_paired_gain_t_tells_a_gain_in_every_frame_from_one_within_the_frames_no
     assert pooled_score(mixed) > pooled_score(before)
     assert abs(paired_gain_t(before, mixed)) < 1
     assert np.isnan(paired_gain_t(before[:2], steady[:2]))  # two frames: cannot be told
+
+
+def test_contours_hidden_behind_a_nearer_surface_are_not_seen_by_the_camera():
+    # A wall 10 m ahead; a box 5 m ahead (0.25 m above the optical axis to 1 m below it), which
+    # hides the wall's middle from the camera (a roof LiDAR, behind and above, sees over it).
+    # Beside the box, on it, and just behind its face: seen; behind the camera: not in the image.
+    cam = kitti_like_calibration().camera
+    x, y = np.meshgrid(np.arange(-4.0, 4.0, 0.02), np.arange(-2.4, 2.8, 0.02))
+    wall = np.stack([x.ravel(), y.ravel(), np.full(x.size, 10.0)], 1)
+    bx, by = np.meshgrid(np.arange(-1.0, 1.0, 0.02), np.arange(-0.25, 1.0, 0.02))
+    box = np.stack([bx.ravel(), by.ravel(), np.full(bx.size, 5.0)], 1)
+    scan = np.concatenate([wall, box])
+    query = np.array([[0.0, -0.2, 10.0], [0.0, 1.5, 10.0], [3.5, 0.0, 10.0], [0.5, 0.0, 5.0], [0.5, 0.0, 5.2],
+                      [0.0, 0.0, -3.0]])
+    assert seen_by_camera(query, scan, cam).tolist() == [False, False, True, True, True, False]
+    # Without the box in the scan nothing is in front of any of them.
+    assert seen_by_camera(query, wall, cam).tolist() == [True, True, True, True, True, False]

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from camlidar.data.calibration import Calibration
+from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import transform_points
 
 
@@ -82,6 +83,61 @@ def lidar_edge_points(points: np.ndarray, jump_m: float = 0.5, az_bins: int = 18
                 edge |= finite & np.isfinite(far) & np.isfinite(near) & (step > jump_m) & (
                     step > 4.0 * np.abs(img - near))
     return p[idx[edge]]
+
+
+# Hidden contours (seen_by_camera): the window over which the nearest scan point in front is
+# taken, as an angle (~0.4 deg, a 64-beam LiDAR's ring spacing, so that a nearer surface's rings
+# cover the gaps between them), and how much nearer than the contour point that surface must be.
+OCCLUSION_WINDOW_RAD = 0.007
+OCCLUSION_MARGIN = (0.05, 0.3)  # relative to the surface's depth, and metres
+
+
+def _hidden(points: np.ndarray, scan: np.ndarray, camera: Camera) -> np.ndarray:
+    """Whether each point projects into the image behind a clearly nearer point of ``scan``
+    (both in the frame of a camera at the origin): a z-buffer of the scan, its minimum over a
+    window of OCCLUSION_WINDOW_RAD (the scan is sparse), against the point's own depth."""
+    uv, ok = camera.project(points, in_image=True)
+    out = np.zeros(len(points), dtype=bool)
+    if not ok.any():
+        return out
+    s = scan[scan[:, 2] > 0.1]
+    suv, sok = camera.project(s, in_image=True)
+    w, h = camera.width, camera.height
+    zbuf = np.full((h, w), np.inf, dtype=np.float32)
+    si = np.round(suv[sok]).astype(np.int64)
+    np.minimum.at(zbuf, (si[:, 1].clip(0, h - 1), si[:, 0].clip(0, w - 1)), s[sok, 2].astype(np.float32))
+    k = max(3, int(round(OCCLUSION_WINDOW_RAD * camera.fx)) | 1)
+    front = cv2.erode(zbuf, np.ones((k, k), np.uint8))
+    qi = np.round(uv[ok]).astype(np.int64)
+    z_front = front[qi[:, 1].clip(0, h - 1), qi[:, 0].clip(0, w - 1)].astype(np.float64)
+    rel, margin = OCCLUSION_MARGIN
+    out[np.flatnonzero(ok)] = points[ok, 2] > z_front * (1.0 + rel) + margin
+    return out
+
+
+def seen_by_camera(points_cam: np.ndarray, scan_cam: np.ndarray, camera: Camera) -> np.ndarray:
+    """Whether each of ``points_cam`` (camera frame) projects into the image and is not hidden
+    from the camera by a clearly nearer part of ``scan_cam`` (the whole scan, camera frame).
+
+    Why: the contours are found in the LiDAR's range image, from the LiDAR's viewpoint. With the
+    LiDAR on the roof 1-1.5 m behind and above the camera, some of them (cars behind a car, seen
+    over its roof) are hidden from the camera, and then meet the occluder's edges by chance. On
+    the simulated van rig (lever arm 1.48 m, 18 % of the contours hidden) the edge search of the
+    translation, started 35 cm off, climbed with them to a maximum 1.97 m off that 18 held-out
+    frames confirmed (paired t 13.4), and without them ended 9 cm off. On KITTI drive 0009
+    (0.27 m; 3.7 % left out, most far behind trees) the same search ended where it did with them
+    (within 0.1 cm), and the probe's maximum at the ground truth moved by about one contour
+    pixel either way (its forward offset on three sets of 17 frames 4.9 -> 7.2, 3.6 -> 2.4,
+    2.4 -> 4.8 cm; on 26 frames 3.6 -> 3.5, 5.0 -> 4.9 cm).
+
+    Tried, not kept: leaving out only what the same test from the LiDAR's viewpoint calls seen
+    (to keep the contours the LiDAR saw through gaps in foliage). Near the occluder's outline
+    the window calls a point hidden from both viewpoints, so that kept most of the cars behind
+    a car: on a 12-frame van drive one start 35 cm off ended 21 cm off (4 cm with this test, 31
+    without any).
+    """
+    p = np.asarray(points_cam, dtype=np.float64)
+    return camera.project(p, in_image=True)[1] & ~_hidden(p, np.asarray(scan_cam, dtype=np.float64), camera)
 
 
 @dataclass

@@ -22,7 +22,7 @@ import yaml
 from rich.console import Console
 from rich.progress import Progress
 
-from camlidar.alignment import lidar_edge_points
+from camlidar.alignment import lidar_edge_points, seen_by_camera
 from camlidar.data.calibration import Calibration, atomic_write_bytes, atomic_write_text
 from camlidar.data.dataset import open_dataset
 from camlidar.errors import CamlidarError
@@ -81,7 +81,11 @@ def contour_overlay(image: np.ndarray, scan: np.ndarray, given: Calibration, bes
     if out.ndim == 2:
         out = np.repeat(out[:, :, None], 3, axis=2)
     out = np.ascontiguousarray(out[:, :, :3])
-    pts = lidar_edge_points(np.asarray(scan, dtype=np.float64)[:, :3], vertical=True)
+    xyz = np.asarray(scan, dtype=np.float64)[:, :3]
+    pts = lidar_edge_points(xyz, vertical=True)
+    # The contours the probe scores: those the camera sees at the given calibration.
+    pts = pts[seen_by_camera(transform_points(given.T_cam_lidar, pts), transform_points(given.T_cam_lidar, xyz),
+                             given.camera)]
     for calib, colour in ((best, (60, 255, 60)), (given, (255, 60, 60))):
         uv, ok = calib.camera.project(transform_points(calib.T_cam_lidar, pts), in_image=True)
         for u, v in np.round(uv[ok]).astype(int):

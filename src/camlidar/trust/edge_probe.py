@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from camlidar.alignment import image_edge_map, lidar_edge_points
+from camlidar.alignment import image_edge_map, lidar_edge_points, seen_by_camera
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose, rotvec_to_matrix, transform_points
@@ -57,10 +57,12 @@ CHANCE_TURNS_RAD: tuple[tuple[float, float], ...] = (
 
 @dataclass
 class ProbeFrame:
-    """One frame's contour points (LiDAR frame) and its edge map at every level's blur."""
+    """One frame's contour points (LiDAR frame), its edge map at every level's blur, and its
+    scan (LiDAR frame, float32 xyz), which tells the contours hidden from the camera."""
 
     points: np.ndarray
     edge_maps: dict[float, np.ndarray]
+    scan: np.ndarray
 
 
 @dataclass
@@ -98,10 +100,12 @@ def prepare(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], seed: int
     rng = np.random.default_rng(seed)
     out = []
     for image, scan in zip(images, scans):
-        pts = lidar_edge_points(np.asarray(scan, dtype=np.float64)[:, :3], vertical=True)
+        xyz = np.asarray(scan)[:, :3]
+        pts = lidar_edge_points(xyz.astype(np.float64), vertical=True)
         if len(pts) > MAX_POINTS_PER_FRAME:
             pts = pts[np.sort(rng.choice(len(pts), MAX_POINTS_PER_FRAME, replace=False))]
-        out.append(ProbeFrame(pts, {s: image_edge_map(image, sigma_px=s) for s in LEVELS_SIGMA_PX}))
+        out.append(ProbeFrame(pts, {s: image_edge_map(image, sigma_px=s) for s in LEVELS_SIGMA_PX},
+                              xyz.astype(np.float32)))
     return out
 
 
@@ -118,17 +122,21 @@ def perturbed(calib: Calibration, delta: np.ndarray) -> Calibration:
 class _Scorer:
     """Per-frame edge sums at the contour points as projected by a perturbed calibration.
 
-    The points are those the given calibration sees in the image (a fixed set, so that the
-    score of two calibrations compares the same points); a point pushed out of the image
-    counts with strength 0.
+    The points are those the given calibration sees in the image, not hidden behind a nearer
+    part of the scan (:func:`camlidar.alignment.seen_by_camera`; a fixed set, so that the score
+    of two calibrations compares the same points); a point pushed out of the image counts with
+    strength 0.
     """
 
     def __init__(self, frames: Sequence[ProbeFrame], calib: Calibration):
         self.calib, self.frames = calib, frames
         self.cam_points: list[np.ndarray] = []
         for f in frames:
-            pc = transform_points(calib.T_cam_lidar, f.points) if len(f.points) else np.zeros((0, 3))
-            _, ok = calib.camera.project(pc, in_image=True)
+            if not len(f.points):
+                self.cam_points.append(np.zeros((0, 3)))
+                continue
+            pc = transform_points(calib.T_cam_lidar, f.points)
+            ok = seen_by_camera(pc, transform_points(calib.T_cam_lidar, f.scan.astype(np.float64)), calib.camera)
             self.cam_points.append(pc[ok])
         self.counts = np.array([len(p) for p in self.cam_points], dtype=np.float64)
         self.evaluations = 0
