@@ -397,7 +397,7 @@ def _calibrate_rig(dataset: Path, out: Path, cfg: CalibrateConfig, cameras: list
     failed = False
     for cam, o in res.cameras.items():
         a = o.assessment
-        typer.echo(f"{cam}: {verdict_line(a.verdict, a.estimated_error, a.not_determined)}")
+        typer.echo(f"{cam}: {verdict_line(a)}")
         failed |= o.assessment.verdict.status == "failed"
     for key, r in res.relative.items():
         ep = r["epipolar"]
@@ -419,7 +419,7 @@ def _print_result(res, errors: dict | None = None) -> None:
     for w in res.warnings:
         typer.echo(f"warning: {w}")
     typer.echo(f"report: {res.out_dir / 'report.html'}")
-    typer.echo(verdict_line(res.assessment.verdict, res.assessment.estimated_error, res.assessment.not_determined))
+    typer.echo(verdict_line(res.assessment))
 
 
 def _exit_on_verdict(verdict) -> None:
@@ -468,7 +468,7 @@ def check(
         typer.echo(f"warning: {w}")
     if res.out_dir is not None:
         typer.echo(f"check: {res.out_dir / 'check.yaml'}")
-    typer.echo(verdict_line(a.verdict, a.estimated_error, a.not_determined))
+    typer.echo(verdict_line(a))
     _exit_on_verdict(a.verdict)
 
 

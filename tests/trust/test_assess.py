@@ -15,6 +15,7 @@ from camlidar.sim.drive import simulate_drive
 from camlidar.trust.assess import (
     CHANCE_MIN_T,
     FAIL_LIMITS,
+    Assessment,
     assess,
     estimated_error,
     held_out_frames,
@@ -147,11 +148,14 @@ def test_the_estimated_error_says_it_leaves_out_the_rotation_a_free_principal_po
     est = estimated_error(pr)
     _, nd_straight = uncertainty(calib, pr, {}, pp_unsplit_px=20.0)
     _, nd_turns = uncertainty(calib, pr, {})
-    line = verdict_line(verdict(pr, not_determined=nd_straight), est, nd_straight)
-    assert "without the rotation ry, rx traded against cx, cy" in line
-    assert line.index("without the rotation") < line.index("):")  # inside the estimate's brackets
-    assert "cx" not in nd_turns and "without the rotation" not in verdict_line(verdict(pr), est, nd_turns)
-    assert "without the rotation" not in verdict_line(verdict(pr), est)
+
+    def line(nd: dict[str, str]) -> str:
+        return verdict_line(Assessment(verdict(pr, not_determined=nd), est, {}, nd, [], [], pr))
+
+    assert "without the rotation ry, rx traded against cx, cy" in line(nd_straight)
+    assert line(nd_straight).index("without the rotation") < line(nd_straight).index("):")  # inside the brackets
+    assert "cx" not in nd_turns and "without the rotation" not in line(nd_turns)
+    assert "without the rotation" not in line({})
 
 
 @pytest.mark.slow

@@ -9,6 +9,7 @@ import numpy as np
 from camlidar import params
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.transforms import matrix_to_rotvec
+from camlidar.trust.assess import Assessment
 
 
 def summary_table(calib: Calibration, std: dict[str, float], errors: dict[str, dict[str, float]] | None = None) -> str:
@@ -53,11 +54,10 @@ def estimate_leaves_out(not_determined: dict[str, str] | None) -> str:
     return f"without the rotation {rots} traded against {pps}, which the edges do not see"
 
 
-def verdict_line(verdict, estimated_error: dict[str, float] | None = None,
-                 not_determined: dict[str, str] | None = None) -> str:
+def verdict_line(assessment: Assessment) -> str:
     """The CLI's last line: the verdict, the estimated error (and what it leaves out) and the first reasons."""
-    e = estimated_error or {}
-    left_out = estimate_leaves_out(not_determined)
+    verdict, e = assessment.verdict, assessment.estimated_error or {}
+    left_out = estimate_leaves_out(assessment.not_determined)
     est = (f" (estimated error {100 * e['translation_m']:.1f} cm, {e['rotation_deg']:.2f} deg, contours "
            f"{e['reprojection_px']:.1f} px" + (f", {left_out}" if left_out else "") + ")" if e else "")
     more = len(verdict.reasons) - 3
