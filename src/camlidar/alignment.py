@@ -92,29 +92,6 @@ OCCLUSION_WINDOW_RAD = 0.007
 OCCLUSION_MARGIN = (0.05, 0.3)  # relative to the surface's depth, and metres
 
 
-def _hidden(points: np.ndarray, scan: np.ndarray, camera: Camera) -> np.ndarray:
-    """Whether each point projects into the image behind a clearly nearer point of ``scan``
-    (both in the frame of a camera at the origin): a z-buffer of the scan, its minimum over a
-    window of OCCLUSION_WINDOW_RAD (the scan is sparse), against the point's own depth."""
-    uv, ok = camera.project(points, in_image=True)
-    out = np.zeros(len(points), dtype=bool)
-    if not ok.any():
-        return out
-    s = scan[scan[:, 2] > 0.1]
-    suv, sok = camera.project(s, in_image=True)
-    w, h = camera.width, camera.height
-    zbuf = np.full((h, w), np.inf, dtype=np.float32)
-    si = np.round(suv[sok]).astype(np.int64)
-    np.minimum.at(zbuf, (si[:, 1].clip(0, h - 1), si[:, 0].clip(0, w - 1)), s[sok, 2].astype(np.float32))
-    k = max(3, int(round(OCCLUSION_WINDOW_RAD * camera.fx)) | 1)
-    front = cv2.erode(zbuf, np.ones((k, k), np.uint8))
-    qi = np.round(uv[ok]).astype(np.int64)
-    z_front = front[qi[:, 1].clip(0, h - 1), qi[:, 0].clip(0, w - 1)].astype(np.float64)
-    rel, margin = OCCLUSION_MARGIN
-    out[np.flatnonzero(ok)] = points[ok, 2] > z_front * (1.0 + rel) + margin
-    return out
-
-
 def seen_by_camera(points_cam: np.ndarray, scan_cam: np.ndarray, camera: Camera) -> np.ndarray:
     """Whether each of ``points_cam`` (camera frame) projects into the image and is not hidden
     from the camera by a clearly nearer part of ``scan_cam`` (the whole scan, camera frame).
@@ -135,9 +112,29 @@ def seen_by_camera(points_cam: np.ndarray, scan_cam: np.ndarray, camera: Camera)
     the window calls a point hidden from both viewpoints, so that kept most of the cars behind
     a car: on a 12-frame van drive one start 35 cm off ended 21 cm off (4 cm with this test, 31
     without any).
+
+    The test is a z-buffer of the scan: the nearest depth in each pixel, its minimum over a
+    window of OCCLUSION_WINDOW_RAD (the scan is sparse), against each point's own depth.
     """
     p = np.asarray(points_cam, dtype=np.float64)
-    return camera.project(p, in_image=True)[1] & ~_hidden(p, np.asarray(scan_cam, dtype=np.float64), camera)
+    uv, ok = camera.project(p, in_image=True)
+    if not ok.any():
+        return ok
+    s = np.asarray(scan_cam, dtype=np.float64)
+    s = s[s[:, 2] > 0.1]
+    suv, sok = camera.project(s, in_image=True)
+    w, h = camera.width, camera.height
+    zbuf = np.full((h, w), np.inf, dtype=np.float32)
+    si = np.round(suv[sok]).astype(np.int64)
+    np.minimum.at(zbuf, (si[:, 1].clip(0, h - 1), si[:, 0].clip(0, w - 1)), s[sok, 2].astype(np.float32))
+    k = max(3, int(round(OCCLUSION_WINDOW_RAD * camera.fx)) | 1)
+    front = cv2.erode(zbuf, np.ones((k, k), np.uint8))
+    qi = np.round(uv[ok]).astype(np.int64)
+    z_front = front[qi[:, 1].clip(0, h - 1), qi[:, 0].clip(0, w - 1)].astype(np.float64)
+    rel, margin = OCCLUSION_MARGIN
+    seen = ok.copy()
+    seen[np.flatnonzero(ok)] = p[ok, 2] <= z_front * (1.0 + rel) + margin
+    return seen
 
 
 @dataclass

@@ -17,8 +17,8 @@ from camlidar.trust.edge_probe import prepare, translation_from_edges
 
 @pytest.mark.slow
 def test_the_translation_search_on_a_van_rig_ends_near_the_truth_from_30_cm_off(tmp_path: Path):
-    # The LiDAR 1.48 m behind and above the camera sees contours the camera does not (the far
-    # top edges of cars, walls behind them); scored, they pulled the search of the start
+    # The LiDAR 1.48 m behind and above the camera sees contours the camera does not (cars
+    # behind a car, over its roof); scored, they pulled the search of the start
     # (0, 0, 0.35) to 31 cm off here, and on the 30-frame van drive of bench_real to 1.97 m off.
     out = simulate_drive(tmp_path / "van", frames=12, seed=43, progress=False, sweep="instant",
                          trajectory="straight", rig="van")

@@ -136,7 +136,7 @@ class _Scorer:
                 self.cam_points.append(np.zeros((0, 3)))
                 continue
             pc = transform_points(calib.T_cam_lidar, f.points)
-            ok = seen_by_camera(pc, transform_points(calib.T_cam_lidar, f.scan.astype(np.float64)), calib.camera)
+            ok = seen_by_camera(pc, transform_points(calib.T_cam_lidar, f.scan), calib.camera)
             self.cam_points.append(pc[ok])
         self.counts = np.array([len(p) for p in self.cam_points], dtype=np.float64)
         self.evaluations = 0
