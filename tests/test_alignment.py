@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from camlidar.alignment import (
+    AlignmentFrame,
     edge_alignment,
+    edge_scores,
     lidar_edge_points,
     paired_gain_t,
     pooled_score,
@@ -99,3 +101,33 @@ def test_contours_hidden_behind_a_nearer_surface_are_not_seen_by_the_camera():
     assert seen_by_camera(query, scan, cam).tolist() == [False, False, True, True, True, False]
     # Without the box in the scan nothing is in front of any of them.
     assert seen_by_camera(query, wall, cam).tolist() == [True, True, True, True, True, False]
+
+
+def test_edge_scores_count_only_the_contours_the_camera_sees():
+    # The wall and box of the test above. Contour points on the box's face (edge strength 0.2
+    # where they land) and on the wall behind the box (strength 1.0 there: the occluder's
+    # edges, met by chance). Only the box's count; with no scan, all do.
+    cam = kitti_like_calibration().camera
+    calib = Calibration(cam, np.eye(4))
+    x, y = np.meshgrid(np.arange(-4.0, 4.0, 0.02), np.arange(-2.4, 2.8, 0.02))
+    wall = np.stack([x.ravel(), y.ravel(), np.full(x.size, 10.0)], 1)
+    bx, by = np.meshgrid(np.arange(-1.0, 1.0, 0.02), np.arange(-0.25, 1.0, 0.02))
+    box = np.stack([bx.ravel(), by.ravel(), np.full(bx.size, 5.0)], 1)
+    on_box = np.stack([np.linspace(-0.8, 0.8, 9), np.full(9, 0.3), np.full(9, 5.0)], 1)
+    behind = np.stack([np.linspace(-0.8, 0.8, 9), np.full(9, 0.0), np.full(9, 10.0)], 1)
+    edge_map = np.zeros((cam.height, cam.width), np.float32)
+    for pts, value in ((on_box, 0.2), (behind, 1.0)):
+        uv, _ = cam.project(pts)
+        for u, v in np.round(uv).astype(int):
+            edge_map[v - 2:v + 3, u - 2:u + 3] = value
+    points = np.concatenate([on_box, behind])
+    scan = np.concatenate([wall, box]).astype(np.float32)
+    seen = edge_scores([AlignmentFrame(edge_map, points, scan)], calib)
+    assert seen[0, 1] == 9 and seen[0, 0] == pytest.approx(9 * 0.2, rel=1e-4)
+    every = edge_scores([AlignmentFrame(edge_map, points)], calib)
+    assert every[0, 1] == 18 and every[0, 0] == pytest.approx(9 * 1.2, rel=1e-4)
+    # A camera 3 m to the side sees the wall behind the box; judged on the points seen at
+    # ``calib`` it scores the same nine.
+    moved = Calibration(cam, make_pose(np.eye(3), np.array([-3.0, 0.0, 0.0])))
+    assert edge_scores([AlignmentFrame(edge_map, points, scan)], moved)[0, 1] == 18
+    assert edge_scores([AlignmentFrame(edge_map, points, scan)], moved, seen_at=calib)[0, 1] == 9

@@ -139,22 +139,43 @@ def seen_by_camera(points_cam: np.ndarray, scan_cam: np.ndarray, camera: Camera)
 
 @dataclass
 class AlignmentFrame:
+    """One frame's edge map, its scan's contour points (LiDAR frame) and the scan itself (float32
+    xyz, None: every contour point counts), which tells the contours hidden from the camera."""
+
     edge_map: np.ndarray
     edge_points: np.ndarray
+    scan: np.ndarray | None = None
 
 
 def prepare_frames(images, scans) -> list[AlignmentFrame]:
-    return [AlignmentFrame(image_edge_map(im), lidar_edge_points(sc)) for im, sc in zip(images, scans)]
+    return [AlignmentFrame(image_edge_map(im), lidar_edge_points(sc), np.asarray(sc)[:, :3].astype(np.float32))
+            for im, sc in zip(images, scans)]
 
 
-def edge_scores(frames: list[AlignmentFrame], calib: Calibration) -> np.ndarray:
-    """Per frame: the summed edge strength at the projected LiDAR edge points and their count, (n, 2)."""
+def edge_scores(frames: list[AlignmentFrame], calib: Calibration, seen_at: Calibration | None = None) -> np.ndarray:
+    """Per frame: the summed edge strength at the projected LiDAR edge points and their count, (n, 2).
+
+    The points are those the camera sees at ``seen_at`` (default ``calib``; :func:`seen_by_camera`),
+    so that two calibrations scored with one ``seen_at`` compare the same points. Why for the
+    refinement's guard too: on the simulated van rig (lever arm 1.48 m) the guard scored all
+    contours and accepted four steps of the untrained cascade (paired t 4.8, 4.3, 2.2, 2.2) that
+    took the initialization from 3.05 cm / 0.094 deg to 5.65 cm / 0.191 deg; on the contours
+    the camera sees, the same steps scored t 0.1, 0.1, -3.3, -2.3.
+    """
     out = np.zeros((len(frames), 2))
     cam = calib.camera
+    ref = seen_at if seen_at is not None else calib
     for i, f in enumerate(frames):
         if len(f.edge_points) == 0:
             continue
-        uv, ok = cam.project(transform_points(calib.T_cam_lidar, f.edge_points), in_image=True)
+        pts = f.edge_points
+        if f.scan is not None:
+            keep = seen_by_camera(transform_points(ref.T_cam_lidar, pts), transform_points(ref.T_cam_lidar, f.scan),
+                                  ref.camera)
+            pts = pts[keep]
+            if not len(pts):
+                continue
+        uv, ok = cam.project(transform_points(calib.T_cam_lidar, pts), in_image=True)
         if not ok.any():
             continue
         uv = uv[ok].astype(np.float32)

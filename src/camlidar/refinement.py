@@ -191,6 +191,8 @@ class Refinement:
         if accept:
             self.calibration = Calibration(solve.result.calibration.camera, solve.result.calibration.T_cam_lidar)
             self.score, self.scores = judged.score, judged.scores
+            if self.config.guard:  # the next step is judged on the contours this calibration sees
+                self.scores = edge_scores(self.align_frames, self.calibration)
             self.best_score = max(self.best_score, judged.score)
             self.accepted = solve.result
             self.last_change = (judged.d_rot, judged.d_trans)
@@ -298,7 +300,8 @@ class Refinement:
         cfg, old = self.config, self.calibration
         d_rot = math.degrees(rotation_angle(old.T_cam_lidar[:3, :3].T @ new.T_cam_lidar[:3, :3]))
         d_trans = float(np.linalg.norm(new.T_cam_lidar[:3, 3] - old.T_cam_lidar[:3, 3]))
-        new_scores = edge_scores(self.align_frames, new) if cfg.guard else None
+        # The contours the current calibration's camera sees, for both: the same points compared.
+        new_scores = edge_scores(self.align_frames, new, seen_at=old) if cfg.guard else None
         new_score = pooled_score(new_scores) if cfg.guard else float("nan")
         gain_t = paired_gain_t(self.scores, new_scores) if cfg.guard else float("nan")
         # Against the best score so far, not the last one: small allowed losses must not add
