@@ -7,10 +7,10 @@ first ``n_intr`` iterations, then fixed, until ``n_total``.
 
 Every step goes through a guard that is independent of the network: an update is
 accepted only if it does not lower the edge alignment of the scans with the images
-(:mod:`camlidar.alignment`), if its per-frame gains stand out of their noise
-(``guard_min_t``) and if the step lies within the stage's training range. A stage whose
-correspondences make the overlay worse is skipped for the next finer one, so refinement
-never leaves a result worse than its start by that measure.
+(:mod:`camlidar.alignment`, on the contours the current calibration's camera sees), if its
+per-frame gains stand out of their noise (``guard_min_t``) and if the step lies within the
+stage's training range. A stage whose correspondences make the overlay worse is skipped for
+the next finer one, so refinement never leaves a result worse than its start by that measure.
 """
 
 from __future__ import annotations
