@@ -9,6 +9,7 @@ import pytest
 
 from camlidar.alignment import (
     AlignmentFrame,
+    contours_seen,
     edge_alignment,
     edge_scores,
     lidar_edge_points,
@@ -130,4 +131,5 @@ def test_edge_scores_count_only_the_contours_the_camera_sees():
     # ``calib`` it scores the same nine.
     moved = Calibration(cam, make_pose(np.eye(3), np.array([-3.0, 0.0, 0.0])))
     assert edge_scores([AlignmentFrame(edge_map, points, scan)], moved)[0, 1] == 18
-    assert edge_scores([AlignmentFrame(edge_map, points, scan)], moved, seen_at=calib)[0, 1] == 9
+    frame = [AlignmentFrame(edge_map, points, scan)]
+    assert edge_scores(frame, moved, contours_seen(frame, calib))[0, 1] == 9

@@ -152,11 +152,20 @@ def prepare_frames(images, scans) -> list[AlignmentFrame]:
             for im, sc in zip(images, scans)]
 
 
-def edge_scores(frames: list[AlignmentFrame], calib: Calibration, seen_at: Calibration | None = None) -> np.ndarray:
+def contours_seen(frames: list[AlignmentFrame], calib: Calibration) -> list[np.ndarray | None]:
+    """Per frame: which of its contour points the camera sees at ``calib`` (:func:`seen_by_camera`;
+    None for a frame without its scan: every point counts)."""
+    return [None if f.scan is None or not len(f.edge_points) else
+            seen_by_camera(transform_points(calib.T_cam_lidar, f.edge_points),
+                           transform_points(calib.T_cam_lidar, f.scan), calib.camera) for f in frames]
+
+
+def edge_scores(frames: list[AlignmentFrame], calib: Calibration,
+                seen: list[np.ndarray | None] | None = None) -> np.ndarray:
     """Per frame: the summed edge strength at the projected LiDAR edge points and their count, (n, 2).
 
-    The points are those the camera sees at ``seen_at`` (default ``calib``; :func:`seen_by_camera`),
-    so that two calibrations scored with one ``seen_at`` compare the same points. Why for the
+    The points are those ``seen`` marks (:func:`contours_seen`; default: those the camera sees
+    at ``calib``), so that two calibrations scored with one ``seen`` compare the same points. Why for the
     refinement's guard too: on the simulated van rig (lever arm 1.48 m) the guard scored all
     contours and accepted four steps of the untrained cascade (paired t 4.8, 4.3, 2.2, 2.2) that
     took the initialization from 3.05 cm / 0.094 deg to 5.65 cm / 0.191 deg; on the contours
@@ -164,17 +173,10 @@ def edge_scores(frames: list[AlignmentFrame], calib: Calibration, seen_at: Calib
     """
     out = np.zeros((len(frames), 2))
     cam = calib.camera
-    ref = seen_at if seen_at is not None else calib
-    for i, f in enumerate(frames):
-        if len(f.edge_points) == 0:
+    for i, (f, keep) in enumerate(zip(frames, seen if seen is not None else contours_seen(frames, calib))):
+        pts = f.edge_points if keep is None else f.edge_points[keep]
+        if len(pts) == 0:
             continue
-        pts = f.edge_points
-        if f.scan is not None:
-            keep = seen_by_camera(transform_points(ref.T_cam_lidar, pts), transform_points(ref.T_cam_lidar, f.scan),
-                                  ref.camera)
-            pts = pts[keep]
-            if not len(pts):
-                continue
         uv, ok = cam.project(transform_points(calib.T_cam_lidar, pts), in_image=True)
         if not ok.any():
             continue

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from camlidar import params
-from camlidar.alignment import edge_scores, paired_gain_t, pooled_score, prepare_frames
+from camlidar.alignment import contours_seen, edge_scores, paired_gain_t, pooled_score, prepare_frames
 from camlidar.config import RefineConfig
 from camlidar.data.calibration import Calibration
 from camlidar.errors import CamlidarError
@@ -167,7 +167,10 @@ class Refinement:
         self.rejected_in_row = 0
         guard = self.config.guard
         self.align_frames = prepare_frames(images, scans) if guard else []
-        self.scores = edge_scores(self.align_frames, self.calibration) if guard else None
+        # The contours the current calibration's camera sees: a step is judged on these, for it and
+        # for the current calibration alike (the same points compared).
+        self.seen = contours_seen(self.align_frames, self.calibration) if guard else []
+        self.scores = edge_scores(self.align_frames, self.calibration, self.seen) if guard else None
         self.score = pooled_score(self.scores) if guard else float("nan")
         self.score_initial = self.best_score = self.score
 
@@ -190,9 +193,10 @@ class Refinement:
         accept = judged.verdict == "accepted"
         if accept:
             self.calibration = Calibration(solve.result.calibration.camera, solve.result.calibration.T_cam_lidar)
-            self.score, self.scores = judged.score, judged.scores
+            self.score = judged.score
             if self.config.guard:  # the next step is judged on the contours this calibration sees
-                self.scores = edge_scores(self.align_frames, self.calibration)
+                self.seen = contours_seen(self.align_frames, self.calibration)
+                self.scores = edge_scores(self.align_frames, self.calibration, self.seen)
             self.best_score = max(self.best_score, judged.score)
             self.accepted = solve.result
             self.last_change = (judged.d_rot, judged.d_trans)
@@ -300,8 +304,7 @@ class Refinement:
         cfg, old = self.config, self.calibration
         d_rot = math.degrees(rotation_angle(old.T_cam_lidar[:3, :3].T @ new.T_cam_lidar[:3, :3]))
         d_trans = float(np.linalg.norm(new.T_cam_lidar[:3, 3] - old.T_cam_lidar[:3, 3]))
-        # The contours the current calibration's camera sees, for both: the same points compared.
-        new_scores = edge_scores(self.align_frames, new, seen_at=old) if cfg.guard else None
+        new_scores = edge_scores(self.align_frames, new, self.seen) if cfg.guard else None
         new_score = pooled_score(new_scores) if cfg.guard else float("nan")
         gain_t = paired_gain_t(self.scores, new_scores) if cfg.guard else float("nan")
         # Against the best score so far, not the last one: small allowed losses must not add
