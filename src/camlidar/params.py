@@ -27,6 +27,11 @@ ALL: tuple[str, ...] = INTRINSICS + EXTRINSICS
 # A principal-point shift moves the image as a rotation about the other image axis does:
 # the rotation each principal-point component trades against.
 PP_ROTATION: dict[str, str] = {"cx": "ry", "cy": "rx"}
+# Every search over the extrinsic's translation (the SfM-to-scan registration's starts, the
+# edge search) stays within this of the LiDAR in every axis: real rigs put the LiDAR 0.3-1.5 m
+# from the camera. Unbounded, the edge search on KITTI drive 0000's failed result (focal length
+# 2x too long) walked 6.5 m.
+MAX_LEVER_ARM_M = 2.0
 
 # Names a user or a stage may give for a set of parameters (``--free``, a stage's limits).
 GROUPS: dict[str, tuple[str, ...]] = {

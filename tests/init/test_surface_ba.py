@@ -17,7 +17,7 @@ from camlidar.geometry.pointcloud import estimate_normals, point_to_plane_icp
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
 from camlidar.init.sfm import SfMResult
 from camlidar.init.sfm_checks import rotation_disagreement_deg
-from camlidar.init.structure import FOCAL_SCAN, LocalMap, align_structure
+from camlidar.init.structure import FOCAL_SCAN, LocalMap, align_structure, translation_starts
 from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
 from camlidar.init.surface_priors import pp_frame_rotation, widen_rotation_prior
 from camlidar.metrics import rotation_error_deg, translation_error
@@ -28,10 +28,13 @@ T_TRUE = make_pose(rotvec_to_matrix(np.array([0.004, -0.006, 0.003])) @ R_CL, np
 CAM = Camera(720.0, 720.0, 615.0, 182.0, (-0.30, 0.10, 0.0005, -0.0004, 0.0), width=1242, height=375)
 
 
-def _planes():
-    """(point, normal, u-axis, v-axis, u-range, v-range) of the street's surfaces (LiDAR world)."""
+def _planes(parked: int = 0):
+    """(point, normal, u-axis, v-axis, u-range, v-range) of the street's surfaces (LiDAR world);
+    ``parked``: that many more boxes' backs facing the car (parked cars, at 8-40 m on both sides)."""
     ex, ey, ez = np.eye(3)
-    return [
+    cars = [(np.array([8.0 + 32.0 * i / max(parked - 1, 1), (4.5 if i % 2 else -4.0), 0]), -ex, ey, ez,
+             (-0.9, 0.9), (-1.7, -0.2)) for i in range(parked)]
+    return cars + [
         (np.array([0, 0, -1.7]), ez, ex, ey, (-10, 70), (-8, 8)),  # road
         (np.array([0, 8.0, 0]), -ey, ex, ez, (-10, 70), (-1.7, 8)),  # left facade
         (np.array([0, -7.0, 0]), ey, ex, ez, (-10, 70), (-1.7, 8)),  # right facade
@@ -42,9 +45,9 @@ def _planes():
     ]
 
 
-def _sample(rng, spacing: float | None, n: int | None):
+def _sample(rng, spacing: float | None, n: int | None, parked: int = 0):
     pts, nrm = [], []
-    for o, nv, u, v, ur, vr in _planes():
+    for o, nv, u, v, ur, vr in _planes(parked):
         if spacing is not None:
             a, b = np.meshgrid(np.arange(*ur, spacing), np.arange(*vr, spacing))
             a, b = a.ravel(), b.ravel()
@@ -57,7 +60,7 @@ def _sample(rng, spacing: float | None, n: int | None):
     return np.concatenate(pts), np.concatenate(nrm)
 
 
-def _street(seed: int = 0):
+def _street(seed: int = 0, parked: int = 0):
     rng = np.random.default_rng(seed)
     n_frames = 12
     poses = []
@@ -65,7 +68,7 @@ def _street(seed: int = 0):
         yaw = 0.03 * np.sin(k / 3.0)
         poses.append(make_pose(rotvec_to_matrix(np.array([0.0, 0.0, yaw])), np.array([1.5 * k, 0.3 * np.sin(k), 0])))
     poses = np.array(poses)
-    map_pts, map_n = _sample(rng, spacing=0.25, n=None)
+    map_pts, map_n = _sample(rng, spacing=0.25, n=None, parked=parked)
     maps = {}
     for k, w in enumerate(poses):
         lw = invert(w)
@@ -73,6 +76,11 @@ def _street(seed: int = 0):
         keep = (np.linalg.norm(p, axis=1) < 50) & (p[:, 0] > -2)
         maps[k] = LocalMap(p[keep], map_n[keep] @ lw[:3, :3].T, cKDTree(p[keep]))
     track_pts, _ = _sample(rng, spacing=None, n=3000)
+    if parked:
+        # Cars are textured where facades and the road are often not: SfM's points crowd on them.
+        cars = [(o + rng.uniform(*ur, (150, 1)) * u + rng.uniform(*vr, (150, 1)) * v)
+                for o, _, u, v, ur, vr in _planes(parked)[:parked]]
+        track_pts = np.concatenate([track_pts, *cars])
     # Fake SfM world: a similarity of the LiDAR world (units of 1/3.2 m).
     s_true = 3.2
     sim_r = rotvec_to_matrix(np.array([0.3, -0.2, 0.5]))
@@ -141,6 +149,31 @@ def test_the_registrations_focal_scan_finds_how_much_a_wrong_focal_length_widene
     # The exact model: the scan keeps its focal length.
     _, _, exact = align_structure(sfm, maps, t0, s_true, lateral_scales=FOCAL_SCAN)
     assert exact["lateral_scale"] == 1.0, exact["focal_scan"]
+
+
+def test_registration_started_along_the_free_axes_reaches_a_lever_arm_one_start_cannot():
+    # A straight drive fixes neither the forward nor the sideways offset by the motion: the
+    # motion's translation can be 1.5 m short of the truth along the optical axis, beyond the
+    # 1 m one start may move, and on the road and the facades the points slide. Started again
+    # along the free axes, the registration finds it on the parked cars' backs.
+    sfm, maps, _, s_true = _street(parked=6)
+    t0 = T_TRUE.copy()
+    t0[:3, 3] += np.array([0.0, 0.0, 1.5])
+    t_one, _, one = align_structure(sfm, maps, t0, s_true)
+    assert translation_error(T_TRUE, t_one) > 0.4
+    free = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    t1, _, stats = align_structure(sfm, maps, t0, s_true, free_axes=free)
+    assert translation_error(T_TRUE, t1) < 0.02, stats["starts"]
+    assert rotation_error_deg(T_TRUE, t1) < 0.05
+    assert stats["starts"]["chosen"] is not None
+    assert max(stats["starts"]["on_surface"]) > 1.2 * one["inlier_fraction"]
+    # Without the cars nothing tells the starts apart by the margin: the first is kept.
+    sfm, maps, _, s_true = _street()
+    _, _, plain = align_structure(sfm, maps, t0, s_true, free_axes=free)
+    assert plain["starts"]["chosen"] is None
+    # Starts beyond the lever-arm bound are not tried.
+    starts = translation_starts(np.array([0.0, 0.0, -1.5]), np.array([[0.0, 0.0, 1.0]]))
+    assert [round(t[2], 3) for t in starts] == [-0.5, 0.5]
 
 
 def test_a_held_camera_stays_as_given_and_the_extrinsic_is_found_for_it():

@@ -131,8 +131,10 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     maps = build_local_maps(reg, lidar_poses, lambda k: drive[k].load_scan(), view_dir=T[2, :3], progress=adv)
     # Without turns neither SfM nor the turns measure the focal length: the registration scans it.
     straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
+    # The translation the motion did not fix: the registration starts again along those axes.
     t1, s1, st1 = align_structure(sfm, maps, T, he.scale,
-                                  lateral_scales=FOCAL_SCAN if straight and not hold_camera else ())
+                                  lateral_scales=FOCAL_SCAN if straight and not hold_camera else (),
+                                  free_axes=he.translation_axes[~he.translation_claimed])
     adv()
     rep["registration"] = st1
     # The scan's focal length is the surface adjustment's start only: where the adjustment's

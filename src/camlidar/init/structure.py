@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 
 from camlidar.geometry.pointcloud import estimate_normals, voxel_downsample
 from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec, rotvec_to_matrix
+from camlidar.params import MAX_LEVER_ARM_M
 
 MIN_POINTS = 200
 ICP_DISTANCES = (1.0, 0.5, 0.3, 0.2, 0.1)  # association gates, metres
@@ -38,6 +39,16 @@ ICP_DISTANCES = (1.0, 0.5, 0.3, 0.2, 0.1)  # association gates, metres
 # 0.776, 1.060, 1.067.
 FOCAL_SCAN = tuple(float(v) for v in np.exp(np.arange(np.log(0.7), np.log(1.41), 0.05)))
 FOCAL_SCAN_MIN_GAIN = 0.1  # relative gain of the share of points on a surface over m = 1
+# The registration's starts along each translation axis the motion did not fix (hand-eye on a
+# straight drive: the direction of travel and across it), metres from the motion's translation.
+# From one start the ICP slides along the road and the walls: on the simulated van rig (lever
+# arm 1.48 m) with its true camera, started at the motion's zero forward offset, it stopped 65 cm
+# short and the surface adjustment 31 cm short; the starts -1.75 ... -0.5 m all reached it within
+# 4 cm, with 23 % more points on a surface. A start replaces the first only by that margin: with
+# SfM's own intrinsics the share is flat within a few % over the starts (KITTI 0009, the roof and
+# van rigs), and the surface adjustment, not the registration, finds the translation there.
+START_OFFSETS_M = (-2.0, -1.0, 1.0, 2.0)
+START_MIN_GAIN = 0.1
 
 
 @dataclass
@@ -116,9 +127,12 @@ def _solve(frames: list[tuple[np.ndarray, LocalMap]], r0: np.ndarray, t0: np.nda
             return np.einsum("ij,ij->i", _transform(x, r0, s0, pc_c) - q_c, n_c)
 
         # Bounded: shrinking the model towards one point on a plane zeroes every residual, so the
-        # scale may move only by 20 % from the motion's, the rotation 6 deg, the translation 1 m.
-        lo = np.concatenate([np.full(3, -0.1), t0 - 1.0, [-0.2]])
-        hi = np.concatenate([np.full(3, 0.1), t0 + 1.0, [0.2]])
+        # scale may move only by 20 % from the motion's, the rotation 6 deg, the translation 1 m
+        # (and stays within MAX_LEVER_ARM_M of the LiDAR, unless it starts beyond).
+        t_lo = np.minimum(np.maximum(t0 - 1.0, -MAX_LEVER_ARM_M), t0)
+        t_hi = np.maximum(np.minimum(t0 + 1.0, MAX_LEVER_ARM_M), t0)
+        lo = np.concatenate([np.full(3, -0.1), t_lo, [-0.2]])
+        hi = np.concatenate([np.full(3, 0.1), t_hi, [0.2]])
         sol = least_squares(fun, np.clip(p, lo + 1e-9, hi - 1e-9), loss="cauchy", f_scale=f_scale,
                             x_scale=[0.01] * 3 + [0.05] * 3 + [0.01], max_nfev=50, bounds=(lo, hi))
         p = sol.x
@@ -156,9 +170,21 @@ def build_local_maps(frames: list[int], lidar_poses: np.ndarray, load_scan, neig
     return maps
 
 
+def _share(stats: dict) -> float:
+    """The share of all SfM points that ended on a surface (0 for a failed solve)."""
+    return 0.0 if stats.get("failed") else stats["inlier_fraction"]
+
+
+def translation_starts(t0: np.ndarray, free_axes: np.ndarray) -> list[np.ndarray]:
+    """Starts t0 + a u for each unit axis u of ``free_axes`` (K,3) and a in START_OFFSETS_M, within
+    MAX_LEVER_ARM_M of the LiDAR in every axis."""
+    starts = [t0 + a * np.asarray(u, dtype=np.float64) for u in free_axes for a in START_OFFSETS_M]
+    return [t for t in starts if np.abs(t).max() <= MAX_LEVER_ARM_M]
+
+
 def align_structure(sfm, maps: dict[int, LocalMap], T_start: np.ndarray, scale_start: float,  # noqa: N803
-                    max_depth_m: float = 40.0, lateral_scales: tuple[float, ...] = ()
-                    ) -> tuple[np.ndarray, float, dict]:
+                    max_depth_m: float = 40.0, lateral_scales: tuple[float, ...] = (),
+                    free_axes: np.ndarray | None = None) -> tuple[np.ndarray, float, dict]:
     """Rotation, translation and scale registering every frame's SfM points to its local map.
 
     Returns (T_cam_lidar, metres per SfM unit, statistics); ``stats["failed"]`` when too few
@@ -166,6 +192,9 @@ def align_structure(sfm, maps: dict[int, LocalMap], T_start: np.ndarray, scale_s
     length 1 % off stretches depth against width by 1 %), which the bundle adjustment
     (:func:`lidar_bundle_adjust`) removes. ``lateral_scales``: the focal-length scan (see
     FOCAL_SCAN); ``stats["lateral_scale"]`` is the m chosen (1.0 without a scan).
+    ``free_axes`` (K,3): translation directions (camera frame, unit) the motion left free; the
+    registration is started again along each (:func:`translation_starts`, at the chosen m) and
+    the start with the most points on a surface wins by START_MIN_GAIN (``stats["starts"]``).
     """
     frames = []
     for k in sorted(sfm.poses):
@@ -181,22 +210,34 @@ def align_structure(sfm, maps: dict[int, LocalMap], T_start: np.ndarray, scale_s
         return (np.asarray(T_start, dtype=np.float64), scale_start,
                 {"failed": True, "n_points": 0, "n_total": 0, "lateral_scale": 1.0})
     p, stats = _solve(frames, r0, t0, scale_start)
-    m_best = 1.0
+    m_best, info = 1.0, {}
     if lateral_scales:
         share = {}
         for m in lateral_scales:
             fr = [(pc * np.array([m, m, 1.0]), lm) for pc, lm in frames]
             p_m, st_m = _solve(fr, r0, t0, scale_start)
-            share[m] = (0.0 if st_m.get("failed") else st_m["inlier_fraction"], p_m, st_m)
+            share[m] = (_share(st_m), p_m, st_m)
         m_top = max(share, key=lambda m: share[m][0])
-        base = 0.0 if stats.get("failed") else stats["inlier_fraction"]
+        base = _share(stats)
         # Best at an end of the scan is no located maximum (a simulated roof rig: still rising
         # at 0.7 where the truth was 0.78).
         inside = m_top not in (min(share), max(share))
         if inside and share[m_top][0] > (1.0 + FOCAL_SCAN_MIN_GAIN) * base:
             m_best, (_, p, stats) = m_top, share[m_top]
-        stats = {**stats, "focal_scan": {"lateral_scales": list(share), "on_surface": [v[0] for v in share.values()],
-                                         "at_1": base, "chosen": m_best}}
+        info["focal_scan"] = {"lateral_scales": list(share), "on_surface": [v[0] for v in share.values()],
+                              "at_1": base, "chosen": m_best}
+    if free_axes is not None and len(free_axes):
+        fr = [(pc * np.array([m_best, m_best, 1.0]), lm) for pc, lm in frames]
+        tried = [(t, *_solve(fr, r0, t, scale_start)) for t in translation_starts(t0, free_axes)]
+        first = _share(stats)
+        shares = [_share(st) for _, _, st in tried]
+        top = int(np.argmax(shares)) if shares else -1
+        won = top >= 0 and shares[top] > (1.0 + START_MIN_GAIN) * first
+        info["starts"] = {"starts_m": [t.tolist() for t, _, _ in tried], "on_surface": shares, "first": first,
+                          "chosen": top if won else None}
+        if won:
+            _, p, stats = tried[top]
+    stats = {**stats, **info}
     T, s = _pose_from(p, r0, scale_start)  # noqa: N806
     stats["lateral_scale"] = m_best
     stats["rotation_change_deg"] = float(np.rad2deg(np.linalg.norm(matrix_to_rotvec(r0.T @ T[:3, :3]))))

@@ -34,6 +34,7 @@ from camlidar.alignment import image_edge_map, lidar_edge_points, seen_by_camera
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose, rotvec_to_matrix, transform_points
+from camlidar.params import MAX_LEVER_ARM_M
 
 DIRECTIONS: tuple[str, ...] = ("rx", "ry", "rz", "tx", "ty", "tz", "f")
 LEVELS_SIGMA_PX: tuple[float, ...] = (4.0, 2.0)
@@ -43,9 +44,6 @@ MAX_POINTS_PER_FRAME = 4000  # contour points a frame keeps (a random subset bey
 PROFILE_PX = 3.0  # a direction is seen when moving this far along it lowers the score clearly
 PROFILE_MIN_T = 3.0  # ... with a paired t over the frames of at least this
 MIN_FRAMES = 3
-# The translation search stays within this of the LiDAR in every axis (real rigs: 0.3-1.5 m).
-# Unbounded, on KITTI drive 0000's failed result (focal length 2x too long) it walked 6.5 m.
-MAX_LEVER_ARM_M = 2.0
 # A translation the search found on the refinement frames is kept only if frames it did not use
 # agree (paired t of their per-frame gains, see held_out_gain).
 HELD_OUT_MIN_T = 2.0
