@@ -28,13 +28,18 @@ T_TRUE = make_pose(rotvec_to_matrix(np.array([0.004, -0.006, 0.003])) @ R_CL, np
 CAM = Camera(720.0, 720.0, 615.0, 182.0, (-0.30, 0.10, 0.0005, -0.0004, 0.0), width=1242, height=375)
 
 
+def _parked_cars(n: int):
+    """The backs of n parked cars facing the car, at 8-40 m on both sides (as in _planes)."""
+    ex, ey, ez = np.eye(3)
+    return [(np.array([8.0 + 32.0 * i / max(n - 1, 1), (4.5 if i % 2 else -4.0), 0]), -ex, ey, ez,
+             (-0.9, 0.9), (-1.7, -0.2)) for i in range(n)]
+
+
 def _planes(parked: int = 0):
     """(point, normal, u-axis, v-axis, u-range, v-range) of the street's surfaces (LiDAR world);
-    ``parked``: that many more boxes' backs facing the car (parked cars, at 8-40 m on both sides)."""
+    ``parked``: that many parked cars' backs too (:func:`_parked_cars`)."""
     ex, ey, ez = np.eye(3)
-    cars = [(np.array([8.0 + 32.0 * i / max(parked - 1, 1), (4.5 if i % 2 else -4.0), 0]), -ex, ey, ez,
-             (-0.9, 0.9), (-1.7, -0.2)) for i in range(parked)]
-    return cars + [
+    return _parked_cars(parked) + [
         (np.array([0, 0, -1.7]), ez, ex, ey, (-10, 70), (-8, 8)),  # road
         (np.array([0, 8.0, 0]), -ey, ex, ez, (-10, 70), (-1.7, 8)),  # left facade
         (np.array([0, -7.0, 0]), ey, ex, ez, (-10, 70), (-1.7, 8)),  # right facade
@@ -79,7 +84,7 @@ def _street(seed: int = 0, parked: int = 0):
     if parked:
         # Cars are textured where facades and the road are often not: SfM's points crowd on them.
         cars = [(o + rng.uniform(*ur, (150, 1)) * u + rng.uniform(*vr, (150, 1)) * v)
-                for o, _, u, v, ur, vr in _planes(parked)[:parked]]
+                for o, _, u, v, ur, vr in _parked_cars(parked)]
         track_pts = np.concatenate([track_pts, *cars])
     # Fake SfM world: a similarity of the LiDAR world (units of 1/3.2 m).
     s_true = 3.2

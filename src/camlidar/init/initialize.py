@@ -37,7 +37,7 @@ from camlidar.init.motion import MotionResult, compensate
 from camlidar.init.odometry import poses_at_image_times, refine_poses
 from camlidar.init.progress import Stages
 from camlidar.init.sfm import SfMError, SfMResult, run_sfm
-from camlidar.init.structure import FOCAL_SCAN, align_structure, build_local_maps
+from camlidar.init.structure import FOCAL_SCAN, START_MIN_STD_M, align_structure, build_local_maps
 from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
 from camlidar.init.surface_priors import (
     PP_GUESS_STD_FRAC,
@@ -131,10 +131,11 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     maps = build_local_maps(reg, lidar_poses, lambda k: drive[k].load_scan(), view_dir=T[2, :3], progress=adv)
     # Without turns neither SfM nor the turns measure the focal length: the registration scans it.
     straight = he.diversity["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG
-    # The translation the motion did not fix: the registration starts again along those axes.
+    # Where the motion left the translation beyond one start's reach, the registration starts
+    # again along those axes.
     t1, s1, st1 = align_structure(sfm, maps, T, he.scale,
                                   lateral_scales=FOCAL_SCAN if straight and not hold_camera else (),
-                                  free_axes=he.translation_axes[~he.translation_claimed])
+                                  free_axes=he.translation_axes[he.translation_std_m > START_MIN_STD_M])
     adv()
     rep["registration"] = st1
     # The scan's focal length is the surface adjustment's start only: where the adjustment's

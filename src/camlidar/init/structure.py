@@ -47,8 +47,12 @@ FOCAL_SCAN_MIN_GAIN = 0.1  # relative gain of the share of points on a surface o
 # 4 cm, with 23 % more points on a surface. A start replaces the first only by that margin: with
 # SfM's own intrinsics the share is flat within a few % over the starts (KITTI 0009, the roof and
 # van rigs), and the surface adjustment, not the registration, finds the translation there.
+# Only axes the motion leaves this uncertain get starts: one start reaches 1 m. On turning drives
+# the hand-eye's unclaimed axes are within 0.08-0.14 m (simulated roof and van rigs), and the 8
+# starts there cost the demo 51 s of its 151 s structure stage and changed nothing.
 START_OFFSETS_M = (-2.0, -1.0, 1.0, 2.0)
 START_MIN_GAIN = 0.1
+START_MIN_STD_M = 0.5
 
 
 @dataclass
