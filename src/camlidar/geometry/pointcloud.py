@@ -29,7 +29,8 @@ def estimate_normals(points: np.ndarray, k: int = 12, max_flatness: float = 0.05
     """
     tree = cKDTree(points) if tree is None else tree
     query = points if at is None else points[at]
-    _, nn = tree.query(query, k=min(k, len(points)))
+    # Each query point's neighbours do not depend on the others: every core, the same result.
+    _, nn = tree.query(query, k=min(k, len(points)), workers=-1)
     nb = points[nn]  # (N,k,3)
     c = nb - nb.mean(axis=1, keepdims=True)
     cov = np.einsum("nki,nkj->nij", c, c) / nb.shape[1]
@@ -59,7 +60,7 @@ def point_to_plane_icp(
     stats: dict = {}
     for gate in gates:
         p = source @ T[:3, :3].T + T[:3, 3]
-        d, j = tree.query(p, distance_upper_bound=gate)
+        d, j = tree.query(p, distance_upper_bound=gate, workers=-1)
         ok = np.isfinite(d)
         if ok.sum() < 50:
             stats = {"inliers": int(ok.sum()), "failed": True}

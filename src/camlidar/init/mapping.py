@@ -11,6 +11,7 @@ frames, then its re-projection error (:class:`MappingRun`).
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -170,6 +171,7 @@ class MappingRun:
         again from the intrinsics it reached: a strong barrel lens mapped as a pinhole
         gives a bent model, mapped with the distortion found on it a consistent one.
         """
+        t0 = time.perf_counter()
         w, h = self.size
         if k1 and ff is not None:
             f0 = ff * max(w, h)
@@ -193,7 +195,7 @@ class MappingRun:
         self.models.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
         self.attempts.append({"strategy": f"fixed-then-{stage}", "start": ff, "start_k1": k1, "seed": self.seed,
                               "registered": rec.num_reg_images(), "reproj_px": err,
-                              "rotation_disagreement_deg": dis})
+                              "rotation_disagreement_deg": dis, "wall_s": round(time.perf_counter() - t0, 1)})
         # Good enough to stop: every intrinsic freed, the turns agree, nearly all frames in.
         good = stage == "all" and agree and dis is not None and rec.num_reg_images() >= 0.9 * self.n_frames
         return good, agree
@@ -214,6 +216,7 @@ class MappingRun:
 
     def incremental_attempt(self, trial: int, n_trials: int, ff: float | None, seed: int) -> bool:
         """COLMAP's incremental mapping refining the intrinsics as it goes; True when good enough to stop."""
+        t0 = time.perf_counter()
         w, h = self.size
         set_start(self.db, ff, w, h)
         self._step(f"mapping (try {trial + 1}/{n_trials})")
@@ -227,7 +230,7 @@ class MappingRun:
         self.models.append((rec.num_reg_images() * (2 if ok else 1) - _tie(err), "incremental", rec))
         self.attempts.append({"strategy": "incremental", "start": ff, "seed": seed,
                               "registered": rec.num_reg_images(), "plausible": ok, "reproj_px": err,
-                              "rotation_disagreement_deg": dis})
+                              "rotation_disagreement_deg": dis, "wall_s": round(time.perf_counter() - t0, 1)})
         return ok and rec.num_reg_images() >= 0.9 * self.n_frames
 
 

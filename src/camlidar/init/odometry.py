@@ -124,7 +124,7 @@ def refine_poses(
         start = out[k - 1] @ init
         guess = src @ start[:3, :3].T + start[:3, 3]
         # Normals only where the scan can meet the map: the merged map is 10x the scan.
-        d, j = tree.query(guess, k=8, distance_upper_bound=1.0)
+        d, j = tree.query(guess, k=8, distance_upper_bound=1.0, workers=-1)
         near = np.unique(j[np.isfinite(d)])
         rel, st = init, {"failed": True}
         if len(near) >= 50:
