@@ -20,7 +20,6 @@ the outcome of each adjustment is checked by the caller) and sets the threshold 
 from __future__ import annotations
 
 import os
-import sqlite3
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -132,64 +131,31 @@ def write_images(drive: Drive, frames: list[int], img_dir: Path, size: tuple[int
     return names
 
 
-def sift_threads() -> int:
-    """Threads for COLMAP's SIFT extraction and matching: every core this process may use.
-
-    Their output does not depend on the count once the images are numbered by name
-    (:func:`number_images_by_name`): on 20 frames of KITTI 0009, 2 threads gave the same
-    keypoints, descriptors, matches and two-view geometries, byte for byte, as one, in
-    19 + 28 s instead of 36 + 40 s.
-    """
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
-def extract_features(db: Path, img_dir: Path, camera_params: str | None, num_threads: int | None = None) -> None:
+def extract_features(db: Path, img_dir: Path, camera_params: str | None, num_threads: int) -> None:
     """SIFT features of every image into ``db``, one shared OPENCV camera (started at ``camera_params``
-    when given, COLMAP's parameter string), on the CPU, on ``num_threads`` (None: :func:`sift_threads`)."""
+    when given, COLMAP's parameter string), on the CPU."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "OPENCV"
     if camera_params is not None:
         reader.camera_params = camera_params
     extraction = pycolmap.FeatureExtractionOptions()
-    extraction.num_threads = sift_threads() if num_threads is None else num_threads
+    extraction.num_threads = num_threads  # see _matching_options: one thread for repeatable runs
     extraction.use_gpu = False
     pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               extraction_options=extraction, device=pycolmap.Device.cpu)
-    number_images_by_name(db)
 
 
-def number_images_by_name(db: Path) -> None:
-    """Renumber the database's images 1..N in the order of their names.
-
-    With several extraction threads COLMAP numbers the images in the order their features
-    are done (KITTI 0009: 6 of 20 swapped with a neighbour), and the ids decide the pairs'
-    order and orientation, and from there the mapping. Only the tables that hold image ids
-    before matching are renumbered; each image is its own frame (``frame_id`` = ``image_id``).
-    """
-    con = sqlite3.connect(str(db))
-    try:
-        old = [i for (i,) in con.execute("SELECT image_id FROM images ORDER BY name")]
-        if old == list(range(1, len(old) + 1)):
-            return
-        shift = 1 << 30  # above every id: no two rows share an id while they move
-        with con:
-            con.execute("CREATE TEMP TABLE renumbered (old INTEGER PRIMARY KEY, new INTEGER)")
-            con.executemany("INSERT INTO renumbered VALUES (?, ?)", [(o, k + 1) for k, o in enumerate(old)])
-            for table, column in (("images", "image_id"), ("keypoints", "image_id"), ("descriptors", "image_id"),
-                                  ("frame_data", "frame_id"), ("frame_data", "data_id")):
-                con.execute(f"UPDATE {table} SET {column} = {column} + {shift}")
-                con.execute(f"UPDATE {table} SET {column} = "
-                            f"(SELECT new FROM renumbered WHERE old = {table}.{column} - {shift})")
-    finally:
-        con.close()
-
-
-def _matching_options(num_threads: int | None):
+def _matching_options(num_threads: int):
     matching = pycolmap.FeatureMatchingOptions()
-    # Any thread count gives the same matches (see sift_threads); the RANSAC seed is fixed in
-    # _verification_options. Before both, the same straight drive gave fy +0.4 % in one run
-    # and -22 % in the next.
-    matching.num_threads = sift_threads() if num_threads is None else num_threads
+    # One thread and a fixed RANSAC seed: with several, the pairs' order and the
+    # verification's random draws change from run to run, and so did the whole
+    # initialization (the same straight drive gave fy +0.4 % in one run, -22 % in the next).
+    # Tried again with 2 threads and the images renumbered by name afterwards (they come out
+    # numbered in the order the threads finish): keypoints, matches and two-view geometries
+    # were byte-identical to one thread's in 8 of 8 databases of KITTI 0009, ~30 s faster,
+    # yet 1 of 5 whole runs mapped that drive to fx 694 instead of 765 (29.7 cm off instead
+    # of 3.8) for a cause not found. So one thread stays.
+    matching.num_threads = num_threads
     matching.use_gpu = False
     return matching
 
@@ -200,13 +166,13 @@ def _verification_options(seed: int):
     return verification
 
 
-def match_exhaustive(db: Path, num_threads: int | None, seed: int) -> None:
+def match_exhaustive(db: Path, num_threads: int, seed: int) -> None:
     """Every image pair matched and verified (CPU, RANSAC seeded)."""
     pycolmap.match_exhaustive(db, matching_options=_matching_options(num_threads),
                               verification_options=_verification_options(seed), device=pycolmap.Device.cpu)
 
 
-def match_sequential(db: Path, num_threads: int | None, seed: int, overlap: int) -> None:
+def match_sequential(db: Path, num_threads: int, seed: int, overlap: int) -> None:
     """Each image matched with the ``overlap`` next ones and verified (CPU, RANSAC seeded)."""
     pairing = pycolmap.SequentialPairingOptions()
     pairing.overlap = overlap

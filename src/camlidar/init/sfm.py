@@ -126,10 +126,9 @@ def run_sfm(
     ``camera`` (optional) is an initial guess of the intrinsics; SfM still refines it, unless
     ``hold_camera``: then it is known, mapped with held and returned as given (COLMAP's OPENCV
     model has no k3: the mapping uses the other eight, 0.16 px RMS off on the KITTI lens).
-    ``max_image_size`` bounds the longer side of the images given to SfM. ``num_threads`` for the
-    learned features' network and verification: more are faster, but then runs differ (the
-    default 1 repeats bit for bit); SIFT's extraction and matching repeat on every core
-    (:func:`camlidar.init.colmap_io.sift_threads`). ``lidar_poses``
+    ``max_image_size`` bounds the longer side of the images given to SfM. ``num_threads`` for
+    feature extraction and matching: more are faster, but then runs differ (the default 1
+    repeats bit for bit). ``lidar_poses``
     (frame -> LiDAR world pose, optional): a model whose rotation angles disagree with the
     LiDAR's by over 1 deg (:func:`rotation_disagreement_deg`) counts as implausible.
     ``focal_hint`` (a factor of the longer image side, e.g. from
@@ -249,12 +248,12 @@ class _SfMRun:
         """SIFT features of every image and exhaustive matching into ``db``, timed into ``timings``."""
         if self.on_step:
             self.on_step("features")
-        extract_features(db, self.img_dir, self.start)
+        extract_features(db, self.img_dir, self.start, self.num_threads)
         timings["features_s"] = time.perf_counter() - t0
         t1 = time.perf_counter()
         if self.on_step:
             self.on_step("matching")
-        match_exhaustive(db, None, self.seed)
+        match_exhaustive(db, self.num_threads, self.seed)
         timings["matching_s"] = time.perf_counter() - t1
 
     def _learned(self, db: Path, window: int, top_k: int, timings: dict[str, float]) -> dict:

@@ -30,7 +30,7 @@ from camlidar.init.worker import call_in_worker
 
 
 def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_poses: dict[int, np.ndarray],
-                       overlap: int = 8, num_threads: int | None = None, seed: int = 0, min_angle_deg: float = 0.5,
+                       overlap: int = 8, num_threads: int = 1, seed: int = 0, min_angle_deg: float = 0.5,
                        on_step=None, verbose: bool = False) -> SfMResult:
     """Tracks over ``frames`` with the cameras held at ``cam_poses`` (camera-to-world, metres).
 
@@ -53,7 +53,7 @@ def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_pose
 
 
 def _tracks(tmp_p: Path, img_dir: Path, names: dict[str, int], camera: Camera, cam_poses: dict[int, np.ndarray],
-            overlap: int, num_threads: int | None, seed: int, min_angle_deg: float, verbose: bool):
+            overlap: int, num_threads: int, seed: int, min_angle_deg: float, verbose: bool):
     """Features, sequential matches and triangulation: triangulate_tracks' worker. Returns the
     points, their errors, the observations and the mean re-projection error."""
     colmap_log_level(verbose)  # a fresh process: glog at its default
