@@ -153,8 +153,9 @@ def _matching_options(num_threads: int):
     # Tried again with 2 threads and the images renumbered by name afterwards (they come out
     # numbered in the order the threads finish): keypoints, matches and two-view geometries
     # were byte-identical to one thread's in 8 of 8 databases of KITTI 0009, ~30 s faster,
-    # yet 1 of 5 whole runs mapped that drive to fx 694 instead of 765 (29.7 cm off instead
-    # of 3.8) for a cause not found. So one thread stays.
+    # yet in a benchmark run KITTI 0009 mapped to fx 694 instead of 765 (29.7 cm off instead
+    # of 3.8) and KITTI 0000 to 1463 instead of 542, while another whole run and three SfM
+    # runs of 0009 were unaffected; cause not found. So one thread stays.
     matching.num_threads = num_threads
     matching.use_gpu = False
     return matching
