@@ -33,13 +33,43 @@ def estimate_normals(points: np.ndarray, k: int = 12, max_flatness: float = 0.05
     _, nn = tree.query(query, k=min(k, len(points)), workers=-1)
     nb = points[nn]  # (N,k,3)
     c = nb - nb.mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", c, c) / nb.shape[1]
-    w, v = np.linalg.eigh(cov)
-    normals = v[:, :, 0]
+    cov = (c.transpose(0, 2, 1) @ c) / nb.shape[1]
+    w, normals = smallest_eigenvector_3x3(cov)
     # Planar: the smallest spread small, the middle one not (a single scan ring is a line,
     # whose "normal" is any direction across it).
     flat = (w[:, 0] / np.maximum(w.sum(axis=1), 1e-12) < max_flatness) & (w[:, 1] > 0.05 * w[:, 2])
     return normals, flat
+
+
+def smallest_eigenvector_3x3(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (N,3), ascending, of symmetric 3x3 matrices (N,3,3), and the unit eigenvector
+    (N,3) of the smallest.
+
+    In closed form (the trigonometric solution of the characteristic cubic; the eigenvector as
+    the longest cross product of two rows of cov - w0 I), because LAPACK's eigh, one call per
+    matrix, was the largest single cost of the normals: on the local maps of the demo drive
+    (110-165 k points each) 0.26-0.48 s against 0.10-0.14 s, with the same planar points
+    (flat mask identical on 8 maps), normals within 5e-8 rad and eigenvalues within 1e-12 of
+    the largest. The eigenvector's sign is arbitrary, as eigh's is: every use squares n.(x - q).
+    """
+    a00, a11, a22 = cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]
+    a01, a02, a12 = cov[:, 0, 1], cov[:, 0, 2], cov[:, 1, 2]
+    q = (a00 + a11 + a22) / 3
+    b00, b11, b22 = a00 - q, a11 - q, a22 - q
+    p = np.sqrt((b00**2 + b11**2 + b22**2 + 2 * (a01**2 + a02**2 + a12**2)) / 6)
+    ps = np.where(p > 0, p, 1.0)  # p = 0: three equal eigenvalues, any vector
+    det = b00 * (b11 * b22 - a12**2) - a01 * (a01 * b22 - a12 * a02) + a02 * (a01 * a12 - b11 * a02)
+    half_det = det / (2 * ps**3)
+    phi = np.arccos(np.clip(half_det, -1.0, 1.0)) / 3
+    w2 = q + 2 * p * np.cos(phi)
+    w0 = q + 2 * p * np.cos(phi + 2 * np.pi / 3)
+    w = np.stack([w0, 3 * q - w0 - w2, w2], axis=1)
+    m = cov - w0[:, None, None] * np.eye(3)
+    cands = np.stack([np.cross(m[:, 0], m[:, 1]), np.cross(m[:, 0], m[:, 2]), np.cross(m[:, 1], m[:, 2])], axis=1)
+    best = cands[np.arange(len(cov)), np.argmax(np.einsum("nci,nci->nc", cands, cands), axis=1)]
+    norm = np.linalg.norm(best, axis=1, keepdims=True)
+    v = np.where(norm > 0, best / np.where(norm > 0, norm, 1.0), np.array([0.0, 0.0, 1.0]))
+    return w, v
 
 
 def point_to_plane_icp(
