@@ -113,3 +113,31 @@ def test_read_scan(tmp_path):
         read_scan(tmp_path / "nan.bin")
     with pytest.raises(InputError, match="scan file not found"):
         read_scan(tmp_path / "missing.bin")
+
+
+def test_deskewed_scan_is_cached_and_returned_as_a_copy(tmp_path):
+    from dataclasses import replace
+
+    from camlidar.data.drive import Compensation, Frame, _deskewed
+    from camlidar.geometry.transforms import make_pose
+
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-20, 20, (500, 3)), rng.uniform(-0.05, 0.05, 500), rng.uniform(0, 1, 500)])
+    path = tmp_path / "t.bin"
+    np.column_stack([pts[:, :3], pts[:, 4], pts[:, 3]]).astype(np.float32).tofile(path)
+    times = np.array([0.0, 0.1, 0.2])
+    poses = np.stack([make_pose(np.eye(3), [10.0 * t, 0.0, 0.0]) for t in times])
+    plain = Frame(1, tmp_path / "i.png", path, scan_time=0.1, scan_fields=("x", "y", "z", "intensity", "time"))
+    comp = replace(plain, compensation=Compensation(times, poses, 1, 0.15))
+    first = comp.load_scan()
+    assert id(comp) in _deskewed
+    # 10 m/s along x: a point measured at +dt is 10 * (0.15 - 0.1 - dt) m further back at t_ref.
+    expected = pts[:, 0] - 10.0 * (0.05 - pts[:, 3])
+    np.testing.assert_allclose(first[:, 0], expected, atol=1e-4)
+    first[:] = 0.0  # the caller's copy, not the cache's
+    np.testing.assert_allclose(comp.load_scan()[:, 0], expected, atol=1e-4)
+    # Another compensation of the same file is another frame object: not the cached scan.
+    other = replace(plain, compensation=Compensation(times, poses, 1, 0.1))
+    np.testing.assert_allclose(other.load_scan()[:, 0], pts[:, 0] - 10.0 * (0.0 - pts[:, 3]), atol=1e-4)
+    plain.load_scan()
+    assert id(plain) not in _deskewed  # raw scans are read, not kept

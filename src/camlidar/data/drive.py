@@ -33,6 +33,8 @@ from __future__ import annotations
 import math
 import os
 import warnings
+import weakref
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -45,6 +47,11 @@ from camlidar.errors import InputError
 from camlidar.geometry.sweep import SweepModel, deskew
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+# Motion-compensated scans kept in memory (see Frame.load_scan): the initialization and the
+# refinement read the same deskewed scans several times (KITTI 0009: 241 deskews of 51 scans,
+# 19 s), and 64 scans of a 64-beam LiDAR are ~120 MB.
+DESKEWED_CACHE_SCANS = 64
+_deskewed: OrderedDict[int, tuple[weakref.ref, np.ndarray]] = OrderedDict()
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
@@ -197,12 +204,21 @@ class Frame:
     def load_scan(self) -> np.ndarray:
         """(N,4) float32: x, y, z, intensity in the LiDAR frame (at the image's time once
         motion-compensated)."""
+        if self.compensation is not None and (hit := _deskewed.get(id(self))) is not None and hit[0]() is self:
+            _deskewed.move_to_end(id(self))
+            return hit[1].copy()  # a copy: callers may change theirs in place
         pts, times = self.load_raw()
         c = self.compensation
         if c is None or times is None:
             return pts
         xyz = deskew(pts[:, :3], times, c.times, c.poses, c.k, c.t_ref)
-        return np.concatenate([xyz.astype(np.float32), pts[:, 3:]], axis=1)
+        out = np.concatenate([xyz.astype(np.float32), pts[:, 3:]], axis=1)
+        # Keyed by the frame object (a compensated frame is never changed, only replaced), held
+        # by a weak reference so that an id reused after the frame is gone is not a hit.
+        _deskewed[id(self)] = (weakref.ref(self), out.copy())
+        while len(_deskewed) > DESKEWED_CACHE_SCANS:
+            _deskewed.popitem(last=False)
+        return out
 
     def load_points(self) -> np.ndarray:
         """(N,3) float64 x, y, z in the LiDAR frame: what every geometric step works on."""
