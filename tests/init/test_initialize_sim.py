@@ -65,6 +65,7 @@ def test_calibrate_holds_a_camera_given_alone_and_finds_the_extrinsic_for_it(tur
     assert est.camera.params.tolist() == gt.camera.params.tolist()
     log = json.loads((out / "log.json").read_text())
     assert log["initialization"]["camera_held"] and log["initialization"]["sfm"]["strategy"] == "held"
+    assert all(a["wall_s"] > 0 for a in log["initialization"]["sfm"]["attempts"])  # each try's time, held too
     assert log["initialization"]["structure"]["used"], log["initialization"]["structure"]["warnings"]
     assert rotation_error_deg(gt.T_cam_lidar, est.T_cam_lidar) < 0.3
     assert translation_error(gt.T_cam_lidar, est.T_cam_lidar) < 0.05

@@ -203,6 +203,7 @@ class MappingRun:
     def held_attempt(self) -> None:
         """Map with the intrinsics held at the database's camera (a known one) and never freed."""
         self._step("mapping, known intrinsics")
+        t0 = time.perf_counter()
         rec = _map(self.db, self.img_dir, self.work / "held", 1, self.seed, refine_intrinsics=False)
         if rec is None:
             return
@@ -212,7 +213,7 @@ class MappingRun:
         self.models.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), "held", rec))
         self.attempts.append({"strategy": "held", "start": None, "seed": self.seed,
                               "registered": rec.num_reg_images(), "reproj_px": err,
-                              "rotation_disagreement_deg": dis})
+                              "rotation_disagreement_deg": dis, "wall_s": round(time.perf_counter() - t0, 1)})
 
     def incremental_attempt(self, trial: int, n_trials: int, ff: float | None, seed: int) -> bool:
         """COLMAP's incremental mapping refining the intrinsics as it goes; True when good enough to stop."""
