@@ -172,6 +172,11 @@ def _apply(st: _State, dg: np.ndarray, dp: np.ndarray, free: tuple[int, ...]) ->
                   st.points + dp)
 
 
+def _per_point_rows(x: np.ndarray) -> np.ndarray:
+    """(M,G,3) per-point blocks side by side as one (G,3M) matrix: sums over the points become one product."""
+    return x.transpose(1, 0, 2).reshape(x.shape[1], -1)
+
+
 def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, iterations: int = 30
         ) -> tuple[_State, np.ndarray]:
     """Levenberg-Marquardt with the points eliminated (Schur complement), Cauchy by reweighting.
@@ -208,13 +213,13 @@ def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, iterati
         gp += (w_s * surf.ok * r_s)[:, None] * ns
         c += 1e-9 * np.eye(3)  # points seen nowhere valid
         improved = False
-        b_rows = b.transpose(1, 0, 2).reshape(ng, 3 * m)
+        b_rows = _per_point_rows(b)
         for _try in range(8):
             cd = c + lam * np.einsum("mii->mi", c)[:, :, None] * np.eye(3)
             ad = a + lam * np.diag(np.diag(a))
             cinv = np.linalg.inv(cd)
-            bc_rows = (b @ cinv).transpose(1, 0, 2).reshape(ng, 3 * m)  # (B C^-1) per point, (G, 3M)
-            s_mat = ad - bc_rows @ b_rows.T
+            bc_rows = _per_point_rows(b @ cinv)
+            s_mat = ad - bc_rows @ b_rows.T  # the Schur complement of the points
             rhs = g - bc_rows @ gp.reshape(-1)
             dg = -np.linalg.solve(s_mat, rhs)
             dp = -(cinv @ (gp + b.transpose(0, 2, 1) @ dg)[:, :, None])[:, :, 0]
@@ -232,7 +237,7 @@ def _lm(prob: _Problem, st: _State, surf: _Surfaces, pri: SurfacePriors, iterati
     # Covariance of the globals at the solution (no damping).
     try:
         cinv = np.linalg.inv(c)
-        s_mat = a - (b @ cinv).transpose(1, 0, 2).reshape(ng, 3 * m) @ b.transpose(1, 0, 2).reshape(ng, 3 * m).T
+        s_mat = a - _per_point_rows(b @ cinv) @ b_rows.T
         cov = np.linalg.inv(s_mat)
     except np.linalg.LinAlgError:
         pass
