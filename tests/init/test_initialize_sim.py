@@ -34,6 +34,7 @@ def test_initialize_cli_on_a_small_simulated_turning_drive(turning_drive, tmp_pa
     report = json.loads((out / "initialize.json").read_text())
     assert report["sfm"]["registered"] >= 12
     assert set(report["stage_times_s"]) >= {"LiDAR odometry", "structure-from-motion", "hand-eye"}
+    assert "features_wait_s" in report["sfm"]["timings_s"]  # SIFT ran beside the LiDAR pose refinement
     # The focal length from the LiDAR's turns starts SfM; the surface bundle adjustment then
     # fixes focal length, rotation and translation (a hand-eye alone was 61 cm off here).
     assert abs(report["focal_from_turns"]["focal_px"] / gt.camera.fx - 1) < 0.05

@@ -8,6 +8,7 @@ calibration with its observability analysis. The result is a full Calibration an
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from dataclasses import dataclass, field, replace
@@ -33,10 +34,11 @@ from camlidar.init.handeye import (
     consistent_frames,
     hand_eye,
 )
+from camlidar.init.learned import resolve_features
 from camlidar.init.motion import MotionResult, compensate
 from camlidar.init.odometry import poses_at_image_times, refine_poses
 from camlidar.init.progress import Stages
-from camlidar.init.sfm import SfMError, SfMResult, run_sfm
+from camlidar.init.sfm import SfMError, SfMResult, SiftPrefetch, run_sfm
 from camlidar.init.structure import FOCAL_SCAN, START_MIN_STD_M, align_structure, build_local_maps
 from camlidar.init.surface_ba import lidar_bundle_adjust, unusual_lens_warnings
 from camlidar.init.surface_priors import (
@@ -250,7 +252,7 @@ class _SfMAttempt:
 
 def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar_at_images: np.ndarray, *,
                  camera: Camera | None, focal_hint: float | None, config: InitConfig,
-                 hold_camera: bool = False) -> _SfMAttempt:
+                 hold_camera: bool = False, prefetched: SiftPrefetch | None = None) -> _SfMAttempt:
     """SfM on ``indices``, its model checked against the LiDAR's motion and cut to the part that agrees."""
     warnings: list[str] = []
     with st.stage(stage, total=4) as adv:
@@ -258,7 +260,7 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
             sfm = run_sfm(drive, indices, max_image_size=config.max_image_size, camera=camera,
                           on_step=lambda s: adv(description=s), focal_hint=focal_hint,
                           lidar_poses={k: lidar_at_images[k] for k in indices}, verbose=config.verbose,
-                          features=config.features, hold_camera=hold_camera)
+                          features=config.features, hold_camera=hold_camera, prefetched=prefetched)
         except SfMError as e:
             return _SfMAttempt(None, [], None, [], {"error": str(e)}, str(e), e)
     cam = sfm.camera
@@ -310,6 +312,7 @@ class _Run:
     st: Stages
     report: dict
     warnings: list[str] = field(default_factory=list)
+    motion: MotionResult | None = None
     raw_poses: np.ndarray | None = None  # (N,4,4) KISS-ICP poses of every scan
     lidar_poses: np.ndarray | None = None  # ... refined over the frames of ``window``
     lidar_at_images: np.ndarray | None = None  # ... at the image times
@@ -354,12 +357,20 @@ def initialize(
         raise CamlidarError(f"{drive.root}: initialization needs at least 3 frames, the drive has {len(drive)}")
     drive.check_image_sizes()
     report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": config.n_frames}
-    with Stages(progress) as st:
+    with Stages(progress) as st, contextlib.ExitStack() as cleanup:
         run = _Run(drive, config, st, report)
-        _lidar_motion(run, motion)
+        _lidar_odometry(run, motion)
+        # SfM's features need only the images of the chosen frames: on the other core while the
+        # LiDAR poses are refined (the same database as after them, see SiftPrefetch).
+        sift = None
+        if resolve_features(config.features) == "sift":
+            sift = cleanup.enter_context(SiftPrefetch(run.drive, run.sel.indices, config.max_image_size, camera,
+                                                      verbose=config.verbose))
+        _lidar_refinement(run)
         drive = run.drive  # motion-compensated from here on
         hint = _focal_hint(run) if camera is None else None
-        att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config, hold_camera=hold_camera))
+        att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config, hold_camera=hold_camera),
+                                     sift)
         sfm, reg, first = att.sfm, att.reg, att.first
         run.warnings += att.warnings
         report["sfm"] = att.report
@@ -394,9 +405,8 @@ def initialize(
     return InitResult(calib, report, run.warnings, run.lidar_at_images, sfm, g_lidar, g_cam, run.drive)
 
 
-def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
-    """The LiDAR odometry with the motion-compensated scans, the SfM frames chosen on its motion,
-    its refinement around them and the LiDAR poses at the image times."""
+def _lidar_odometry(run: _Run, motion: MotionResult | None) -> None:
+    """The LiDAR odometry with the motion-compensated scans, and the SfM frames chosen on its motion."""
     report, st = run.report, run.st
     max_range = run.config.max_range
     if motion is None:
@@ -405,6 +415,7 @@ def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
                                 on_frame=adv)
         run.warnings += motion.warnings
     run.drive = drive = motion.drive
+    run.motion = motion
     run.raw_poses = motion.poses
     report["lidar_odometry"] = {**motion.report, "max_range_m": max_range}
     travel = motion.report.get("path_length_m", 0.0)
@@ -413,18 +424,23 @@ def _lidar_motion(run: _Run, motion: MotionResult | None) -> None:
         raise CamlidarError(f"{drive.root}: the LiDAR odometry measured {travel:.2f} m of travel over {len(drive)} "
                             f"frames: the initialization needs a drive that moves (a few metres, ideally with turns)")
 
-    with st.stage("frame selection") as adv:
+    with st.stage("frame selection"):
         run.sel = select_motion_frames(run.raw_poses, run.config.n_frames)
         run.warnings += run.sel.warnings
     report["frame_selection"] = _selection_report(run.sel)
 
+
+def _lidar_refinement(run: _Run) -> None:
+    """The odometry refined around the chosen frames (deskewed again along it, and refined again),
+    and the LiDAR poses at the image times."""
+    report, st, motion, drive = run.report, run.st, run.motion, run.drive
     run.refine("LiDAR pose refinement", min(run.sel.indices) - 2, max(run.sel.indices) + 2)
     if motion.source is not None:
         # Deskewed along the refined poses, then refined again (see MotionResult.redeskewed).
         run.drive = drive = motion.redeskewed(run.lidar_poses).drive
         run.refine("LiDAR pose refinement (deskewed again)", *run.window)
 
-    with st.stage("time alignment") as adv:
+    with st.stage("time alignment"):
         run.lidar_at_images, max_shift = poses_at_image_times(drive, run.lidar_poses)
     report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
                                 "interpolated": bool(max_shift > 0)}
@@ -438,9 +454,11 @@ def _focal_hint(run: _Run) -> float | None:
     return None if f_turns is None else f_turns / max(run.drive.image_size())
 
 
-def _structure_from_motion(run: _Run, sfm_args: dict) -> _SfMAttempt:
-    """SfM on the selected frames, run again on a sparser selection when no rigid rig fits its model."""
-    att = _sfm_attempt(run.st, "structure-from-motion", run.drive, run.sel.indices, run.lidar_at_images, **sfm_args)
+def _structure_from_motion(run: _Run, sfm_args: dict, sift: SiftPrefetch | None = None) -> _SfMAttempt:
+    """SfM on the selected frames (from ``sift``'s features when given), run again on a sparser
+    selection when no rigid rig fits its model."""
+    att = _sfm_attempt(run.st, "structure-from-motion", run.drive, run.sel.indices, run.lidar_at_images,
+                       prefetched=sift, **sfm_args)
     n_init = run.config.n_frames
     n_retry = retry_n_init(n_init, len(run.drive))
     if att.failure is not None and n_retry is not None:

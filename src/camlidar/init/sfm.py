@@ -14,6 +14,7 @@ SIFT on the same images; :attr:`SfMResult.features_fallback` says why.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 import time
 from collections.abc import Callable
@@ -44,7 +45,7 @@ from camlidar.init.learned import (
 )
 from camlidar.init.mapping import INTRINSIC_STAGES, MappingRun, final_ba, map_best_model
 from camlidar.init.sfm_checks import MAX_ROTATION_DISAGREEMENT_DEG, plausibility_problems, rotation_disagreement_deg
-from camlidar.init.worker import call_in_worker
+from camlidar.init.worker import Worker, call_in_worker
 
 _HINT = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "
          "fewer moving objects), or give an initial camera")
@@ -120,6 +121,7 @@ def run_sfm(
     xfeat_window: int = DEFAULT_WINDOW,
     xfeat_keypoints: int = DEFAULT_TOP_K,
     hold_camera: bool = False,
+    prefetched: SiftPrefetch | None = None,
 ) -> SfMResult:
     """Run SfM on the frames ``indices`` of ``drive``; raise SfMError when it fails.
 
@@ -137,31 +139,135 @@ def run_sfm(
     ``features``: "sift", "xfeat" or "auto" (XFeat when its package is installed; see the
     module doc for the fallback). ``xfeat_window``: each frame is matched with that many
     next ones (the learned matcher only: SIFT matches every pair); ``xfeat_keypoints``: XFeat's
-    top-k per image.
+    top-k per image. ``prefetched``: SIFT features of these frames already under way
+    (:class:`SiftPrefetch`); run_sfm closes them, used or not.
     """
     colmap_log_level(verbose)  # COLMAP's per-image log lines would drown the progress bars
     if len(indices) < 3:
         raise SfMError(f"structure-from-motion needs at least 3 frames, got {len(indices)}")
     kind = resolve_features(features)
+    if prefetched is not None and not (kind == "sift" and prefetched.serves(indices, camera, max_image_size,
+                                                                           num_threads, seed)):
+        prefetched.close()
+        prefetched = None
     width, height = drive.image_size()
-    factor = min(1.0, max_image_size / max(width, height))
     min_registered = min_registered or max(3, int(np.ceil(0.5 * len(indices))))
-    small = (round(width * factor), round(height * factor)) if factor < 1 else (width, height)
-    with tempfile.TemporaryDirectory(prefix="camlidar_sfm_") as tmp:
-        tmp_p = Path(tmp)
-        img_dir = tmp_p / "images"
-        img_dir.mkdir()
-        t0 = time.perf_counter()
-        names = write_images(drive, indices, img_dir, small if factor < 1.0 else None)
-        start = None if camera is None else colmap_opencv_params(camera.scaled(small[0] / width) if factor < 1
-                                                                 else camera)
-        sfm = _SfMRun(tmp_p, img_dir, names, indices, (width, height), small, camera, start, min_registered,
-                      num_threads, seed, focal_factors, retries, None, lidar_poses, focal_hint, verbose,
-                      hold_camera)
+    with contextlib.ExitStack() as stack:
+        if prefetched is not None:
+            stack.callback(prefetched.close)
+            tmp_p, images, t0 = prefetched.folder, prefetched.images, prefetched.t0
+            t_wait = time.perf_counter()
+            sift_timings = prefetched.wait(on_step)
+            # What the prefetch did not hide behind the LiDAR stages (0: it was done already).
+            sift_timings["features_wait_s"] = time.perf_counter() - t_wait
+        else:
+            tmp_p = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="camlidar_sfm_")))
+            t0 = time.perf_counter()
+            images = _write_sfm_images(drive, indices, max_image_size, camera, tmp_p)
+            sift_timings = None
+        sfm = _SfMRun(tmp_p, images.img_dir, images.names, indices, (width, height), images.small, camera,
+                      images.start, min_registered, num_threads, seed, focal_factors, retries, None, lidar_poses,
+                      focal_hint, verbose, hold_camera, sift_timings)
         # COLMAP's calls run minutes each without returning to Python: in a worker process, so
         # that Ctrl-C stops them and this folder is removed (camlidar.init.worker).
         return call_in_worker(_features_and_mapping, sfm, kind, t0, xfeat_window, xfeat_keypoints,
                               work_dir=tmp_p, on_step=on_step)
+
+
+@dataclass
+class _SfMImages:
+    img_dir: Path
+    names: dict[str, int]  # file name -> frame index
+    small: tuple[int, int]  # (w, h) of the images given to COLMAP
+    start: str | None  # the start camera as COLMAP's parameter string
+
+
+def _write_sfm_images(drive: Drive, indices: list[int], max_image_size: int, camera: Camera | None,
+                      folder: Path) -> _SfMImages:
+    """The frames' images, bounded to ``max_image_size``, into ``folder``/images, and the start camera."""
+    width, height = drive.image_size()
+    factor = min(1.0, max_image_size / max(width, height))
+    small = (round(width * factor), round(height * factor)) if factor < 1 else (width, height)
+    img_dir = folder / "images"
+    img_dir.mkdir()
+    names = write_images(drive, indices, img_dir, small if factor < 1.0 else None)
+    start = None if camera is None else colmap_opencv_params(camera.scaled(small[0] / width) if factor < 1
+                                                             else camera)
+    return _SfMImages(img_dir, names, small, start)
+
+
+class SiftPrefetch:
+    """SfM's SIFT features and matches of ``indices``, computed in a worker process from now on.
+
+    They need only the images, the frames and the user's camera (None: COLMAP's default start),
+    not the LiDAR poses nor the focal length from the turns that the mapping starts from: the
+    initialization starts them as soon as the frames are chosen, and the LiDAR pose refinement
+    runs on the other core meanwhile (KITTI 0009: features 28 s and matching 29 s beside the two
+    refinements' 54 s). :func:`run_sfm` maps from them when given the same frames, camera,
+    image size, threads and seed (the database is then the one it would have built: the same
+    one-thread extraction and seeded matching); otherwise it closes them and starts afresh.
+    :meth:`close` ends the worker and removes the folder; use it as a context manager.
+    """
+
+    def __init__(self, drive: Drive, indices: list[int], max_image_size: int = 1600, camera: Camera | None = None,
+                 num_threads: int = 1, seed: int = 0, verbose: bool = False) -> None:
+        self.key = (list(indices), max_image_size, num_threads, seed)
+        self.camera = camera
+        self._tmp = tempfile.TemporaryDirectory(prefix="camlidar_sfm_")
+        self.folder = Path(self._tmp.name)
+        self.worker: Worker | None = None
+        try:
+            self.t0 = time.perf_counter()
+            self.images = _write_sfm_images(drive, indices, max_image_size, camera, self.folder)
+            work = self.folder / "sift"
+            work.mkdir()
+            self.worker = Worker(_sift_features, work / "database.db", self.images.img_dir, self.images.start,
+                                 num_threads, seed, self.t0, verbose, work_dir=self.folder, steps=True)
+        except BaseException:
+            self.close()
+            raise
+
+    def serves(self, indices: list[int], camera: Camera | None, max_image_size: int, num_threads: int,
+               seed: int) -> bool:
+        return self.key == (list(indices), max_image_size, num_threads, seed) and camera is self.camera
+
+    def wait(self, on_step: Callable[[str], None] | None = None) -> dict[str, float]:
+        """The features' and matches' timings once the worker is done (its error raised here)."""
+        if self.worker is None:
+            raise SfMError("the SfM features were closed before they were used")
+        try:
+            return self.worker.wait(on_step)
+        finally:
+            self.worker = None
+
+    def close(self) -> None:
+        if self.worker is not None:
+            self.worker.stop()
+            self.worker = None
+        self._tmp.cleanup()
+
+    def __enter__(self) -> SiftPrefetch:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _sift_features(db: Path, img_dir: Path, start: str | None, num_threads: int, seed: int, t0: float,
+                   verbose: bool, on_step: Callable[[str], None] | None = None) -> dict[str, float]:
+    """SIFT features of every image and exhaustive matching into ``db``; their timings (``t0``: when
+    the images began to be written)."""
+    colmap_log_level(verbose)  # in SiftPrefetch's worker, a fresh process: glog at its default
+    if on_step:
+        on_step("features")
+    extract_features(db, img_dir, start, num_threads)
+    timings = {"features_s": time.perf_counter() - t0}
+    t1 = time.perf_counter()
+    if on_step:
+        on_step("matching")
+    match_exhaustive(db, num_threads, seed)
+    timings["matching_s"] = time.perf_counter() - t1
+    return timings
 
 
 def _features_and_mapping(sfm: _SfMRun, kind: str, t0: float, window: int, top_k: int,
@@ -207,18 +313,23 @@ class _SfMRun:
     focal_hint: float | None
     verbose: bool
     hold: bool = False  # the camera is known: mapped with held, returned as given
+    sift_timings: dict[str, float] | None = None  # the SIFT database is in place already (SiftPrefetch)
 
     def run(self, kind: str, t0: float, window: int = DEFAULT_WINDOW, top_k: int = DEFAULT_TOP_K) -> SfMResult:
         """Features ``kind`` ("sift" or "xfeat"), matches and mapping in a folder of their own."""
         work = self.work / kind
-        work.mkdir()
         db = work / "database.db"
         timings: dict[str, float] = {}
         stats: dict = {}
-        if kind == "xfeat":
-            stats = self._learned(db, window, top_k, timings)
+        if kind == "sift" and self.sift_timings is not None:
+            timings.update(self.sift_timings)
         else:
-            self._sift(db, timings, t0)
+            work.mkdir()
+            if kind == "xfeat":
+                stats = self._learned(db, window, top_k, timings)
+            else:
+                timings.update(_sift_features(db, self.img_dir, self.start, self.num_threads, self.seed, t0,
+                                              self.verbose, self.on_step))
         t2 = time.perf_counter()
         # COLMAP starts from a focal length of 1.2 x the image size when nothing is known; a
         # wide lens (KITTI: 0.58 x width) then fails to register. Try a few starting focal
@@ -243,18 +354,6 @@ class _SfMRun:
                           run.attempts, self.camera if self.hold else None)
         res.features, res.match_stats = kind, stats
         return res
-
-    def _sift(self, db: Path, timings: dict[str, float], t0: float) -> None:
-        """SIFT features of every image and exhaustive matching into ``db``, timed into ``timings``."""
-        if self.on_step:
-            self.on_step("features")
-        extract_features(db, self.img_dir, self.start, self.num_threads)
-        timings["features_s"] = time.perf_counter() - t0
-        t1 = time.perf_counter()
-        if self.on_step:
-            self.on_step("matching")
-        match_exhaustive(db, self.num_threads, self.seed)
-        timings["matching_s"] = time.perf_counter() - t1
 
     def _learned(self, db: Path, window: int, top_k: int, timings: dict[str, float]) -> dict:
         stats = learned_features_and_matches(db, self.img_dir, self.start, self.seed, self.num_threads, window,

@@ -93,43 +93,76 @@ def call_in_worker(fn: Callable[..., Any], *args: Any, work_dir: Path,
     take an ``on_step`` keyword). KeyboardInterrupt (Ctrl-C, or SIGTERM as the CLI maps it)
     ends the worker and propagates.
     """
-    work_dir = Path(work_dir)
-    stem = f"worker-{time.monotonic_ns()}"
-    job, result = work_dir / f"{stem}.job.pkl", work_dir / f"{stem}.result.pkl"
-    steps = work_dir / f"{stem}.steps" if on_step is not None else None
-    with open(job, "wb") as fh:
-        pickle.dump((fn, args, kwargs, None if steps is None else str(steps)), fh)
-    # A plain interpreter running this module, not multiprocessing's spawn: that re-imports the
-    # caller's __main__, which reran a script without a main guard. Its own session: a Ctrl-C in
-    # the terminal reaches only the parent, which then ends the worker.
-    env = dict(os.environ)
-    package_root = str(Path(__file__).resolve().parents[2])  # the camlidar in use, not another installed one
-    env["PYTHONPATH"] = os.pathsep.join([package_root, *filter(None, [env.get("PYTHONPATH")])])
-    read = 0
-    exitcode = None
-    proc = None
+    worker = Worker(fn, *args, work_dir=work_dir, steps=on_step is not None, **kwargs)
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "camlidar.init.worker", str(job), str(result)], env=env,
-                                start_new_session=True)
-        while proc.poll() is None:
-            with contextlib.suppress(subprocess.TimeoutExpired):
-                proc.wait(_POLL_S)
-            read = _forward_steps(steps, read, on_step)
-        _forward_steps(steps, read, on_step)
+        return worker.wait(on_step)
     finally:
-        exitcode = _stop(proc)
-    if not result.exists():
-        raise WorkerError(f"{getattr(fn, '__name__', 'the native call')}'s worker process ended with exit code "
-                          f"{exitcode} and no result")
-    with open(result, "rb") as fh:
-        out = pickle.load(fh)
-    result.unlink()
-    if out[0] == "ok":
-        return out[1]
-    exc = out[1]
-    if isinstance(exc, BaseException) and not isinstance(exc, (CamlidarError, KeyboardInterrupt)):
-        exc.add_note(f"in the worker process:\n{out[2]}")
-    raise exc
+        worker.stop()
+
+
+class Worker:
+    """``fn(*args, **kwargs)`` started in a worker process now, its result collected by :meth:`wait`.
+
+    The caller goes on meanwhile: on two cores the SfM's SIFT features of KITTI drive 0009 (57 s,
+    one thread) run beside the LiDAR pose refinement (54 s) instead of after it. ``steps``: ``fn``
+    takes an ``on_step`` keyword, whose texts :meth:`wait` hands on. :meth:`stop` (also when the
+    caller fails or is interrupted before waiting) ends the process; the caller removes
+    ``work_dir``.
+    """
+
+    def __init__(self, fn: Callable[..., Any], *args: Any, work_dir: Path, steps: bool = False,
+                 **kwargs: Any) -> None:
+        self.name = getattr(fn, "__name__", "the native call")
+        work_dir = Path(work_dir)
+        stem = f"worker-{time.monotonic_ns()}"
+        job, self.result = work_dir / f"{stem}.job.pkl", work_dir / f"{stem}.result.pkl"
+        self.steps = work_dir / f"{stem}.steps" if steps else None
+        self.read = 0
+        self.proc: subprocess.Popen | None = None
+        with open(job, "wb") as fh:
+            pickle.dump((fn, args, kwargs, None if self.steps is None else str(self.steps)), fh)
+        # A plain interpreter running this module, not multiprocessing's spawn: that re-imports the
+        # caller's __main__, which reran a script without a main guard. Its own session: a Ctrl-C in
+        # the terminal reaches only the parent, which then ends the worker.
+        env = dict(os.environ)
+        package_root = str(Path(__file__).resolve().parents[2])  # the camlidar in use, not another installed one
+        env["PYTHONPATH"] = os.pathsep.join([package_root, *filter(None, [env.get("PYTHONPATH")])])
+        self.proc = subprocess.Popen([sys.executable, "-m", "camlidar.init.worker", str(job), str(self.result)],
+                                     env=env, start_new_session=True)
+
+    def wait(self, on_step: Callable[[str], None] | None = None) -> Any:
+        """Wait for the worker (in short timeouts, where Ctrl-C arrives at once); its result, or its
+        exception raised here."""
+        proc = self.proc
+        try:
+            while proc.poll() is None:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    proc.wait(_POLL_S)
+                self.read = _forward_steps(self.steps, self.read, on_step)
+            self.read = _forward_steps(self.steps, self.read, on_step)
+        finally:
+            exitcode = self.stop()
+        result = self.result
+        if not result.exists():
+            raise WorkerError(f"{self.name}'s worker process ended with exit code {exitcode} and no result")
+        with open(result, "rb") as fh:
+            out = pickle.load(fh)
+        result.unlink()
+        if out[0] == "ok":
+            return out[1]
+        exc = out[1]
+        if isinstance(exc, BaseException) and not isinstance(exc, (CamlidarError, KeyboardInterrupt)):
+            exc.add_note(f"in the worker process:\n{out[2]}")
+        raise exc
+
+    def running(self, on_step: Callable[[str], None] | None = None) -> bool:
+        """Hand on the texts written so far to ``on_step``; whether the worker still runs (no wait)."""
+        self.read = _forward_steps(self.steps, self.read, on_step)
+        return self.proc is not None and self.proc.poll() is None
+
+    def stop(self) -> int | None:
+        """End the worker if it still runs; its exit code (None: it never started)."""
+        return _stop(self.proc)
 
 
 def _forward_steps(steps: Path | None, read: int, on_step: Callable[[str], None] | None) -> int:
