@@ -11,17 +11,20 @@ import pytest
 from camlidar.cli import main
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import open_folder
+from camlidar.errors import CamlidarError
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
 from camlidar.sim.cars import mover_triangles
 from camlidar.sim.check import depth_consistency
 from camlidar.sim.drive import (
+    MAX_RENDER_WORKERS,
     build_camera,
     camera_preset,
     default_mounting,
     make_scene,
     read_poses,
     render_frame,
+    render_workers,
     simulate_drive,
 )
 from camlidar.sim.lidar import beam_directions, lidar_preset
@@ -118,6 +121,20 @@ def test_same_seed_same_bytes_and_seeds_differ(tmp_path):
     assert da == db
     assert da["images/000000.png"] != dc["images/000000.png"]
     assert da["scans/000000.bin"] != dc["scans/000000.bin"]
+
+
+def test_render_workers_write_the_same_bytes(tmp_path):
+    # The frames split between this process and two workers (a moving car, so every frame has
+    # its own world): the drive is the one a single process writes, byte for byte.
+    kw = dict(frames=4, seed=5, camera="pinhole", lidar="vlp32", trajectory="turns", moving=1, progress=False)
+    one = simulate_drive(tmp_path / "one", workers=1, **kw)
+    three = simulate_drive(tmp_path / "three", workers=3, **kw)
+    d1, d3 = _digest(one), _digest(three)
+    assert len(d1) == 12 and d1 == d3  # 4 images, 4 scans, poses, timestamps, lidar.yaml, ground truth
+    assert render_workers(5) == 1  # too few frames for a second world
+    assert 1 <= render_workers(24) <= MAX_RENDER_WORKERS
+    with pytest.raises(CamlidarError, match="--workers"):
+        render_workers(4, 0)
 
 
 def test_presets():

@@ -244,13 +244,112 @@ def lidar_yaml_text(sweep: SweepModel) -> str:
             f"stamp_fraction: {float(sweep.stamp_fraction)!r}}}\n")
 
 
+MAX_RENDER_WORKERS = 4  # each rebuilds the world (~1-2 s, ~0.5 GB)
+MIN_FRAMES_PER_WORKER = 6  # below it a second world costs more than it saves
+
+
+def render_workers(frames: int, workers: int | None = None) -> int:
+    """How many processes render ``frames`` frames (None: one per core, bounded)."""
+    if workers is not None:
+        if workers < 1:
+            raise CamlidarError(f"--workers must be at least 1, got {workers}")
+        return min(workers, frames)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return max(1, min(cores, MAX_RENDER_WORKERS, frames // MIN_FRAMES_PER_WORKER))
+
+
+@dataclass
+class _FrameJob:
+    """What writing a frame needs beside the scene; picklable, for the render workers."""
+
+    scene_args: tuple  # make_scene's arguments: a worker builds the same scene from them
+    camera: Camera
+    lidar: LidarModel
+    settings: RenderSettings | None
+    exposure_drift: np.ndarray  # (frames,)
+    rolling: bool
+    extra: tuple[str, ...]  # the cameras beside the first
+    mounts: dict[str, np.ndarray]
+    cameras: tuple[str, ...]
+    depth: bool
+
+
+def _write_frame(scene: Scene, job: _FrameJob, i: int, folder: Path) -> None:
+    """Render frame ``i`` and write its image(s), scan (and depth) into ``folder``.
+
+    Everything random comes from generators seeded by the seed and ``i``: a frame has the same
+    bytes whichever process renders it and in whichever order."""
+    seed = job.scene_args[0]
+    t_wl = scene.lidar_pose(i)
+    world_i, caster_i = scene.at_frame(i)
+    fr = render_frame(world_i, t_wl, job.camera, job.lidar, scene.T_cam_lidar,
+                      np.random.default_rng([seed, 100, i]), job.settings, caster_i,
+                      exposure=float(job.exposure_drift[i]),
+                      lidar_motion=scene.lidar_motion(i) if job.rolling else None)
+    name = f"{i:06d}"
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover
+        raise RuntimeError("PNG encoding failed")
+    (folder / "images" / f"{name}.png").write_bytes(buf.tobytes())
+    for cam_name in job.extra:
+        t_world_cam = t_wl @ invert(job.mounts[cam_name])
+        img, _ = render_image(world_i, caster_i, t_world_cam, job.camera, job.settings or RenderSettings(),
+                              np.random.default_rng([seed, 300, i, job.cameras.index(cam_name)]),
+                              float(job.exposure_drift[i]) * world_i.lighting.exposure)
+        ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        (folder / camera_folder(cam_name) / f"{name}.png").write_bytes(buf.tobytes())
+    write_scan(folder / "scans" / f"{name}.bin", fr.scan)
+    if job.depth:
+        np.save(folder / "depth" / f"{name}.npy", fr.depth)
+
+
+def _render_frames(job: _FrameJob, frames: list[int], folder: Path,
+                   on_step: Callable[[str], None] | None = None) -> None:
+    """A render worker: the scene built again from its arguments, then ``frames`` written."""
+    scene = make_scene(*job.scene_args)
+    for i in frames:
+        _write_frame(scene, job, i, folder)
+        if on_step is not None:
+            on_step(str(i))
+
+
+def _render_all(scene: Scene, job: _FrameJob, folder: Path, workers: int,
+                on_frame: Callable[[], None] | None) -> None:
+    """Every frame into ``folder``: this process takes every ``workers``-th frame, worker processes
+    the others (the simulated demo drive, 24 frames: 74 s alone on 2 cores)."""
+    from camlidar.init.worker import Worker  # only a parallel render needs it
+
+    n = len(job.exposure_drift)
+    shares = [list(range(n))[w::workers] for w in range(workers)]
+
+    def tick(_: str) -> None:
+        if on_frame is not None:
+            on_frame()
+
+    with tempfile.TemporaryDirectory(prefix="camlidar_render_") as jobs:
+        helpers: list = []
+        try:
+            for share in shares[1:]:
+                helpers.append(Worker(_render_frames, job, share, folder, work_dir=Path(jobs), steps=True))
+            for i in shares[0]:
+                _write_frame(scene, job, i, folder)
+                tick(str(i))
+                for h in helpers:
+                    h.running(tick)
+            for h in helpers:
+                h.wait(tick)
+        finally:
+            for h in helpers:
+                h.stop()
+
+
 def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, camera: str | Camera = "kitti",
                    lidar: str | LidarModel = "hdl64", trajectory: str = "turns", depth: bool = False,
                    progress: bool = True, force: bool = False, settings: RenderSettings | None = None,
                    moving: int = 0, sweep: str = "rolling", speed: float | None = None,
                    time_offset: float = 0.0, rig: str = "kitti",
                    lever_arm: tuple[float, float, float] | None = None,
-                   cameras: tuple[str, ...] = ("front",)) -> Path:
+                   cameras: tuple[str, ...] = ("front",), workers: int | None = None) -> Path:
     """Simulate one drive and write it to ``out`` (see the module docstring). Returns the folder.
 
     ``sweep``: "rolling" (the default) or "instant" (the scans of earlier versions, byte for
@@ -260,7 +359,8 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
     ``cameras``: the cameras around the LiDAR (:data:`CAMERA_MOUNTS`; the first is where the rig
     places the LiDAR from); each writes its images to :func:`camera_folder` (``--camera`` of
     calibrate picks the folder) and its ground truth
-    to ``ground_truth.yaml`` (the first) or ``ground_truth_NAME.yaml``.
+    to ``ground_truth.yaml`` (the first) or ``ground_truth_NAME.yaml``. ``workers``: processes
+    that render frames (None: :func:`render_workers`); the bytes are the same with any number.
     """
     out = Path(out)
     if frames < 1:
@@ -299,44 +399,22 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         if depth:
             (tmp / "depth").mkdir()
         exposure_drift = np.exp(0.08 * np.cumsum(np.random.default_rng([seed, 5]).standard_normal(frames)) * 0.3)
-        pose_lines, time_lines = [], []
-        it = range(frames)
+        job = _FrameJob((seed, frames, trajectory, moving, speed, rig, lever_arm), cam, model, settings,
+                        exposure_drift, rolling, tuple(extra), mounts, cameras, depth)
         bar = None
         if progress and frames > 1:
             bar = Progress(transient=True)
             bar.start()
             task = bar.add_task(f"simulating {frames} frames", total=frames)
         try:
-            for i in it:
-                t_wl = scene.lidar_pose(i)
-                world_i, caster_i = scene.at_frame(i)
-                fr = render_frame(world_i, t_wl, cam, model, scene.T_cam_lidar,
-                                  np.random.default_rng([seed, 100, i]), settings, caster_i,
-                                  exposure=float(exposure_drift[i]),
-                                  lidar_motion=scene.lidar_motion(i) if rolling else None)
-                name = f"{i:06d}"
-                ok, buf = cv2.imencode(".png", cv2.cvtColor(fr.image, cv2.COLOR_RGB2BGR))
-                if not ok:  # pragma: no cover
-                    raise RuntimeError("PNG encoding failed")
-                (tmp / "images" / f"{name}.png").write_bytes(buf.tobytes())
-                for cam_name in extra:
-                    t_world_cam = t_wl @ invert(mounts[cam_name])
-                    img, _ = render_image(world_i, caster_i, t_world_cam, cam, settings or RenderSettings(),
-                                          np.random.default_rng([seed, 300, i, cameras.index(cam_name)]),
-                                          float(exposure_drift[i]) * world_i.lighting.exposure)
-                    ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-                    (tmp / camera_folder(cam_name) / f"{name}.png").write_bytes(buf.tobytes())
-                write_scan(tmp / "scans" / f"{name}.bin", fr.scan)
-                if depth:
-                    np.save(tmp / "depth" / f"{name}.npy", fr.depth)
-                pose_lines.append(_pose_line(t_wl))
-                ti = float(scene.trajectory.times[i])
-                time_lines.append(f"{ti + time_offset:.6f} {ti:.6f}")
-                if bar is not None:
-                    bar.advance(task)
+            _render_all(scene, job, tmp, render_workers(frames, workers),
+                        None if bar is None else (lambda: bar.advance(task)))
         finally:
             if bar is not None:
                 bar.stop()
+        pose_lines = [_pose_line(scene.lidar_pose(i)) for i in range(frames)]
+        times = [float(scene.trajectory.times[i]) for i in range(frames)]
+        time_lines = [f"{t + time_offset:.6f} {t:.6f}" for t in times]
         atomic_write_text(tmp / "poses.txt", f"# {POSES_NOTE}\n" + "\n".join(pose_lines) + "\n")
         atomic_write_text(tmp / "timestamps.txt", "\n".join(time_lines) + "\n")
         if rolling:
