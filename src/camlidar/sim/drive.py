@@ -313,10 +313,10 @@ def _render_frames(job: _FrameJob, frames: list[int], folder: Path,
             on_step(str(i))
 
 
-def _render_all(scene: Scene, job: _FrameJob, folder: Path, workers: int,
-                on_frame: Callable[[], None] | None) -> None:
+def _render_all(job: _FrameJob, folder: Path, workers: int, on_frame: Callable[[], None] | None) -> Scene:
     """Every frame into ``folder``: this process takes every ``workers``-th frame, worker processes
-    the others (the simulated demo drive, 24 frames: 74 s alone on 2 cores)."""
+    the others (the simulated demo drive, 24 frames on 2 cores: 74 s alone, 54 s in two). Returns
+    this process' scene."""
     from camlidar.init.worker import Worker  # only a parallel render needs it
 
     n = len(job.exposure_drift)
@@ -331,6 +331,7 @@ def _render_all(scene: Scene, job: _FrameJob, folder: Path, workers: int,
         try:
             for share in shares[1:]:
                 helpers.append(Worker(_render_frames, job, share, folder, work_dir=Path(jobs), steps=True))
+            scene = make_scene(*job.scene_args)
             for i in shares[0]:
                 _write_frame(scene, job, i, folder)
                 tick(str(i))
@@ -341,6 +342,7 @@ def _render_all(scene: Scene, job: _FrameJob, folder: Path, workers: int,
         finally:
             for h in helpers:
                 h.stop()
+    return scene
 
 
 def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, camera: str | Camera = "kitti",
@@ -380,12 +382,14 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
         raise CamlidarError(f"--speed must be 0 or more m/s, got {speed}")
     if not np.isfinite(time_offset):
         raise CamlidarError(f"--time-offset must be a finite number of seconds, got {time_offset}")
-    scene = make_scene(seed, frames, trajectory, moving, speed, rig, lever_arm)
+    # The world is built where the frames are rendered (_render_all): a worker builds its own
+    # meanwhile instead of after this process (~4 s each for the demo drive).
+    t_cam_lidar, _ = default_mounting(seed, rig, lever_arm)
     rolling = sweep == "rolling"
     if not cameras or len(set(cameras)) != len(cameras):
         raise CamlidarError("--cameras: name each camera once")
     # The rig places the LiDAR from the first camera; the others follow from the front one's.
-    t_front_lidar = invert(mounted_camera(np.eye(4), cameras[0])) @ scene.T_cam_lidar
+    t_front_lidar = invert(mounted_camera(np.eye(4), cameras[0])) @ t_cam_lidar
     mounts = {name: mounted_camera(t_front_lidar, name) for name in cameras}
     extra = list(cameras[1:])
     # Write into a temporary sibling folder and rename at the end: never a half-written drive.
@@ -407,7 +411,7 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
             bar.start()
             task = bar.add_task(f"simulating {frames} frames", total=frames)
         try:
-            _render_all(scene, job, tmp, render_workers(frames, workers),
+            scene = _render_all(job, tmp, render_workers(frames, workers),
                         None if bar is None else (lambda: bar.advance(task)))
         finally:
             if bar is not None:
