@@ -39,6 +39,7 @@ def test_initialize_cli_on_a_small_simulated_turning_drive(turning_drive, tmp_pa
     # fixes focal length, rotation and translation (a hand-eye alone was 61 cm off here).
     assert abs(report["focal_from_turns"]["focal_px"] / gt.camera.fx - 1) < 0.05
     assert report["structure"]["used"], report["structure"]["warnings"]
+    assert report["structure"]["dense_tracks"]["features_ahead"]  # extracted during the hand-eye and registration
     assert abs(est.camera.fx / gt.camera.fx - 1) < 0.02
     assert rotation_error_deg(gt.T_cam_lidar, est.T_cam_lidar) < 2.0
     assert translation_error(gt.T_cam_lidar, est.T_cam_lidar) < 0.25

@@ -6,7 +6,7 @@ import numpy as np
 
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert
-from camlidar.init.tracks import triangulate_tracks
+from camlidar.init.tracks import TrackFeatures, triangulate_tracks
 from fixtures.billboards import camera_path, make_billboards, write_drive
 
 CAM = Camera(400.0, 400.0, 239.5, 179.5, width=480, height=360)
@@ -44,3 +44,22 @@ def test_tracks_land_on_the_scene_and_reproject_onto_their_pixels(tmp_path):
     assert np.all(np.abs(np.median(r, axis=0)) < 0.05) and np.median(np.linalg.norm(r, axis=1)) < 0.3
     assert res.mean_reprojection_px < 0.5
     assert len(res.point_errors) == len(res.points)
+
+
+def test_features_extracted_ahead_give_the_same_tracks(tmp_path):
+    boards = make_billboards(np.random.default_rng(2))
+    poses = camera_path(5, yaw_deg=(2.0, -1.0))
+    drive = write_drive(tmp_path / "drive", boards, CAM, poses)
+    frames = list(range(len(poses)))
+    cam_poses = {k: poses[k] for k in frames}
+    plain = triangulate_tracks(drive, frames, CAM, cam_poses)
+    ahead = TrackFeatures(drive, frames, CAM)
+    pre = triangulate_tracks(drive, frames, CAM, cam_poses, prefetched=ahead)
+    assert not ahead.folder.exists()  # closed by the tracks
+    assert len(plain.points) > 300
+    assert np.array_equal(pre.points, plain.points) and pre.mean_reprojection_px == plain.mean_reprojection_px
+    assert all(np.array_equal(pre.observations[k][1], plain.observations[k][1]) for k in plain.observations)
+    # Features of other frames (or another camera) are not taken: the tracks extract their own.
+    other = TrackFeatures(drive, frames[:4], CAM)
+    again = triangulate_tracks(drive, frames, CAM, cam_poses, prefetched=other)
+    assert not other.folder.exists() and np.array_equal(again.points, plain.points)

@@ -112,6 +112,11 @@ def rotation_diversity(b_motions: np.ndarray) -> dict:
     }
 
 
+def lidar_rotation_diversity(lidar_poses: np.ndarray, max_gap: int = 10) -> dict:
+    """:func:`hand_eye`'s ``diversity`` from the LiDAR poses (N,4,4) alone, before any hand-eye."""
+    return rotation_diversity(relative_motions(lidar_poses, motion_pairs(len(lidar_poses), max_gap)))
+
+
 def consistent_frames(cam_poses: np.ndarray, lidar_poses: np.ndarray, max_gap: int = 10,
                       angle_tol_deg: float = 1.0, angle_tol_rel: float = 0.1, length_tol: float = 0.3,
                       min_length_m: float = 0.2) -> np.ndarray:

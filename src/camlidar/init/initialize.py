@@ -33,6 +33,7 @@ from camlidar.init.handeye import (
     HandEyeResult,
     consistent_frames,
     hand_eye,
+    lidar_rotation_diversity,
 )
 from camlidar.init.learned import resolve_features
 from camlidar.init.motion import MotionResult, compensate
@@ -47,7 +48,7 @@ from camlidar.init.surface_priors import (
     STRAIGHT_ROT_PRIOR_FLOOR_DEG,
     widen_rotation_prior,
 )
-from camlidar.init.tracks import triangulate_tracks
+from camlidar.init.tracks import TrackFeatures, triangulate_tracks
 from camlidar.metrics import rotation_error_deg, translation_error
 from camlidar.outputs import jsonable as _jsonable
 from camlidar.outputs import staged_output
@@ -119,9 +120,10 @@ def surface_rotation_prior(he: HandEyeResult, cam: Camera, principal_point_refin
 
 
 def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: HandEyeResult, adv,
-                     config: InitConfig, hold_camera: bool = False):
+                     config: InitConfig, hold_camera: bool = False, dense: TrackFeatures | None = None):
     """Register the SfM model to the scans, then the surface bundle adjustment (see init.structure);
-    ``hold_camera``: SfM's camera is the user's, held there too."""
+    ``hold_camera``: SfM's camera is the user's, held there too; ``dense``: the dense tracks'
+    features started ahead (see _dense_features)."""
     T, cam = he.T_cam_lidar, sfm.camera  # noqa: N806
     rep: dict = {"used": False}
     if he.diagnostics["rotation_residual_deg_median"] > MODEL_WRONG_ROT_RESIDUAL_DEG:
@@ -160,10 +162,11 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         # Every frame between the SfM frames, the cameras at the odometry's poses (see init.tracks).
         frames_all = list(range(min(reg), max(reg) + 1))
         cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
-        tracks = triangulate_tracks(drive, frames_all, cam_ba, cam_poses, verbose=config.verbose)
+        ahead = dense is not None and dense.serves(frames_all, cam_ba, 1)
+        tracks = triangulate_tracks(drive, frames_all, cam_ba, cam_poses, verbose=config.verbose, prefetched=dense)
         maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
         scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}
-        rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points)}
+        rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points), "features_ahead": ahead}
     try:
         ba = lidar_bundle_adjust(tracks, maps_ba, lidar_poses, cam_ba, t1, scale, rotation_prior=prior,
                                  principal_point_determined=not straight, hold_camera=hold_camera, **ba_options)
@@ -201,6 +204,18 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
                          "from the motion")
         t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])
     return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
+
+
+def _dense_features(run: _Run, sfm: SfMResult, reg: list[int]) -> TrackFeatures | None:
+    """The dense tracks' features started on the other core, where _structure_stage will want
+    them: tracks on, a drive with turns, every frame between SfM's and SfM's camera (no focal
+    scan without turns). A guess that misses costs only the other core's time: the tracks take
+    them only if frames and camera are theirs."""
+    if not run.config.dense_tracks or len(reg) < 2:
+        return None
+    if lidar_rotation_diversity(run.lidar_at_images[reg])["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
+        return None
+    return TrackFeatures(run.drive, list(range(min(reg), max(reg) + 1)), sfm.camera, verbose=run.config.verbose)
 
 
 def _selection_report(sel: FrameSelection) -> dict:
@@ -372,6 +387,9 @@ def initialize(
         att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config, hold_camera=hold_camera),
                                      sift)
         sfm, reg, first = att.sfm, att.reg, att.first
+        dense = _dense_features(run, sfm, reg)
+        if dense is not None:
+            cleanup.enter_context(dense)
         run.warnings += att.warnings
         report["sfm"] = att.report
         cam_poses = np.array([sfm.poses[k] for k in reg])
@@ -380,7 +398,7 @@ def initialize(
         he = _hand_eye_stage(run, sfm, cam_poses, lid_poses, g_cam, g_lidar, up_l)
         with st.stage("structure alignment", total=len(reg) + 2) as adv:
             T, cam, sa_report, sa_warnings = _structure_stage(drive, sfm, run.lidar_at_images, he, adv,  # noqa: N806
-                                                              config, hold_camera)
+                                                              config, hold_camera, dense)
         report["structure"] = sa_report
         run.warnings += sa_warnings
         if sa_report.get("used") and all(sa_report.get("translation_claimed", [])):

@@ -45,7 +45,7 @@ from camlidar.init.learned import (
 )
 from camlidar.init.mapping import INTRINSIC_STAGES, MappingRun, final_ba, map_best_model
 from camlidar.init.sfm_checks import MAX_ROTATION_DISAGREEMENT_DEG, plausibility_problems, rotation_disagreement_deg
-from camlidar.init.worker import Worker, call_in_worker
+from camlidar.init.worker import Prefetch, call_in_worker
 
 _HINT = ("try more frames (--frames), a part of the drive with more motion (turns, faster driving, "
          "fewer moving objects), or give an initial camera")
@@ -196,33 +196,30 @@ def _write_sfm_images(drive: Drive, indices: list[int], max_image_size: int, cam
     return _SfMImages(img_dir, names, small, start)
 
 
-class SiftPrefetch:
+class SiftPrefetch(Prefetch):
     """SfM's SIFT features and matches of ``indices``, computed in a worker process from now on.
 
     They need only the images, the frames and the user's camera (None: COLMAP's default start),
     not the LiDAR poses nor the focal length from the turns that the mapping starts from: the
     initialization starts them as soon as the frames are chosen, and the LiDAR pose refinement
-    runs on the other core meanwhile (KITTI 0009: features 28 s and matching 29 s beside the two
-    refinements' 54 s). :func:`run_sfm` maps from them when given the same frames, camera,
-    image size, threads and seed (the database is then the one it would have built: the same
-    one-thread extraction and seeded matching); otherwise it closes them and starts afresh.
-    :meth:`close` ends the worker and removes the folder; use it as a context manager.
+    runs on the other core meanwhile (KITTI 0009: 429 -> 342 s in all). :func:`run_sfm` maps
+    from them when given the same frames, camera, image size, threads and seed (the database is
+    then the one it would have built: the same one-thread extraction and seeded matching);
+    otherwise it closes them and starts afresh.
     """
 
     def __init__(self, drive: Drive, indices: list[int], max_image_size: int = 1600, camera: Camera | None = None,
                  num_threads: int = 1, seed: int = 0, verbose: bool = False) -> None:
+        super().__init__("camlidar_sfm_")
         self.key = (list(indices), max_image_size, num_threads, seed)
         self.camera = camera
-        self._tmp = tempfile.TemporaryDirectory(prefix="camlidar_sfm_")
-        self.folder = Path(self._tmp.name)
-        self.worker: Worker | None = None
         try:
             self.t0 = time.perf_counter()
             self.images = _write_sfm_images(drive, indices, max_image_size, camera, self.folder)
             work = self.folder / "sift"
             work.mkdir()
-            self.worker = Worker(_sift_features, work / "database.db", self.images.img_dir, self.images.start,
-                                 num_threads, seed, self.t0, verbose, work_dir=self.folder, steps=True)
+            self.start(_sift_features, work / "database.db", self.images.img_dir, self.images.start,
+                       num_threads, seed, self.t0, verbose, steps=True)
         except BaseException:
             self.close()
             raise
@@ -230,27 +227,6 @@ class SiftPrefetch:
     def serves(self, indices: list[int], camera: Camera | None, max_image_size: int, num_threads: int,
                seed: int) -> bool:
         return self.key == (list(indices), max_image_size, num_threads, seed) and camera is self.camera
-
-    def wait(self, on_step: Callable[[str], None] | None = None) -> dict[str, float]:
-        """The features' and matches' timings once the worker is done (its error raised here)."""
-        if self.worker is None:
-            raise SfMError("the SfM features were closed before they were used")
-        try:
-            return self.worker.wait(on_step)
-        finally:
-            self.worker = None
-
-    def close(self) -> None:
-        if self.worker is not None:
-            self.worker.stop()
-            self.worker = None
-        self._tmp.cleanup()
-
-    def __enter__(self) -> SiftPrefetch:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def _sift_features(db: Path, img_dir: Path, start: str | None, num_threads: int, seed: int, t0: float,

@@ -8,6 +8,7 @@ shrinks the principal point's scatter (benchmarks/results_init.md, session 10).
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
 from pathlib import Path
 
@@ -26,39 +27,88 @@ from camlidar.init.colmap_io import (
     write_images,
 )
 from camlidar.init.sfm import SfMResult
-from camlidar.init.worker import call_in_worker
+from camlidar.init.worker import Prefetch, call_in_worker
 
 
 def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_poses: dict[int, np.ndarray],
                        overlap: int = 8, num_threads: int = 1, seed: int = 0, min_angle_deg: float = 0.5,
-                       on_step=None, verbose: bool = False) -> SfMResult:
+                       on_step=None, verbose: bool = False, prefetched: TrackFeatures | None = None) -> SfMResult:
     """Tracks over ``frames`` with the cameras held at ``cam_poses`` (camera-to-world, metres).
 
     Returns an :class:`SfMResult` in that world (scale 1) with the observations at full
-    resolution, OpenCV pixel centres. ``verbose``: COLMAP's own log on stderr (else its errors only).
+    resolution, OpenCV pixel centres. ``verbose``: COLMAP's own log on stderr (else its errors
+    only). ``prefetched``: these frames' features already under way (:class:`TrackFeatures`);
+    used when they are of the same frames, camera and threads, closed in any case.
     """
     colmap_log_level(verbose)
-    with tempfile.TemporaryDirectory(prefix="camlidar_tracks_") as tmp:
-        tmp_p = Path(tmp)
-        img_dir = tmp_p / "images"
-        img_dir.mkdir()
-        names = write_images(drive, frames, img_dir, on_frame=on_step)
+    if prefetched is not None and not prefetched.serves(frames, camera, num_threads):
+        prefetched.close()
+        prefetched = None
+    with contextlib.ExitStack() as stack:
+        if prefetched is not None:
+            stack.callback(prefetched.close)
+            tmp_p, img_dir, names = prefetched.folder, prefetched.img_dir, prefetched.names
+            prefetched.wait()
+        else:
+            tmp_p = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="camlidar_tracks_")))
+            img_dir, names = _write_track_images(drive, frames, tmp_p, on_step)
         # COLMAP's calls do not return to Python for long: in a worker process, so that Ctrl-C
         # stops them and this folder is removed (camlidar.init.worker).
         points, errors, observations, reproj = call_in_worker(
             _tracks, tmp_p, img_dir, names, camera, cam_poses, overlap, num_threads, seed, min_angle_deg, verbose,
-            work_dir=tmp_p)
+            prefetched is not None, work_dir=tmp_p)
     return SfMResult(camera, {k: cam_poses[k] for k in frames}, points, reproj, len(frames),
                      observations=observations, point_errors=errors)
 
 
+def _write_track_images(drive: Drive, frames: list[int], folder: Path, on_step=None) -> tuple[Path, dict[str, int]]:
+    img_dir = folder / "images"
+    img_dir.mkdir()
+    return img_dir, write_images(drive, frames, img_dir, on_frame=on_step)
+
+
+class TrackFeatures(Prefetch):
+    """The SIFT features of the dense tracks' frames, extracted in a worker process from now on.
+
+    The frames (every one between SfM's first and last) and the camera (SfM's, on a drive with
+    turns) are known once SfM is done, the poses only after the structure alignment: the
+    extraction runs on the other core during the ground planes, the hand-eye and the
+    registration to the scans (the simulated demo drive: ~25 of the tracks' ~57 s). The
+    matching and triangulation follow in :func:`triangulate_tracks`, on the database the
+    extraction would have written there.
+    """
+
+    def __init__(self, drive: Drive, frames: list[int], camera: Camera, num_threads: int = 1,
+                 verbose: bool = False) -> None:
+        super().__init__("camlidar_tracks_")
+        self.key = (list(frames), num_threads)
+        self.camera = camera
+        try:
+            self.img_dir, self.names = _write_track_images(drive, frames, self.folder)
+            self.start(_features, self.folder / "database.db", self.img_dir, colmap_opencv_params(camera),
+                       num_threads, verbose)
+        except BaseException:
+            self.close()
+            raise
+
+    def serves(self, frames: list[int], camera: Camera, num_threads: int) -> bool:
+        return self.key == (list(frames), num_threads) and camera is self.camera
+
+
+def _features(db: Path, img_dir: Path, camera_params: str, num_threads: int, verbose: bool) -> None:
+    colmap_log_level(verbose)  # a fresh process: glog at its default
+    extract_features(db, img_dir, camera_params, num_threads)
+
+
 def _tracks(tmp_p: Path, img_dir: Path, names: dict[str, int], camera: Camera, cam_poses: dict[int, np.ndarray],
-            overlap: int, num_threads: int, seed: int, min_angle_deg: float, verbose: bool):
-    """Features, sequential matches and triangulation: triangulate_tracks' worker. Returns the
-    points, their errors, the observations and the mean re-projection error."""
+            overlap: int, num_threads: int, seed: int, min_angle_deg: float, verbose: bool, extracted: bool = False):
+    """Features (unless ``extracted``: TrackFeatures did), sequential matches and triangulation:
+    triangulate_tracks' worker. Returns the points, their errors, the observations and the mean
+    re-projection error."""
     colmap_log_level(verbose)  # a fresh process: glog at its default
     db = tmp_p / "database.db"
-    extract_features(db, img_dir, colmap_opencv_params(camera), num_threads)
+    if not extracted:
+        extract_features(db, img_dir, colmap_opencv_params(camera), num_threads)
     match_sequential(db, num_threads, seed, overlap)
     rec = _posed_model(db, names, cam_poses)
     rec = _triangulate(rec, db, img_dir, tmp_p / "model", min_angle_deg)

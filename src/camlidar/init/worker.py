@@ -19,6 +19,7 @@ import pickle
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 import traceback
 from collections.abc import Callable
@@ -163,6 +164,45 @@ class Worker:
     def stop(self) -> int | None:
         """End the worker if it still runs; its exit code (None: it never started)."""
         return _stop(self.proc)
+
+
+class Prefetch:
+    """Work started ahead in a worker process, in a temporary folder of its own, for a later step.
+
+    A subclass fills :attr:`folder` and calls :meth:`start`; the later step checks that the
+    work is what it would have done, and takes the worker's result from :meth:`wait`.
+    :meth:`close` (also on leaving it as a context manager) ends the worker and removes the
+    folder; it may be called more than once.
+    """
+
+    def __init__(self, prefix: str) -> None:
+        self._tmp = tempfile.TemporaryDirectory(prefix=prefix)
+        self.folder = Path(self._tmp.name)
+        self.worker: Worker | None = None
+
+    def start(self, fn: Callable[..., Any], *args: Any, steps: bool = False, **kwargs: Any) -> None:
+        self.worker = Worker(fn, *args, work_dir=self.folder, steps=steps, **kwargs)
+
+    def wait(self, on_step: Callable[[str], None] | None = None) -> Any:
+        """The worker's result once it is done (its error raised here); once only."""
+        if self.worker is None:
+            raise WorkerError("the work started ahead was closed before it was used")
+        try:
+            return self.worker.wait(on_step)
+        finally:
+            self.worker = None
+
+    def close(self) -> None:
+        if self.worker is not None:
+            self.worker.stop()
+            self.worker = None
+        self._tmp.cleanup()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _forward_steps(steps: Path | None, read: int, on_step: Callable[[str], None] | None) -> int:
