@@ -27,7 +27,7 @@ from camlidar.init.colmap_io import (
     write_images,
 )
 from camlidar.init.sfm import SfMResult
-from camlidar.init.worker import Prefetch, call_in_worker
+from camlidar.init.worker import Prefetch, Worker
 
 
 def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_poses: dict[int, np.ndarray],
@@ -40,25 +40,58 @@ def triangulate_tracks(drive: Drive, frames: list[int], camera: Camera, cam_pose
     only). ``prefetched``: these frames' features already under way (:class:`TrackFeatures`);
     used when they are of the same frames, camera and threads, closed in any case.
     """
-    colmap_log_level(verbose)
-    if prefetched is not None and not prefetched.serves(frames, camera, num_threads):
-        prefetched.close()
-        prefetched = None
-    with contextlib.ExitStack() as stack:
-        if prefetched is not None:
-            stack.callback(prefetched.close)
-            tmp_p, img_dir, names = prefetched.folder, prefetched.img_dir, prefetched.names
-            prefetched.wait()
-        else:
-            tmp_p = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="camlidar_tracks_")))
-            img_dir, names = _write_track_images(drive, frames, tmp_p, on_step)
-        # COLMAP's calls do not return to Python for long: in a worker process, so that Ctrl-C
-        # stops them and this folder is removed (camlidar.init.worker).
-        points, errors, observations, reproj = call_in_worker(
-            _tracks, tmp_p, img_dir, names, camera, cam_poses, overlap, num_threads, seed, min_angle_deg, verbose,
-            prefetched is not None, work_dir=tmp_p)
-    return SfMResult(camera, {k: cam_poses[k] for k in frames}, points, reproj, len(frames),
-                     observations=observations, point_errors=errors)
+    with PendingTracks(drive, frames, camera, cam_poses, overlap, num_threads, seed, min_angle_deg, on_step,
+                       verbose, prefetched) as job:
+        return job.result()
+
+
+class PendingTracks:
+    """:func:`triangulate_tracks` started in its worker process; :meth:`result` waits for it.
+
+    The caller goes on meanwhile: the initialization builds the tracks' local maps on this core
+    while COLMAP matches and triangulates on the other. :meth:`close` (also on leaving it as a
+    context manager) ends the worker and removes its folder.
+    """
+
+    def __init__(self, drive: Drive, frames: list[int], camera: Camera, cam_poses: dict[int, np.ndarray],
+                 overlap: int = 8, num_threads: int = 1, seed: int = 0, min_angle_deg: float = 0.5,
+                 on_step=None, verbose: bool = False, prefetched: TrackFeatures | None = None) -> None:
+        colmap_log_level(verbose)
+        if prefetched is not None and not prefetched.serves(frames, camera, num_threads):
+            prefetched.close()
+            prefetched = None
+        self.frames, self.camera, self.cam_poses = list(frames), camera, cam_poses
+        self._stack = contextlib.ExitStack()
+        try:
+            if prefetched is not None:
+                self._stack.callback(prefetched.close)
+                tmp_p, img_dir, names = prefetched.folder, prefetched.img_dir, prefetched.names
+                prefetched.wait()
+            else:
+                tmp_p = Path(self._stack.enter_context(tempfile.TemporaryDirectory(prefix="camlidar_tracks_")))
+                img_dir, names = _write_track_images(drive, frames, tmp_p, on_step)
+            # COLMAP's calls do not return to Python for long: in a worker process, so that Ctrl-C
+            # stops them and this folder is removed (camlidar.init.worker).
+            self._worker = Worker(_tracks, tmp_p, img_dir, names, camera, cam_poses, overlap, num_threads, seed,
+                                  min_angle_deg, verbose, prefetched is not None, work_dir=tmp_p)
+            self._stack.callback(self._worker.stop)  # runs before the folder is removed
+        except BaseException:
+            self._stack.close()
+            raise
+
+    def result(self) -> SfMResult:
+        points, errors, observations, reproj = self._worker.wait()
+        return SfMResult(self.camera, {k: self.cam_poses[k] for k in self.frames}, points, reproj, len(self.frames),
+                         observations=observations, point_errors=errors)
+
+    def close(self) -> None:
+        self._stack.close()
+
+    def __enter__(self) -> PendingTracks:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def _write_track_images(drive: Drive, frames: list[int], folder: Path, on_step=None) -> tuple[Path, dict[str, int]]:
