@@ -209,10 +209,11 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
 
 
 def _dense_features(run: _Run, sfm: SfMResult, reg: list[int]) -> TrackFeatures | None:
-    """The dense tracks' features started on the other core, where _structure_stage will want
-    them: tracks on, a drive with turns, every frame between SfM's and SfM's camera (no focal
-    scan without turns). A guess that misses costs only the other core's time: the tracks take
-    them only if frames and camera are theirs."""
+    """The dense tracks' features started on the other core where _structure_stage will want
+    them: tracks on, a drive with turns (the LiDAR's, as the hand-eye will measure them), every
+    frame between SfM's first and last, SfM's camera (the focal scan that would change it runs
+    on straight drives only). A guess that misses costs only the other core's time: the tracks
+    take the features only if their frames and camera are the tracks' own."""
     if not run.config.dense_tracks or len(reg) < 2:
         return None
     if lidar_rotation_diversity(run.lidar_at_images[reg])["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:

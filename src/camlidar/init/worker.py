@@ -14,13 +14,13 @@ inputs, same seeds), so results do not change.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import pickle
 import signal
 import subprocess
 import sys
 import tempfile
-import time
 import traceback
 from collections.abc import Callable
 from pathlib import Path
@@ -30,6 +30,7 @@ from camlidar.errors import CamlidarError
 
 _POLL_S = 0.1  # how often the parent looks at the child: the delay of a Ctrl-C at most
 _STOP_GRACE_S = 5.0  # SIGTERM, then SIGKILL after this long
+_SERIAL = itertools.count()
 
 
 class WorkerError(CamlidarError):
@@ -115,7 +116,7 @@ class Worker:
                  **kwargs: Any) -> None:
         self.name = getattr(fn, "__name__", "the native call")
         work_dir = Path(work_dir)
-        stem = f"worker-{time.monotonic_ns()}"
+        stem = f"worker-{os.getpid()}-{next(_SERIAL)}"  # several may share work_dir (the render workers)
         job, self.result = work_dir / f"{stem}.job.pkl", work_dir / f"{stem}.result.pkl"
         self.steps = work_dir / f"{stem}.steps" if steps else None
         self.read = 0
