@@ -162,11 +162,11 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         # Every frame between the SfM frames, the cameras at the odometry's poses (see init.tracks).
         frames_all = list(range(min(reg), max(reg) + 1))
         cam_poses = {k: lidar_poses[k] @ invert(t1) for k in frames_all}
-        ahead = dense is not None and dense.serves(frames_all, cam_ba, 1)
         with PendingTracks(drive, frames_all, cam_ba, cam_poses, verbose=config.verbose, prefetched=dense) as job:
             # The tracks' maps on this core while COLMAP matches and triangulates on the other.
             maps_ba = build_local_maps(frames_all, lidar_poses, lambda k: drive[k].load_scan(), view_dir=t1[2, :3])
             tracks = job.result()
+            ahead = job.features_ahead
         scale, ba_options = 1.0, {"max_points": DENSE_MAX_POINTS}
         rep["dense_tracks"] = {"frames": len(frames_all), "points": len(tracks.points), "features_ahead": ahead}
     try:

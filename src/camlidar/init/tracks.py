@@ -61,6 +61,7 @@ class PendingTracks:
             prefetched.close()
             prefetched = None
         self.frames, self.camera, self.cam_poses = list(frames), camera, cam_poses
+        self.features_ahead = prefetched is not None  # the extraction was TrackFeatures'
         self._stack = contextlib.ExitStack()
         try:
             if prefetched is not None:

@@ -268,7 +268,6 @@ class _FrameJob:
     settings: RenderSettings | None
     exposure_drift: np.ndarray  # (frames,)
     rolling: bool
-    extra: tuple[str, ...]  # the cameras beside the first
     mounts: dict[str, np.ndarray]
     cameras: tuple[str, ...]
     depth: bool
@@ -291,7 +290,7 @@ def _write_frame(scene: Scene, job: _FrameJob, i: int, folder: Path) -> None:
     if not ok:  # pragma: no cover
         raise RuntimeError("PNG encoding failed")
     (folder / "images" / f"{name}.png").write_bytes(buf.tobytes())
-    for cam_name in job.extra:
+    for cam_name in job.cameras[1:]:
         t_world_cam = t_wl @ invert(job.mounts[cam_name])
         img, _ = render_image(world_i, caster_i, t_world_cam, job.camera, job.settings or RenderSettings(),
                               np.random.default_rng([seed, 300, i, job.cameras.index(cam_name)]),
@@ -404,7 +403,7 @@ def simulate_drive(out: str | os.PathLike, frames: int = 20, seed: int = 0, came
             (tmp / "depth").mkdir()
         exposure_drift = np.exp(0.08 * np.cumsum(np.random.default_rng([seed, 5]).standard_normal(frames)) * 0.3)
         job = _FrameJob((seed, frames, trajectory, moving, speed, rig, lever_arm), cam, model, settings,
-                        exposure_drift, rolling, tuple(extra), mounts, cameras, depth)
+                        exposure_drift, rolling, mounts, cameras, depth)
         bar = None
         if progress and frames > 1:
             bar = Progress(transient=True)
