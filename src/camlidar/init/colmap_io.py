@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -42,29 +43,43 @@ def colmap_log_level(verbose: bool) -> None:
     pycolmap.logging.minloglevel = 0 if verbose else _QUIET_LEVEL
 
 
+_silence_lock = threading.Lock()
+_silence = {"depth": 0, "saved": -1}  # how many callers want stderr silenced; the real one meanwhile
+
+
 @contextmanager
 def _stderr_silenced(active: bool) -> Iterator[None]:
-    """Send the process' stderr (file descriptor 2, where glog writes) to /dev/null while active."""
+    """Send the process' stderr (file descriptor 2, where glog writes) to /dev/null while active.
+
+    Counted under a lock: the mapping tries run in threads (camlidar.init.mapping), and two
+    plain dup/dup2 pairs interleaved would leave the second caller restoring /dev/null."""
     if not active:
         yield
         return
-    sys.stderr.flush()
-    saved = os.dup(2)
-    devnull = os.open(os.devnull, os.O_WRONLY)
+    with _silence_lock:
+        if _silence["depth"] == 0:
+            sys.stderr.flush()
+            _silence["saved"] = os.dup(2)
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, 2)
+            os.close(devnull)
+        _silence["depth"] += 1
     try:
-        os.dup2(devnull, 2)
         yield
     finally:
-        os.dup2(saved, 2)
-        os.close(devnull)
-        os.close(saved)
+        with _silence_lock:
+            _silence["depth"] -= 1
+            if _silence["depth"] == 0:
+                os.dup2(_silence["saved"], 2)
+                os.close(_silence["saved"])
 
 
 def bundle_adjustment(rec, opts, verbose: bool = False) -> None:
     """``pycolmap.bundle_adjustment(rec, opts)``, quiet unless ``verbose`` (see the module doc)."""
     with _stderr_silenced(not verbose):
         pycolmap.bundle_adjustment(rec, opts)
-    colmap_log_level(verbose)
+        # Still silenced: another thread's mapping logs nothing between the reset and this.
+        colmap_log_level(verbose)
 
 
 def camera_from_colmap(cam, width: int, height: int) -> Camera:

@@ -11,8 +11,11 @@ frames, then its re-projection error (:class:`MappingRun`).
 
 from __future__ import annotations
 
+import os
+import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -133,11 +136,64 @@ def _robust_ba_or_revert(rec, w: int, h: int, focal: bool, principal_point: bool
     return rec, True
 
 
+@dataclass(frozen=True)
+class MappingTry:
+    """One mapping try, as the strategies schedule it: how it starts, nothing of the others.
+
+    ``strategy``: "fixed" (intrinsics held at the start, then freed in stages), "held" (held
+    and never freed) or "incremental" (COLMAP's own, refining them as it goes). ``start``: the
+    starting focal length (a factor of the longer image side; None: the database's camera),
+    ``k1`` a starting barrel distortion (fixed tries with a start only).
+    """
+
+    strategy: str
+    trial: int
+    start: float | None = None
+    seed: int = 0
+    n_trials: int = 1  # the incremental tries of its round, for the progress text
+    distortion_first: bool = False
+    passes: int = 1
+    k1: float = 0.0
+
+    @property
+    def folder(self) -> str:
+        return f"{self.strategy}{self.trial}"
+
+
+@dataclass
+class TryOutcome:
+    """What one try made: its rank, strategy and model (None: nothing registered), its log record."""
+
+    rank: float
+    strategy: str
+    model: object | None
+    attempt: dict | None
+    good: bool = False  # good enough to stop
+    agree: bool = False  # its turns agree with the LiDAR's
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
 @dataclass
 class MappingRun:
-    """The mapping tries of one SfM on one database: what they share, and every model they made."""
+    """The mapping tries of one SfM on one database: what they share, and every model they made.
 
-    db: Path
+    Each try maps from a copy of the database with its own start camera written in, so it
+    computes what it would have computed after any other try (the tries' only shared state was
+    that camera, and each wrote its own start first). Tries then run ``at_once`` at a time in
+    threads (pycolmap's mapping and bundle adjustment run without the GIL; one COLMAP thread
+    each, as before): on KITTI 0009's 20 frames two fixed tries took 20.4 and 20.9 s side by
+    side against 41 s one after the other, the same models bit for bit. A round that stops at
+    its first good try runs the next ones ahead and throws their models away when it stops, so
+    the models kept, their order and the choice among them are those of the tries one by one.
+    """
+
+    db: Path  # never written: each try maps from a copy
     img_dir: Path
     work: Path  # a folder for the tries' outputs
     size: tuple[int, int]  # (w, h) of the images given to COLMAP
@@ -148,6 +204,7 @@ class MappingRun:
     on_step: Callable[[str], None] | None = None
     verbose: bool = False  # COLMAP's own log
     hold: bool = False  # the database's camera is known: map with it held, never free it
+    at_once: int | None = None  # tries run side by side (None: one per core, at most 4)
     models: list[tuple[float, str, object]] = field(default_factory=list)  # (rank, strategy, model)
     attempts: list[dict] = field(default_factory=list)  # every try: strategy, start, registered, ...
 
@@ -161,11 +218,58 @@ class MappingRun:
     def best(self) -> tuple[float, str, object] | None:
         return max(self.models, key=lambda x: x[0]) if self.models else None
 
-    def fixed_attempt(self, trial: int, ff: float | None, distortion_first: bool = False, passes: int = 1,
-                      k1: float = 0.0) -> tuple[bool, bool]:
-        """Map with the intrinsics held at the start, then free them in stages.
+    def run_tries(self, tries: list[MappingTry], stop: Callable[[TryOutcome], bool] | None = None,
+                  ahead: int | None = None) -> list[TryOutcome]:
+        """Run ``tries`` in order, keeping each outcome, until one satisfies ``stop``.
 
-        Returns (good enough to stop, its turns agree with the LiDAR's).
+        Up to ``ahead`` tries (default: :attr:`at_once`, or one per core) run side by side;
+        the outcomes are taken in the order of ``tries``, and those after the stopping one are
+        discarded, so the outcome is that of running them one by one.
+        """
+        ahead = max(1, min(ahead or self.at_once or min(_cores(), 4), len(tries) or 1))
+        kept: list[TryOutcome] = []
+        if ahead == 1:
+            for t in tries:
+                kept.append(self._keep(self._run_try(t)))
+                if stop is not None and stop(kept[-1]):
+                    break
+            return kept
+        pool = ThreadPoolExecutor(max_workers=ahead, thread_name_prefix="camlidar-mapping")
+        try:
+            futures = [pool.submit(self._run_try, t) for t in tries]
+            for fut in futures:
+                kept.append(self._keep(fut.result()))
+                if stop is not None and stop(kept[-1]):
+                    break
+        finally:
+            # The tries not yet begun are dropped; those running (native calls) are waited for.
+            pool.shutdown(wait=True, cancel_futures=True)
+        return kept
+
+    def _keep(self, out: TryOutcome) -> TryOutcome:
+        if out.model is not None:
+            self.models.append((out.rank, out.strategy, out.model))
+        if out.attempt is not None:
+            self.attempts.append(out.attempt)
+        return out
+
+    def _run_try(self, t: MappingTry) -> TryOutcome:
+        """One try on its own copy of the database (removed after)."""
+        folder = self.work / t.folder
+        folder.mkdir()
+        db = folder / "database.db"
+        shutil.copyfile(self.db, db)
+        try:
+            if t.strategy == "fixed":
+                return self._fixed(t, db, folder)
+            if t.strategy == "held":
+                return self._held(db, folder)
+            return self._incremental(t, db, folder)
+        finally:
+            db.unlink(missing_ok=True)
+
+    def _fixed(self, t: MappingTry, db: Path, folder: Path) -> TryOutcome:
+        """Map with the intrinsics held at the start, then free them in stages.
 
         With ``passes`` > 1, a model whose turns still disagree with the LiDAR's is mapped
         again from the intrinsics it reached: a strong barrel lens mapped as a pinhole
@@ -173,66 +277,65 @@ class MappingRun:
         """
         t0 = time.perf_counter()
         w, h = self.size
-        if k1 and ff is not None:
-            f0 = ff * max(w, h)
-            set_start(self.db, None, w, h, params=np.array([f0, f0, w / 2, h / 2, k1, 0.0, 0.0, 0.0]))
+        if t.k1 and t.start is not None:
+            f0 = t.start * max(w, h)
+            set_start(db, None, w, h, params=np.array([f0, f0, w / 2, h / 2, t.k1, 0.0, 0.0, 0.0]))
         else:
-            set_start(self.db, ff, w, h)
-        for p in range(passes):
-            self._step(f"mapping, fixed intrinsics (start {trial + 1}, pass {p + 1})")
-            rec = _map(self.db, self.img_dir, self.work / f"fixed{trial}_{p}", 1, self.seed, refine_intrinsics=False)
+            set_start(db, t.start, w, h)
+        for p in range(t.passes):
+            self._step(f"mapping, fixed intrinsics (start {t.trial + 1}, pass {p + 1})")
+            rec = _map(db, self.img_dir, folder / f"pass{p}", 1, self.seed, refine_intrinsics=False)
             if rec is None:
-                return False, False
+                return TryOutcome(0.0, "fixed", None, None)
             rec, stage = _staged_intrinsics(rec, w, h, self.disagreement if self.lidar_poses else None,
-                                            distortion_first, self.verbose)
+                                            t.distortion_first, self.verbose)
             dis = self.disagreement(rec)
             agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
-            if (agree and stage == "all") or stage == "none" or p == passes - 1:
+            if (agree and stage == "all") or stage == "none" or p == t.passes - 1:
                 break
-            set_start(self.db, None, w, h, params=np.array(next(iter(rec.cameras.values())).params))
+            set_start(db, None, w, h, params=np.array(next(iter(rec.cameras.values())).params))
         err = rec.compute_mean_reprojection_error()
-        # Rank by agreement with the LiDAR's turns, registered frames, then re-projection error.
-        self.models.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), f"fixed-then-{stage}", rec))
-        self.attempts.append({"strategy": f"fixed-then-{stage}", "start": ff, "start_k1": k1, "seed": self.seed,
-                              "registered": rec.num_reg_images(), "reproj_px": err,
-                              "rotation_disagreement_deg": dis, "wall_s": round(time.perf_counter() - t0, 1)})
+        strategy = f"fixed-then-{stage}"
+        attempt = {"strategy": strategy, "start": t.start, "start_k1": t.k1, "seed": self.seed,
+                   "registered": rec.num_reg_images(), "reproj_px": err, "rotation_disagreement_deg": dis,
+                   "wall_s": round(time.perf_counter() - t0, 1)}
         # Good enough to stop: every intrinsic freed, the turns agree, nearly all frames in.
         good = stage == "all" and agree and dis is not None and rec.num_reg_images() >= 0.9 * self.n_frames
-        return good, agree
+        # Ranked by agreement with the LiDAR's turns, registered frames, then re-projection error.
+        return TryOutcome((2 if agree else 1) * rec.num_reg_images() - _tie(err), strategy, rec, attempt, good, agree)
 
-    def held_attempt(self) -> None:
+    def _held(self, db: Path, folder: Path) -> TryOutcome:
         """Map with the intrinsics held at the database's camera (a known one) and never freed."""
         self._step("mapping, known intrinsics")
         t0 = time.perf_counter()
-        rec = _map(self.db, self.img_dir, self.work / "held", 1, self.seed, refine_intrinsics=False)
+        rec = _map(db, self.img_dir, folder / "model", 1, self.seed, refine_intrinsics=False)
         if rec is None:
-            return
+            return TryOutcome(0.0, "held", None, None)
         err = rec.compute_mean_reprojection_error()
         dis = self.disagreement(rec)
         agree = dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG
-        self.models.append(((2 if agree else 1) * rec.num_reg_images() - _tie(err), "held", rec))
-        self.attempts.append({"strategy": "held", "start": None, "seed": self.seed,
-                              "registered": rec.num_reg_images(), "reproj_px": err,
-                              "rotation_disagreement_deg": dis, "wall_s": round(time.perf_counter() - t0, 1)})
+        attempt = {"strategy": "held", "start": None, "seed": self.seed, "registered": rec.num_reg_images(),
+                   "reproj_px": err, "rotation_disagreement_deg": dis, "wall_s": round(time.perf_counter() - t0, 1)}
+        return TryOutcome((2 if agree else 1) * rec.num_reg_images() - _tie(err), "held", rec, attempt, False, agree)
 
-    def incremental_attempt(self, trial: int, n_trials: int, ff: float | None, seed: int) -> bool:
-        """COLMAP's incremental mapping refining the intrinsics as it goes; True when good enough to stop."""
+    def _incremental(self, t: MappingTry, db: Path, folder: Path) -> TryOutcome:
+        """COLMAP's incremental mapping refining the intrinsics as it goes; ``good``: enough to stop."""
         t0 = time.perf_counter()
         w, h = self.size
-        set_start(self.db, ff, w, h)
-        self._step(f"mapping (try {trial + 1}/{n_trials})")
-        rec = _map(self.db, self.img_dir, self.work / f"sparse{trial}", 1, seed, refine_intrinsics=True)
+        set_start(db, t.start, w, h)
+        self._step(f"mapping (try {t.trial + 1}/{t.n_trials})")
+        rec = _map(db, self.img_dir, folder / "model", 1, t.seed, refine_intrinsics=True)
         if rec is None:
-            return False
+            return TryOutcome(0.0, "incremental", None, None)
         cam_try = camera_from_colmap(next(iter(rec.cameras.values())), w, h)
         dis = self.disagreement(rec)
         ok = not plausibility_problems(cam_try) and (dis is None or dis < MAX_ROTATION_DISAGREEMENT_DEG)
         err = rec.compute_mean_reprojection_error()
-        self.models.append((rec.num_reg_images() * (2 if ok else 1) - _tie(err), "incremental", rec))
-        self.attempts.append({"strategy": "incremental", "start": ff, "seed": seed,
-                              "registered": rec.num_reg_images(), "plausible": ok, "reproj_px": err,
-                              "rotation_disagreement_deg": dis, "wall_s": round(time.perf_counter() - t0, 1)})
-        return ok and rec.num_reg_images() >= 0.9 * self.n_frames
+        attempt = {"strategy": "incremental", "start": t.start, "seed": t.seed, "registered": rec.num_reg_images(),
+                   "plausible": ok, "reproj_px": err, "rotation_disagreement_deg": dis,
+                   "wall_s": round(time.perf_counter() - t0, 1)}
+        good = ok and rec.num_reg_images() >= 0.9 * self.n_frames
+        return TryOutcome(rec.num_reg_images() * (2 if ok else 1) - _tie(err), "incremental", rec, attempt, good, ok)
 
 
 def map_best_model(run: MappingRun, starts: list[float | None], focal_hint: float | None, retries: int,
@@ -246,7 +349,7 @@ def map_best_model(run: MappingRun, starts: list[float | None], focal_hint: floa
     if run.hold:
         # A known camera: refining it on forward motion only makes it worse (KITTI 0009 re-imaged,
         # its true lens given: incremental mapping took fx 6.5 % and cy 22 px away).
-        run.held_attempt()
+        run.run_tries([MappingTry("held", 0, seed=run.seed)])
         return run.best()
     # A focal length measured from the LiDAR's turns is trusted first: mapping with it
     # held fixed avoids the two-view intrinsics BA that fails under forward motion.
@@ -256,25 +359,29 @@ def map_best_model(run: MappingRun, starts: list[float | None], focal_hint: floa
         # A strong barrel lens mapped as a pinhole bends the model past repair by freeing the
         # distortion afterwards (seen on a 1920x1200 wide lens, k1 = -0.3): further starts
         # with barrel distortion, tried only while the turns still disagree.
-        for j, k1 in enumerate((0.0, -0.15, -0.3)):
-            done, agree = run.fixed_attempt(10 * j, focal_hint, distortion_first=True, passes=3 if j == 0 else 2,
-                                            k1=k1)
-            if done or agree:
-                break
+        hinted = [MappingTry("fixed", 10 * j, focal_hint, run.seed, distortion_first=True,
+                             passes=3 if j == 0 else 2, k1=k1) for j, k1 in enumerate((0.0, -0.15, -0.3))]
+        # One at a time: the first nearly always stops the round, and a try run ahead beside it
+        # is waited for (a thread cannot be ended): on KITTI 0009's frames with a hint of 0.6
+        # the second start (two passes) outlasted the first by ~30 s, 66 -> 72 s in all.
+        outs = run.run_tries(hinted, stop=lambda o: o.good or o.agree, ahead=1)
+        done = outs[-1].good
     # Incremental mapping depends on its random initial-pair trials: a few cheap
     # retries with other seeds rescue runs that got stuck after the first two views.
-    attempts = [] if done else [(ff, run.seed + r) for r in range(retries) for ff in starts]
-    for trial, (ff, sd) in enumerate(attempts):
-        if run.incremental_attempt(trial, len(attempts), ff, sd):
-            break
+    seeds = [] if done else [(ff, run.seed + r) for r in range(retries) for ff in starts]
+    incremental = [MappingTry("incremental", trial, ff, sd, n_trials=len(seeds))
+                   for trial, (ff, sd) in enumerate(seeds)]
+    run.run_tries(incremental, stop=lambda o: o.good)
     best = run.best()
     if not done and (best is None or best[0] < 2 * min_registered):
         # Weak geometry (forward motion, little rotation): bundle adjustment of the
         # intrinsics on the first two views ruins them and nothing else registers. Map
         # with the intrinsics held at the start, then free them in stages, keeping the
         # last stage whose camera is still plausible (and agrees with the LiDAR's turns).
-        for trial, ff in enumerate(starts):
-            if not (trial == 0 and use_hint):  # the hint's fixed try ran above
-                run.fixed_attempt(trial + 1, ff)
+        # Every one of them runs, so all run at once (threads beyond the cores still finish
+        # the round sooner: 3 tries on 2 cores).
+        fixed = [MappingTry("fixed", trial + 1, ff, run.seed) for trial, ff in enumerate(starts)
+                 if not (trial == 0 and use_hint)]  # the hint's fixed try ran above
+        run.run_tries(fixed, ahead=run.at_once or min(len(fixed), 4))
         best = run.best()
     return best
