@@ -59,6 +59,12 @@ def test_features_extracted_ahead_give_the_same_tracks(tmp_path):
     assert len(plain.points) > 300
     assert np.array_equal(pre.points, plain.points) and pre.mean_reprojection_px == plain.mean_reprojection_px
     assert all(np.array_equal(pre.observations[k][1], plain.observations[k][1]) for k in plain.observations)
+    # Extracted before the camera was known: the tracks write its row, the same tracks again.
+    blind = TrackFeatures(drive, frames, None)
+    late = triangulate_tracks(drive, frames, CAM, cam_poses, prefetched=blind)
+    assert not blind.folder.exists()
+    assert np.array_equal(late.points, plain.points) and late.mean_reprojection_px == plain.mean_reprojection_px
+    assert all(np.array_equal(late.observations[k][1], plain.observations[k][1]) for k in plain.observations)
     # Features of other frames (or another camera) are not taken: the tracks extract their own.
     other = TrackFeatures(drive, frames[:4], CAM)
     again = triangulate_tracks(drive, frames, CAM, cam_poses, prefetched=other)

@@ -197,6 +197,18 @@ def match_sequential(db: Path, num_threads: int, seed: int, overlap: int) -> Non
                               verification_options=_verification_options(seed), device=pycolmap.Device.cpu)
 
 
+def set_camera_row(db: Path, camera_params: str) -> None:
+    """The database's camera as :func:`extract_features` with ``camera_params`` writes it: those
+    parameters (parsed as COLMAP parses them, to the nearest double) and a prior focal length."""
+    params = np.array([float(v) for v in camera_params.split(",")], dtype=np.float64)
+    db_h = pycolmap.Database.open(str(db))
+    for cam_db in db_h.read_all_cameras():
+        cam_db.params = params
+        cam_db.has_prior_focal_length = True
+        db_h.update_camera(cam_db)
+    db_h.close()
+
+
 def set_start(db: Path, factor: float | None, w: int, h: int, params: np.ndarray | None = None) -> None:
     """Set the database camera to a pinhole start with focal ``factor`` x the longer side
     (or to the OPENCV ``params``, COLMAP's convention, when given)."""

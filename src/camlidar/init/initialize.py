@@ -208,17 +208,24 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
     return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
 
 
-def _dense_features(run: _Run, sfm: SfMResult, reg: list[int]) -> TrackFeatures | None:
+def _dense_features(run: _Run, reg: list[int], early: TrackFeatures | None = None) -> TrackFeatures | None:
     """The dense tracks' features started on the other core where _structure_stage will want
     them: tracks on, a drive with turns (the LiDAR's, as the hand-eye will measure them), every
-    frame between SfM's first and last, SfM's camera (the focal scan that would change it runs
-    on straight drives only). A guess that misses costs only the other core's time: the tracks
-    take the features only if their frames and camera are the tracks' own."""
-    if not run.config.dense_tracks or len(reg) < 2:
+    frame between the first and last of ``reg`` (SfM's registered frames, or before SfM the
+    frames it is given: ``early`` is then None and the camera left to the tracks, see
+    TrackFeatures). ``early``: the features started before SfM, returned when they are of
+    these frames, else closed. A guess that misses costs only the other core's time: the
+    tracks take the features only if their frames are the tracks' own."""
+    want = run.config.dense_tracks and len(reg) >= 2 and (
+        lidar_rotation_diversity(run.lidar_at_images[reg])["max_rotation_deg"] >= STRAIGHT_MAX_ROT_DEG)
+    frames = list(range(min(reg), max(reg) + 1)) if want else []
+    if early is not None:
+        if want and early.serves(frames, None, 1):
+            return early
+        early.close()
+    if not want:
         return None
-    if lidar_rotation_diversity(run.lidar_at_images[reg])["max_rotation_deg"] < STRAIGHT_MAX_ROT_DEG:
-        return None
-    return TrackFeatures(run.drive, list(range(min(reg), max(reg) + 1)), sfm.camera, verbose=run.config.verbose)
+    return TrackFeatures(run.drive, frames, None, verbose=run.config.verbose)
 
 
 def _selection_report(sel: FrameSelection) -> dict:
@@ -387,11 +394,15 @@ def initialize(
         _lidar_refinement(run)
         drive = run.drive  # motion-compensated from here on
         hint = _focal_hint(run) if camera is None else None
+        # The dense tracks' features beside SfM's mapping, on the frames it is given (see TrackFeatures).
+        early = _dense_features(run, run.sel.indices)
+        if early is not None:
+            cleanup.enter_context(early)
         att = _structure_from_motion(run, dict(camera=camera, focal_hint=hint, config=config, hold_camera=hold_camera),
                                      sift)
         sfm, reg, first = att.sfm, att.reg, att.first
-        dense = _dense_features(run, sfm, reg)
-        if dense is not None:
+        dense = _dense_features(run, reg, early)
+        if dense is not None and dense is not early:
             cleanup.enter_context(dense)
         run.warnings += att.warnings
         report["sfm"] = att.report

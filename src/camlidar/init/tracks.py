@@ -24,6 +24,7 @@ from camlidar.init.colmap_io import (
     extract_features,
     match_sequential,
     model_tracks,
+    set_camera_row,
     write_images,
 )
 from camlidar.init.sfm import SfMResult
@@ -67,7 +68,7 @@ class PendingTracks:
             if prefetched is not None:
                 self._stack.callback(prefetched.close)
                 tmp_p, img_dir, names = prefetched.folder, prefetched.img_dir, prefetched.names
-                prefetched.wait()
+                prefetched.wait_for(camera)
             else:
                 tmp_p = Path(self._stack.enter_context(tempfile.TemporaryDirectory(prefix="camlidar_tracks_")))
                 img_dir, names = _write_track_images(drive, frames, tmp_p, on_step)
@@ -104,32 +105,40 @@ def _write_track_images(drive: Drive, frames: list[int], folder: Path, on_step=N
 class TrackFeatures(Prefetch):
     """The SIFT features of the dense tracks' frames, extracted in a worker process from now on.
 
-    The frames (every one between SfM's first and last) and the camera (SfM's, on a drive with
-    turns) are known once SfM is done, the poses only after the structure alignment: the
-    extraction runs on the other core during the ground planes, the hand-eye and the
-    registration to the scans (the simulated demo drive: ~25 of the tracks' ~57 s). The
-    matching and triangulation follow in :func:`triangulate_tracks`, on the database the
-    extraction would have written there.
+    The frames are every one between SfM's first and last, the camera SfM's, on a drive with
+    turns; the poses are known only after the structure alignment. SIFT does not look at the
+    camera (it only fills the database's camera row), so ``camera`` may be None: the
+    initialization then starts the extraction beside SfM's mapping, on the frames SfM was given,
+    and :class:`PendingTracks` writes SfM's camera into the row before matching, the row
+    extraction with that camera would have written (on the simulated demo drive SfM's single
+    mapping try leaves the other core idle for ~45 s). The matching and triangulation follow
+    in :func:`triangulate_tracks`, on the database the extraction would have written there.
     """
 
-    def __init__(self, drive: Drive, frames: list[int], camera: Camera, num_threads: int = 1,
+    def __init__(self, drive: Drive, frames: list[int], camera: Camera | None, num_threads: int = 1,
                  verbose: bool = False) -> None:
         super().__init__("camlidar_tracks_")
         self.key = (list(frames), num_threads)
         self.camera = camera
         try:
             self.img_dir, self.names = _write_track_images(drive, frames, self.folder)
-            self.start(_features, self.folder / "database.db", self.img_dir, colmap_opencv_params(camera),
-                       num_threads, verbose)
+            self.start(_features, self.folder / "database.db", self.img_dir,
+                       None if camera is None else colmap_opencv_params(camera), num_threads, verbose)
         except BaseException:
             self.close()
             raise
 
-    def serves(self, frames: list[int], camera: Camera, num_threads: int) -> bool:
-        return self.key == (list(frames), num_threads) and camera is self.camera
+    def serves(self, frames: list[int], camera: Camera | None, num_threads: int) -> bool:
+        return self.key == (list(frames), num_threads) and (self.camera is None or camera is self.camera)
+
+    def wait_for(self, camera: Camera) -> None:
+        """Wait for the extraction; then the database's camera is ``camera``, as if extracted with it."""
+        self.wait()
+        if self.camera is None:
+            set_camera_row(self.folder / "database.db", colmap_opencv_params(camera))
 
 
-def _features(db: Path, img_dir: Path, camera_params: str, num_threads: int, verbose: bool) -> None:
+def _features(db: Path, img_dir: Path, camera_params: str | None, num_threads: int, verbose: bool) -> None:
     colmap_log_level(verbose)  # a fresh process: glog at its default
     extract_features(db, img_dir, camera_params, num_threads)
 
