@@ -27,9 +27,10 @@ from camlidar.data.dataset import open_dataset
 from camlidar.data.drive import Drive
 from camlidar.errors import CamlidarError, InputError
 from camlidar.frames import choose_frames
-from camlidar.init.initialize import InitResult, initialize, write_outputs
+from camlidar.init.initialize import InitResult, initialize, sift_ahead, write_outputs
 from camlidar.init.motion import MotionResult, compensate
 from camlidar.init.odometry import scan_times
+from camlidar.init.sfm import SiftPrefetch
 from camlidar.metrics import calibration_errors
 from camlidar.optimize.correspondence_file import load_correspondences
 from camlidar.optimize.joint import JointResult, joint_optimize
@@ -103,6 +104,7 @@ class CalibrationPipeline:
         self.warnings: list[str] = []
         self.image_size: tuple[int, int] = (0, 0)  # (width, height), set by load_drive
         self.edge_translation_report: dict | None = None
+        self.early_sift: SiftPrefetch | None = None  # SfM's features, started after the odometry's first pass
 
     def run(self) -> CalibrateOutcome:
         t_start = time.perf_counter()
@@ -110,8 +112,12 @@ class CalibrationPipeline:
         drive = self.load_drive()
         # A --frames beyond the drive is refused here, not after minutes of initialization.
         frames = choose_frames(self.config.frames, len(drive), self.config.n_frames)
-        motion = self.compensate_motion(drive)
-        initial = self.initialize(motion)
+        try:
+            motion = self.compensate_motion(drive)
+            initial = self.initialize(motion)
+        finally:
+            if self.early_sift is not None:  # used and closed by then, or never to be used
+                self.early_sift.close()
         images, scans = self.load_frames(initial.drive or motion.drive, frames)
         predictor = self.matcher(images, scans)
         refined = self.refine(images, scans, initial, predictor)
@@ -157,10 +163,15 @@ class CalibrationPipeline:
             else:
                 self.warnings.append("this camera's frames pair with other scans than the camera whose LiDAR "
                                      "odometry it would share: its own odometry was run")
+        def first_pass(poses: np.ndarray) -> None:
+            if not self._user_complete():
+                cam = None if self.user_init is None else self.user_init.camera
+                self.early_sift = sift_ahead(drive, poses, self.config.init, cam)
+
         with self.timed("motion_compensation"), Progress(console=self.console, transient=True) as bar:
             task = bar.add_task("LiDAR odometry", total=2 * len(drive))
             motion = compensate(drive, enabled=enabled, max_range=self.config.init.max_range,
-                                on_frame=lambda _: bar.advance(task), odometry=shared)
+                                on_frame=lambda _: bar.advance(task), odometry=shared, on_first_pass=first_pass)
         self.odometry = (times, motion.odometry)
         self.warnings.extend(motion.warnings)
         return motion
@@ -320,7 +331,7 @@ class CalibrationPipeline:
         res = initialize(motion.drive, self.config.init, progress=self.progress,
                          camera=None if user is None else user.camera,
                          T_init=None if user is None else user.T_cam_lidar, motion=motion,
-                         hold_camera=self.camera_held)
+                         hold_camera=self.camera_held, early_sift=self.early_sift)
         cam = res.calibration.camera if user is None or user.camera is None else user.camera
         t = res.calibration.T_cam_lidar if user is None or user.T_cam_lidar is None else user.T_cam_lidar
         report = dict(res.report)

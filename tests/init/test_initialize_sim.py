@@ -35,6 +35,11 @@ def test_initialize_cli_on_a_small_simulated_turning_drive(turning_drive, tmp_pa
     assert report["sfm"]["registered"] >= 12
     assert set(report["stage_times_s"]) >= {"LiDAR odometry", "structure-from-motion", "hand-eye"}
     assert "features_wait_s" in report["sfm"]["timings_s"]  # SIFT ran beside the LiDAR pose refinement
+    # ... started after the odometry's first pass on the frames its poses chose, and taken only
+    # if those are the frames chosen at the end (here one near-tie differs: 13 for 12).
+    sel = report["frame_selection"]
+    assert sel["features_from_first_pass"] == (sel["first_pass_indices"] == sel["indices"])
+    assert len(sel["first_pass_indices"]) == len(sel["indices"])
     # The focal length from the LiDAR's turns starts SfM; the surface bundle adjustment then
     # fixes focal length, rotation and translation (a hand-eye alone was 61 cm off here).
     assert abs(report["focal_from_turns"]["focal_px"] / gt.camera.fx - 1) < 0.05

@@ -342,7 +342,9 @@ class _Run:
     lidar_poses: np.ndarray | None = None  # ... refined over the frames of ``window``
     lidar_at_images: np.ndarray | None = None  # ... at the image times
     sel: FrameSelection | None = None
+    camera: Camera | None = None  # the user's, SfM's start
     window: tuple[int, int] = (0, 0)  # frames lo..hi the refinement covers
+    early_sift: SiftPrefetch | None = None  # SfM's features started after the odometry's first pass
 
     def refine(self, name: str, lo: int, hi: int) -> None:
         self.window = (lo, hi)
@@ -359,6 +361,7 @@ def initialize(
     progress: bool = True,
     motion: MotionResult | None = None,
     hold_camera: bool = False,
+    early_sift: SiftPrefetch | None = None,
 ) -> InitResult:
     """Initial intrinsics and extrinsic for ``drive`` without any user guess.
 
@@ -367,7 +370,9 @@ def initialize(
     SfM; ``T_init`` (optional) is a known extrinsic: it is kept as the output and the motion
     alignment is reported beside it. ``motion`` (optional): the drive's LiDAR odometry and
     motion-compensated scans from :func:`camlidar.init.motion.compensate`, when the caller
-    has them already; otherwise they are computed here. ``hold_camera``: ``camera`` is known
+    has them already; otherwise they are computed here. ``early_sift``: SfM's SIFT features
+    started by that caller on a guess of the frames (:func:`sift_ahead`), taken when they are
+    of the frames chosen here, closed in any case. ``hold_camera``: ``camera`` is known
     (a target calibration, the camera's CameraInfo): SfM maps with it held and the surface
     adjustment frees only the extrinsic, so the result's camera is ``camera`` and its
     extrinsic is the one for that camera. A camera that only seeds SfM leaves the principal
@@ -383,14 +388,14 @@ def initialize(
     drive.check_image_sizes()
     report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": config.n_frames}
     with Stages(progress) as st, contextlib.ExitStack() as cleanup:
-        run = _Run(drive, config, st, report)
+        run = _Run(drive, config, st, report, camera=camera)
+        cleanup.callback(lambda: run.early_sift is not None and run.early_sift.close())
         _lidar_odometry(run, motion)
         # SfM's features need only the images of the chosen frames: on the other core while the
         # LiDAR poses are refined (the same database as after them, see SiftPrefetch).
-        sift = None
-        if resolve_features(config.features) == "sift":
-            sift = cleanup.enter_context(SiftPrefetch(run.drive, run.sel.indices, config.max_image_size, camera,
-                                                      verbose=config.verbose))
+        sift = _sfm_features(run, camera, early_sift or run.early_sift)
+        if sift is not None:
+            cleanup.enter_context(sift)
         _lidar_refinement(run)
         drive = run.drive  # motion-compensated from here on
         hint = _focal_hint(run) if camera is None else None
@@ -437,14 +442,48 @@ def initialize(
     return InitResult(calib, report, run.warnings, run.lidar_at_images, sfm, g_lidar, g_cam, run.drive)
 
 
+def sift_ahead(drive: Drive, poses: np.ndarray, config: InitConfig, camera: Camera | None) -> SiftPrefetch | None:
+    """SfM's SIFT features started on the frames the odometry's first pass ``poses`` would choose.
+
+    The odometry's later passes (one thread) move the poses by centimetres, and the choice of
+    frames spread in motion rarely changes with them (KITTI 0009, 0000 and the demo drive: the
+    same 20 frames after the first pass as after the last), so the features run on the other
+    core from then on instead of after the last pass; the initialization takes them only if
+    its frames are these (:meth:`SiftPrefetch.serves`) and otherwise starts afresh."""
+    if resolve_features(config.features) != "sift" or len(poses) < 3:
+        return None
+    indices = select_motion_frames(poses, config.n_frames).indices
+    return SiftPrefetch(drive, indices, config.max_image_size, camera, verbose=config.verbose)
+
+
+def _sfm_features(run: _Run, camera: Camera | None, early: SiftPrefetch | None) -> SiftPrefetch | None:
+    """SfM's features need only the images of the chosen frames: on the other core while the
+    LiDAR poses are refined (the same database as after them, see SiftPrefetch); ``early``
+    (started after the odometry's first pass) when it is of these frames, else closed."""
+    if resolve_features(run.config.features) != "sift":
+        if early is not None:
+            early.close()
+        return None
+    if early is not None:
+        taken = early.serves(run.sel.indices, camera, run.config.max_image_size, 1, 0)
+        run.report["frame_selection"].update(features_from_first_pass=taken, first_pass_indices=early.key[0])
+        if taken:
+            return early
+        early.close()
+    return SiftPrefetch(run.drive, run.sel.indices, run.config.max_image_size, camera, verbose=run.config.verbose)
+
+
 def _lidar_odometry(run: _Run, motion: MotionResult | None) -> None:
     """The LiDAR odometry with the motion-compensated scans, and the SfM frames chosen on its motion."""
     report, st = run.report, run.st
     max_range = run.config.max_range
     if motion is None:
+        def first_pass(poses: np.ndarray) -> None:
+            run.early_sift = sift_ahead(run.drive, poses, run.config, run.camera)
+
         with st.stage("LiDAR odometry", total=2 * len(run.drive)) as adv:
             motion = compensate(run.drive, enabled=run.config.motion_compensation, max_range=max_range,
-                                on_frame=adv)
+                                on_frame=adv, on_first_pass=first_pass)
         run.warnings += motion.warnings
     run.drive = drive = motion.drive
     run.motion = motion

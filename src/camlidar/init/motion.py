@@ -73,11 +73,14 @@ class MotionResult:
 
 
 def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
-               on_frame: Callable[[int], None] | None = None, odometry: np.ndarray | None = None) -> MotionResult:
+               on_frame: Callable[[int], None] | None = None, odometry: np.ndarray | None = None,
+               on_first_pass: Callable[[np.ndarray], None] | None = None) -> MotionResult:
     """The LiDAR odometry of ``drive`` and, when ``enabled`` and the points' times are known,
     the drive with every scan in the LiDAR frame at its image's time. ``odometry``: the poses
     of an earlier run on the same scans (:attr:`MotionResult.odometry`; another camera of the
-    same rig), used instead of running the odometry again."""
+    same rig), used instead of running the odometry again. ``on_first_pass(poses)``: called
+    with the first pass's poses when more passes follow (each pass is one thread: the caller
+    may start work on the other core that a near-final odometry lets it guess)."""
     source = drive[0].point_times_from
     active = enabled and source != "none"
     times = scan_times(drive)
@@ -92,6 +95,8 @@ def compensate(drive: Drive, *, enabled: bool = True, max_range: float = 100.0,
         report["shared_odometry"] = True
     else:
         raw = lidar_odometry(drive, max_range=max_range, on_frame=on_frame)
+        if on_first_pass is not None:
+            on_first_pass(raw)
     for _ in range(0 if odometry is not None else MAX_PASSES - 1 if active else 1):
         scans = drive if not active else Drive(drive.name, drive.root, [
             replace(f, compensation=Compensation(times, raw, k, float(times[k]))) for k, f in enumerate(drive)],
