@@ -196,3 +196,39 @@ def test_calibrate_searches_only_the_translation_the_initialization_left_unclaim
     assert pipe.translation_from_edges(ims, scs, claimed, refined, held) is refined
     pipe.config = dc_replace(pipe.config, refine=dc_replace(pipe.config.refine, edge_translation=False))
     assert pipe.translation_from_edges(ims, scs, unclaimed, refined, held) is refined
+
+
+def test_the_scorer_gives_what_each_frame_projected_and_sampled_alone_gives(sim_frames):
+    """The probe's scores (all frames projected at once, one remap row per frame) equal, bit for
+    bit, those of each frame's points projected alone and sampled as a column of pixels, with a
+    frame without contour points and one whose points all leave the image."""
+    import cv2
+
+    from camlidar.geometry.transforms import transform_points
+    from camlidar.trust.edge_probe import LEVELS_SIGMA_PX, ProbeFrame, _Scorer
+
+    images, scans, gt = sim_frames
+    frames = prepare(images, scans)
+    empty = ProbeFrame(np.zeros((0, 3)), frames[0].edge_maps, frames[0].scan)
+    frames = [empty, frames[0], empty, *frames[1:]]
+    sc = _Scorer(frames, gt)
+    assert sc.counts[0] == sc.counts[2] == 0 and sc.counts[1] > 100
+    cam = gt.camera
+    for delta in (np.zeros(7), np.r_[0.004, -0.003, 0.002, 0.05, -0.02, 0.1, 0.01], np.r_[0.0, 1.2, 0, 0, 0, 0, 0]):
+        c = perturbed(Calibration(cam, np.eye(4)), delta)
+        for sigma in LEVELS_SIGMA_PX:
+            sums, counts = sc.frame_strengths(delta, sigma)
+            want, want_n = np.zeros(len(frames)), np.zeros(len(frames))
+            for i, f in enumerate(frames):
+                n0 = int(sc.counts[i])
+                start = int(sc.counts[:i].sum())
+                uv, ok = c.camera.project(transform_points(c.T_cam_lidar, sc.points[start:start + n0]))
+                ok &= cam.in_image(uv)
+                if ok.any():
+                    q = uv[ok].astype(np.float32)
+                    want[i] = float(cv2.remap(f.edge_maps[sigma], q[:, 0:1], q[:, 1:2], cv2.INTER_LINEAR).sum())
+                    want_n[i] = ok.sum()
+            assert np.array_equal(sums, want) and np.array_equal(counts, want_n)
+    # Turned round (172 deg) every contour is behind the camera: nothing sampled, nothing counted.
+    sums, counts = sc.frame_strengths(np.r_[0.0, 3.0, 0, 0, 0, 0, 0], LEVELS_SIGMA_PX[-1])
+    assert counts.sum() == 0 and sums.sum() == 0

@@ -124,24 +124,37 @@ class _Scorer:
     part of the scan (:func:`camlidar.alignment.seen_by_camera`; a fixed set, so that the score
     of two calibrations compares the same points); a point pushed out of the image counts with
     strength 0.
+
+    Speed (a probe is thousands of scores: 6085 on KITTI 0000's failed calibration, 56 s before):
+    every frame's points are projected in one call, as the frames' slices of one array, and
+    each frame's edge map is sampled with its pixels as one row of a two-channel map (``cv2.remap``
+    over a column of single pixels ran ~2x slower, and split it over threads); the values and
+    their sums are the same to the last bit.
     """
 
     def __init__(self, frames: Sequence[ProbeFrame], calib: Calibration):
         self.calib, self.frames = calib, frames
-        self.cam_points: list[np.ndarray] = []
+        cam_points: list[np.ndarray] = []
         for f in frames:
             if not len(f.points):
-                self.cam_points.append(np.zeros((0, 3)))
+                cam_points.append(np.zeros((0, 3)))
                 continue
             pc = transform_points(calib.T_cam_lidar, f.points)
             ok = seen_by_camera(pc, transform_points(calib.T_cam_lidar, f.scan), calib.camera)
-            self.cam_points.append(pc[ok])
-        self.counts = np.array([len(p) for p in self.cam_points], dtype=np.float64)
+            cam_points.append(pc[ok])
+        self.counts = np.array([len(p) for p in cam_points], dtype=np.float64)
+        self.points = np.concatenate(cam_points) if cam_points else np.zeros((0, 3))
+        self.ends = np.cumsum(self.counts.astype(np.int64))  # frame i's points: [ends[i-1], ends[i])
         self.evaluations = 0
 
-    def pixels(self, delta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    def project(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels and validity of every frame's points, frame after frame (see :attr:`ends`)."""
         c = perturbed(Calibration(self.calib.camera, np.eye(4)), delta)
-        return [c.camera.project(transform_points(c.T_cam_lidar, p)) for p in self.cam_points]
+        return c.camera.project(transform_points(c.T_cam_lidar, self.points))
+
+    def pixels(self, delta: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        uv, ok = self.project(delta)
+        return [(uv[a:b], ok[a:b]) for a, b in zip(np.r_[0, self.ends[:-1]], self.ends)]
 
     def frame_sums(self, delta: np.ndarray, sigma: float) -> np.ndarray:
         return self.frame_strengths(delta, sigma)[0]
@@ -149,15 +162,17 @@ class _Scorer:
     def frame_strengths(self, delta: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
         """Per frame: the summed edge strength of the contour points in the image, and their count."""
         self.evaluations += 1
-        sums, counts = np.zeros(len(self.frames)), np.zeros(len(self.frames))
-        cam = self.calib.camera
-        for i, ((uv, ok), f) in enumerate(zip(self.pixels(delta), self.frames)):
-            ok = ok & cam.in_image(uv)
-            if not ok.any():
-                continue
-            q = uv[ok].astype(np.float32)
-            sums[i] = float(cv2.remap(f.edge_maps[sigma], q[:, 0:1], q[:, 1:2], cv2.INTER_LINEAR).sum())
-            counts[i] = ok.sum()
+        sums = np.zeros(len(self.frames))
+        uv, ok = self.project(delta)
+        ok &= self.calib.camera.in_image(uv)
+        q = uv[ok].astype(np.float32)  # the frames' points in the image, still frame after frame
+        ends = np.cumsum(ok)[self.ends - 1] if len(ok) else np.zeros(len(self.frames), np.int64)
+        ends = np.where(self.ends > 0, ends, 0)
+        counts = np.diff(np.r_[0, ends]).astype(np.float64)
+        for i, (a, b) in enumerate(zip(np.r_[0, ends[:-1]], ends)):
+            if b > a:
+                sums[i] = float(cv2.remap(self.frames[i].edge_maps[sigma], q[a:b].reshape(1, -1, 2), None,
+                                          cv2.INTER_LINEAR).sum())
         return sums, counts
 
     def units(self) -> np.ndarray:
