@@ -342,7 +342,6 @@ class _Run:
     lidar_poses: np.ndarray | None = None  # ... refined over the frames of ``window``
     lidar_at_images: np.ndarray | None = None  # ... at the image times
     sel: FrameSelection | None = None
-    camera: Camera | None = None  # the user's, SfM's start
     window: tuple[int, int] = (0, 0)  # frames lo..hi the refinement covers
     early_sift: SiftPrefetch | None = None  # SfM's features started after the odometry's first pass
 
@@ -388,9 +387,9 @@ def initialize(
     drive.check_image_sizes()
     report: dict = {"dataset": str(drive.root), "frames": len(drive), "n_init": config.n_frames}
     with Stages(progress) as st, contextlib.ExitStack() as cleanup:
-        run = _Run(drive, config, st, report, camera=camera)
+        run = _Run(drive, config, st, report)
         cleanup.callback(lambda: run.early_sift is not None and run.early_sift.close())
-        _lidar_odometry(run, motion)
+        _lidar_odometry(run, motion, camera)
         # SfM's features need only the images of the chosen frames: on the other core while the
         # LiDAR poses are refined (the same database as after them, see SiftPrefetch).
         sift = _sfm_features(run, camera, early_sift or run.early_sift)
@@ -473,13 +472,14 @@ def _sfm_features(run: _Run, camera: Camera | None, early: SiftPrefetch | None) 
     return SiftPrefetch(run.drive, run.sel.indices, run.config.max_image_size, camera, verbose=run.config.verbose)
 
 
-def _lidar_odometry(run: _Run, motion: MotionResult | None) -> None:
-    """The LiDAR odometry with the motion-compensated scans, and the SfM frames chosen on its motion."""
+def _lidar_odometry(run: _Run, motion: MotionResult | None, camera: Camera | None) -> None:
+    """The LiDAR odometry with the motion-compensated scans, and the SfM frames chosen on its motion
+    (``camera``: SfM's start, for the features started after the odometry's first pass)."""
     report, st = run.report, run.st
     max_range = run.config.max_range
     if motion is None:
         def first_pass(poses: np.ndarray) -> None:
-            run.early_sift = sift_ahead(run.drive, poses, run.config, run.camera)
+            run.early_sift = sift_ahead(run.drive, poses, run.config, camera)
 
         with st.stage("LiDAR odometry", total=2 * len(run.drive)) as adv:
             motion = compensate(run.drive, enabled=run.config.motion_compensation, max_range=max_range,
