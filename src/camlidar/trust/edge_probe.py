@@ -166,8 +166,7 @@ class _Scorer:
         uv, ok = self.project(delta)
         ok &= self.calib.camera.in_image(uv)
         q = uv[ok].astype(np.float32)  # the frames' points in the image, still frame after frame
-        ends = np.cumsum(ok)[self.ends - 1] if len(ok) else np.zeros(len(self.frames), np.int64)
-        ends = np.where(self.ends > 0, ends, 0)
+        ends = np.r_[0, np.cumsum(ok)][self.ends]  # points in the image before each frame's end
         counts = np.diff(np.r_[0, ends]).astype(np.float64)
         for i, (a, b) in enumerate(zip(np.r_[0, ends[:-1]], ends)):
             if b > a:
