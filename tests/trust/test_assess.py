@@ -15,6 +15,7 @@ from camlidar.sim.drive import simulate_drive
 from camlidar.trust.assess import (
     CHANCE_MIN_T,
     FAIL_LIMITS,
+    RESOLUTION_PX,
     Assessment,
     assess,
     estimated_error,
@@ -105,9 +106,24 @@ def test_an_unclaimed_translation_the_edges_do_not_see_is_not_determined_not_a_t
     formal = dict.fromkeys(["tx", "ty", "tz", "rx", "ry", "rz", "fx", "fy", "cx", "cy"], 1e-4)
     unc, nd = uncertainty(calib, pr, formal, unclaimed_translation=["tz"])
     assert unc["tz"] is None and "tz" in nd and "turns" in nd["tz"]
-    # The offset the held-out frames show is in the sigma: 2 px of 2 cm each, not the formal 0.1 mm.
-    assert math.isclose(unc["tx"], math.hypot(1e-4, math.hypot(0.04, 0.004)), rel_tol=1e-6)
+    # The offset the held-out frames show is in the sigma: 2 px of 2 cm each, not the formal 0.1 mm;
+    # and the probe's spread and resolution (0.2 and 1 px).
+    assert math.isclose(unc["tx"], math.hypot(1e-4, 0.04, 0.004, RESOLUTION_PX * 0.02), rel_tol=1e-6)
     assert unc["cx"] > calib.camera.fx * unc["ry"] * 0.99
+
+
+def test_a_probe_whose_maximum_lies_on_the_calibration_still_gives_its_resolution():
+    # Simulated van rig on an s-curve (bench_real s44): the probe's maximum on the calibration
+    # in tz and the focal length (offset 0, the bootstrap on the same grid point), sigma 4.4 mm
+    # and 0.65 px from the spread, the errors 2.3 cm and 3.5 px.
+    pr = _probe_result({})
+    pr.spread = dict.fromkeys(DIRECTIONS, 1e-6)
+    calib = kitti_like_calibration()
+    unc, _ = uncertainty(calib, pr, dict.fromkeys(["tx", "ty", "tz", "rx", "ry", "rz", "fx", "fy", "cx", "cy"], 1e-6))
+    for k in ("rx", "ry", "rz", "tx", "ty", "tz"):
+        assert unc[k] >= RESOLUTION_PX * pr.units[k]
+    assert unc["fx"] >= RESOLUTION_PX * pr.units["f"] * calib.camera.fx
+    assert unc["cx"] >= RESOLUTION_PX * pr.units["ry"] * calib.camera.fx
 
 
 def test_held_out_frames_are_those_the_refinement_did_not_use():

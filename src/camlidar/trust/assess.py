@@ -9,8 +9,9 @@ frames agree on it (the bootstrap *spread*); a direction along which the agreeme
 change is not determined by these frames.
 
 - **Uncertainty** (1 sigma, the units of ``uncertainty_1sigma``): per rotation and
-  translation component sqrt(formal^2 + spread^2 + offset^2): an offset the held-out frames
-  show is error the fit did not see. The focal lengths take the probe's common focal
+  translation component sqrt(formal^2 + spread^2 + offset^2 + resolution^2): an offset the
+  held-out frames show is error the fit did not see, and the probe does not resolve less than
+  :data:`RESOLUTION_PX` of contour motion along a direction. The focal lengths take the probe's common focal
   direction; the principal point, which moves the image as a rotation does, takes the
   rotation's pixel equivalent (f times its sigma) beside its own formal sigma. The
   distortion keeps its formal sigma (the contours do not resolve it), ``None`` where the final
@@ -148,7 +149,10 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
     nd: dict[str, str] = {}
 
     def probe_part(k: str) -> float:
-        return math.hypot(pr.offset[k], _finite(pr.spread[k]))
+        # The probe's own resolution too: where its maximum happens to lie on the calibration
+        # (offset 0, the bootstrap on the same grid point) its spread alone was 5-7x too small
+        # (benchmarks/results_real.md, session 28: 8 of 57 components beyond 3 sigma, 1 with it).
+        return math.hypot(pr.offset[k], _finite(pr.spread[k]), RESOLUTION_PX * _finite(pr.units.get(k)))
 
     for k in params.ROTATION + params.TRANSLATION:
         if not pr.seen[k]:
