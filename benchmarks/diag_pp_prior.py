@@ -24,28 +24,11 @@ from pathlib import Path
 
 import numpy as np
 from bench_real import prepare
+from diag_valley import capture
 
 import camlidar.init.initialize as ini
 import camlidar.init.surface_priors as sp
-from camlidar.data.dataset import open_dataset
 from camlidar.geometry.transforms import matrix_to_rotvec
-
-
-def capture(drive_dir) -> tuple[tuple, dict]:
-    """``initialize`` on the drive; the (args, kwargs) of its structure stage."""
-    kept: dict = {}
-    real = ini._structure_stage
-
-    def keep(*args, **kwargs):
-        kept["call"] = (args, dict(kwargs))
-        return real(*args, **kwargs)
-
-    ini._structure_stage = keep
-    try:
-        ini.initialize(open_dataset(drive_dir), progress=False)
-    finally:
-        ini._structure_stage = real
-    return kept["call"]
 
 
 def main() -> None:
@@ -59,7 +42,7 @@ def main() -> None:
     keep = sp.PP_PRIOR_PX
     for name in a.only:
         root, gt, _ = prepare(name, Path(a.work), 30)
-        args, kwargs = capture(root)
+        args, kwargs = capture(root, "_structure_stage")
         # The dense tracks' features started ahead are closed with the initialization; a straight
         # drive uses none (the stage makes dense tracks only where the drive turns).
         args, kwargs = args[:7], {k: v for k, v in kwargs.items() if k != "dense"}

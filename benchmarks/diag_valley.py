@@ -40,20 +40,21 @@ from camlidar.geometry.transforms import matrix_to_rotvec
 from camlidar.metrics import rotation_error_deg
 
 
-def capture(drive_dir) -> tuple[tuple, dict]:
-    """``initialize`` on the drive; the (args, kwargs) of its last surface adjustment."""
+def capture(drive_dir, target: str = "lidar_bundle_adjust") -> tuple[tuple, dict]:
+    """``initialize`` on the drive; the (args, kwargs) of its last call of ``initialize.<target>``
+    (default: its last surface adjustment)."""
     kept: dict = {}
-    real = ini.lidar_bundle_adjust
+    real = getattr(ini, target)
 
     def keep(*args, **kwargs):
         kept["call"] = (args, dict(kwargs))
         return real(*args, **kwargs)
 
-    ini.lidar_bundle_adjust = keep
+    setattr(ini, target, keep)
     try:
         ini.initialize(open_dataset(drive_dir), progress=False)
     finally:
-        ini.lidar_bundle_adjust = real
+        setattr(ini, target, real)
     return kept["call"]
 
 
