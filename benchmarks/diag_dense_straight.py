@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 from bench_real import prepare
-from diag_valley import capture
+from diag_pp_prior import structure_stage_inputs
 
 import camlidar.init.initialize as ini
 from camlidar.geometry.transforms import matrix_to_rotvec
@@ -47,8 +47,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for name in a.only:
         root, gt, _ = prepare(name, Path(a.work), 30)
-        args, kwargs = capture(root, "_structure_stage")
-        args, kwargs = args[:7], {k: v for k, v in kwargs.items() if k != "dense"}  # closed with the run
+        args, kwargs = structure_stage_inputs(root)
         g = gt.camera
         for label, stage in (("as now (off)", ini._structure_stage), ("on", dense_everywhere())):
             t0 = time.perf_counter()

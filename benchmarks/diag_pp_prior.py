@@ -31,6 +31,14 @@ import camlidar.init.surface_priors as sp
 from camlidar.geometry.transforms import matrix_to_rotvec
 
 
+def structure_stage_inputs(drive_dir) -> tuple[tuple, dict]:
+    """The (args, kwargs) of ``initialize._structure_stage`` on the drive, to run it again. The
+    dense tracks' features started ahead are left out: they are closed with the initialization
+    (a straight drive uses none; the stage then extracts its own)."""
+    args, kwargs = capture(drive_dir, "_structure_stage")
+    return args[:7], {k: v for k, v in kwargs.items() if k != "dense"}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--work", required=True)
@@ -42,10 +50,7 @@ def main() -> None:
     keep = sp.PP_PRIOR_PX
     for name in a.only:
         root, gt, _ = prepare(name, Path(a.work), 30)
-        args, kwargs = capture(root, "_structure_stage")
-        # The dense tracks' features started ahead are closed with the initialization; a straight
-        # drive uses none (the stage makes dense tracks only where the drive turns).
-        args, kwargs = args[:7], {k: v for k, v in kwargs.items() if k != "dense"}
+        args, kwargs = structure_stage_inputs(root)
         g = gt.camera
         for px in a.widths:
             sp.PP_PRIOR_PX = px

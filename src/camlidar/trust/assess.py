@@ -150,8 +150,8 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
 
     def probe_part(k: str) -> float:
         # The probe's own resolution too: where its maximum happens to lie on the calibration
-        # (offset 0, the bootstrap on the same grid point) its spread alone was 5-7x too small
-        # (benchmarks/results_real.md, session 28: 8 of 57 components beyond 3 sigma, 1 with it).
+        # (offset 0, the bootstrap on the same grid point) its spread alone fell 3.2-6.5x short of
+        # the error (benchmarks/results_real.md, session 28: 8 of 57 components beyond 3 sigma, 0 with it).
         return math.hypot(pr.offset[k], _finite(pr.spread[k]), RESOLUTION_PX * _finite(pr.units.get(k)))
 
     for k in params.ROTATION + params.TRANSLATION:
