@@ -248,3 +248,40 @@ def test_a_lens_step_beyond_the_stage_range_is_not_taken():
     wide = Predictor(exact, [(10.0, 0.5)], intrinsics=[0.25])
     taken = Refinement(images, scans, Calibration(cam, t), wide, cfg).run()
     assert taken.calibration.camera.fy == pytest.approx(1170.0, rel=0.01)
+
+
+def test_an_initialization_that_puts_the_scans_outside_the_images_ends_failed_not_in_an_error(tmp_path: Path):
+    """No correspondences under the initialization's own extrinsic (KITTI 0000 with XFeat's SfM
+    ended so): the run goes on to a `failed` verdict and writes its products; under a user's
+    --init it stays a one-line input error."""
+    from camlidar.config import CalibrateConfig, RefineConfig
+    from camlidar.data.calibration import Calibration
+    from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
+    from camlidar.pipeline import CalibrationPipeline, _Initial, calibrate
+    from camlidar.refinement import NoOverlapError
+    from camlidar.sim.drive import simulate_drive
+
+    drive = simulate_drive(tmp_path / "drive", frames=3, seed=21, progress=False)
+    gt = Calibration.load(drive / "ground_truth.yaml")
+    up = Calibration(gt.camera, make_pose(rotvec_to_matrix(np.radians([90.0, 0.0, 0.0])), np.zeros(3))
+                     @ gt.T_cam_lidar)  # the camera turned to the sky
+    cfg = CalibrateConfig(n_frames=2, refine=RefineConfig(n_total=2, n_intr=1))
+    with pytest.raises(NoOverlapError, match="do not project into the images"):
+        calibrate(drive, tmp_path / "given", cfg, init=up, progress=False)
+    assert not (tmp_path / "given").exists()
+
+    class WrongInitialization(CalibrationPipeline):
+        # Stands for an SfM + hand-eye that went wrong this way (the real one needs minutes).
+        def initialize(self, motion):
+            return _Initial(Calibration(up.camera, up.T_cam_lidar.copy()), {"structure": {}}, drive=motion.drive)
+
+    out = tmp_path / "out"
+    res = WrongInitialization(drive, out, cfg, progress=False).run()
+    assert res.assessment.verdict.status == "failed"
+    assert "does a LiDAR contour fall inside the image" in res.assessment.verdict.reasons[0]
+    assert res.assessment.estimated_error == {}  # nothing measured, so no estimate of 0
+    assert any("put the scans outside the images" in w for w in res.warnings)
+    assert np.allclose(res.calibration.T_cam_lidar, up.T_cam_lidar) and res.log["iterations"] == []
+    saved = Calibration.load(out / "calibration.yaml")
+    assert saved.extras["verdict"]["status"] == "failed"
+    assert "Verdict: failed" in (out / "report.html").read_text()

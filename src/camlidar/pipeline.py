@@ -38,11 +38,13 @@ from camlidar.outputs import check_output_dir, environment, staged_output
 from camlidar.predictors import Predictor, get_predictor
 from camlidar.products import PRODUCTS, write_products
 from camlidar.refinement import (
+    NoOverlapError,
     Refinement,
     RefineResult,
     calibration_params,
     init_uncertainty,
     progress_line,
+    unrefined,
 )
 from camlidar.trust.assess import Assessment, assess_run, held_out_frames, translation_to_search
 from camlidar.trust.edge_probe import ProbeFrame, translation_from_edges
@@ -210,9 +212,20 @@ class CalibrationPipeline:
         cfg = replace(self.config.refine, n_intr=0) if self.camera_held else self.config.refine
         refinement = Refinement(images, scans, initial.calibration, predictor, cfg,
                                 init_uncertainty=init_uncertainty(initial.report))
-        with self.timed("refinement"), Progress(console=self.console, transient=True) as bar:
-            task = bar.add_task("coupled refinement", total=n_total)
-            result = refinement.run(lambda r: bar.update(task, advance=1, description=progress_line(r, n_total)))
+        try:
+            with self.timed("refinement"), Progress(console=self.console, transient=True) as bar:
+                task = bar.add_task("coupled refinement", total=n_total)
+                result = refinement.run(lambda r: bar.update(task, advance=1,
+                                                             description=progress_line(r, n_total)))
+        except NoOverlapError as e:
+            if self.user_init is not None and self.user_init.T_cam_lidar is not None:
+                raise  # the user's extrinsic: a bad input, said in one line
+            # The initialization's own extrinsic: a result, and a wrong one. The run goes on to
+            # the assessment, which calls it failed, and writes what it has (KITTI 0000 with
+            # XFeat's SfM: 0 correspondences; this used to end in an error blaming a guess that
+            # was never given).
+            result = unrefined(initial.calibration, "the initialization put the scans outside the images (" + str(e)
+                               .split(":")[0] + "): the refinement was skipped and the result is the initialization")
         if result.converged_early:
             self.console.print(f"converged after {len(result.iterations)} iterations")
         self.warnings.extend(result.warnings)

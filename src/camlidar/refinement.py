@@ -102,6 +102,14 @@ class IterationRecord:
         return {**asdict(self), "free": self.free_name}
 
 
+# Fewer correspondences than this over all frames: the scans do not overlap the images.
+MIN_CORRESPONDENCES = 30
+
+
+class NoOverlapError(CamlidarError):
+    """The scans do not project into the images under the calibration the refinement is at."""
+
+
 @dataclass
 class RefineResult:
     calibration: Calibration
@@ -114,6 +122,14 @@ class RefineResult:
     converged_early: bool
     joint: JointResult | None = None  # the joint solve of the last accepted iteration
     edge_alignment: tuple[float, float] = (float("nan"), float("nan"))  # before, after
+
+
+def unrefined(calib: Calibration, why: str) -> RefineResult:
+    """The result of a refinement that could not run (no correspondences): ``calib`` as it was,
+    no iteration, no solve, and so no formal sigma (the assessment gives what the edges do)."""
+    return RefineResult(calibration=calib, std={}, covariance=np.zeros((0, 0)), iterations=[],
+                        residuals_px=np.zeros(0), inliers=np.zeros(0, dtype=bool), warnings=[why],
+                        converged_early=False)
 
 
 @dataclass
@@ -177,7 +193,13 @@ class Refinement:
     def run(self, progress: Callable[[IterationRecord], None] | None = None) -> RefineResult:
         """Iterate until ``n_total`` iterations or convergence; ``progress`` sees every record."""
         while not self.done:
-            record = self.step()
+            try:
+                record = self.step()
+            except NoOverlapError as e:
+                if not self.iterations:
+                    raise  # the calibration it started from: the caller's to judge
+                self.warnings.append(f"{e}: the refinement stopped there")
+                break
             if progress:
                 progress(record)
         return self.result()
@@ -252,8 +274,8 @@ class Refinement:
             pix.append(u)
             conf.append(c)
         points = np.concatenate(pts) if pts else np.zeros((0, 3))
-        if len(points) < 30:
-            raise CamlidarError(
+        if len(points) < MIN_CORRESPONDENCES:
+            raise NoOverlapError(
                 f"only {len(points)} correspondences at iteration {it + 1}: the scans do not project into "
                 "the images under the current calibration (check the initial guess or the --camera choice)"
             )

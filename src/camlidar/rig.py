@@ -220,9 +220,10 @@ def rig_html(result: RigOutcome, names: dict[str, str]) -> str:
     for cam, o in result.cameras.items():
         v = o.assessment.verdict
         e = o.assessment.estimated_error
+        est = (f"{100 * e['translation_m']:.1f} cm, {e['rotation_deg']:.2f}&deg;, {e['reprojection_px']:.1f} px"
+               if e else "not measured")  # no frame showed LiDAR contours
         rows.append(f"<tr><td><a href='{html.escape(names[cam])}/report.html'>{html.escape(cam)}</a></td>"
-                    f"<td>{html.escape(v.status)}</td><td>{100 * e['translation_m']:.1f} cm, "
-                    f"{e['rotation_deg']:.2f}&deg;, {e['reprojection_px']:.1f} px</td>"
+                    f"<td>{html.escape(v.status)}</td><td>{est}</td>"
                     f"<td>{html.escape('; '.join(v.reasons)[:300])}</td></tr>")
     pairs = []
     for key, r in result.relative.items():

@@ -286,8 +286,12 @@ def fields_from_joint_result(result: Any) -> dict[str, Any]:
     Returns {"std", "covariance", "residuals_px", "inliers", "warnings"}: the residual norms
     and inlier flags of the correspondences the solve used, and its observability warnings
     as :class:`ReportWarning` (codes inferred). Use as ``ReportData(..., **fields)``; add the
-    pipeline's other warnings to the returned list.
+    pipeline's other warnings to the returned list. ``None`` (no solve ran: the scans did not
+    reach the images): no statistics.
     """
+    if result is None:
+        return {"std": {}, "covariance": None, "residuals_px": np.zeros(0), "inliers": np.zeros(0, dtype=bool),
+                "warnings": []}
     used = np.asarray(result.used, dtype=bool)
     res = np.asarray(result.residuals, dtype=np.float64)
     norms = np.hypot(res[:, 0], res[:, 1]) if res.ndim == 2 else res

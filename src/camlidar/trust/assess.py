@@ -35,7 +35,7 @@ import numpy as np
 from camlidar import params
 from camlidar.data.calibration import Calibration
 from camlidar.frames import spread_frames
-from camlidar.trust.edge_probe import DIRECTIONS, ProbeFrame, ProbeResult, prepare, probe
+from camlidar.trust.edge_probe import DIRECTIONS, MIN_FRAMES, ProbeFrame, ProbeResult, prepare, probe
 
 # (translation m, rotation deg, contour shift px)
 GOOD_LIMITS = (0.05, 0.5, 5.0)
@@ -216,14 +216,23 @@ def lens_sigma_px(calib: Calibration, unc: dict[str, float | None]) -> float | N
 
 def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[str, str] | None = None,
             concerns: Sequence[str] = (), frames_are: str = "the fit did not use",
-            lens_px: float | None = None) -> Verdict:
-    """good / uncertain / failed from the probe and the run's own concerns (see the module's text)."""
+            lens_px: float | None = None, n_probed: int | None = None) -> Verdict:
+    """good / uncertain / failed from the probe and the run's own concerns (see the module's text).
+
+    ``n_probed``: the frames the probe was given. When none of at least 3 shows a LiDAR contour
+    inside the image, the calibration points the camera away from the scans: failed, not an
+    absence of evidence (KITTI 0000 with XFeat's SfM ended so, 0 correspondences; a camera turned
+    90 deg up on KITTI 0009 was `uncertain` with an estimated error of 0.0 cm and 0.00 deg)."""
     est = estimated_error(pr)
     t_up, r_up = _upper(pr)
     reasons: list[str] = []
     dependent = [] if independent else ["fewer than 3 frames were left out of the fit: the edges were checked on "
                                         "frames it used"]
-    if pr.n_frames < 3:
+    if pr.n_frames == 0 and n_probed is not None and n_probed >= MIN_FRAMES:
+        return Verdict("failed", [f"on none of the {n_probed} frames {frames_are} does a LiDAR contour fall inside "
+                                  "the image: the calibration points the camera away from the scans (a camera and "
+                                  "a LiDAR that share no view cannot be calibrated or checked here)", *concerns])
+    if pr.n_frames < MIN_FRAMES:
         return Verdict("uncertain", [*pr.notes, *concerns] or ["too few frames with LiDAR contours in the image"])
     ch_t = pr.chance.get("t", float("nan"))
     if math.isfinite(ch_t) and ch_t < CHANCE_MIN_T and pr.chance.get("frames", 0) >= CHANCE_MIN_FRAMES:
@@ -281,9 +290,12 @@ def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Cal
         unc[k] = 0.0
         nd.pop(k, None)
     lens_px = lens_sigma_px(calib, unc) if formal is not None else None
+    n_probed = len(probe_frames) if probe_frames is not None else len(frames)
     v = verdict(pr, independent=independent, not_determined=nd, concerns=concerns, frames_are=frames_are,
-                lens_px=lens_px)
-    return Assessment(v, estimated_error(pr), unc, nd, list(held), list(frames), pr)
+                lens_px=lens_px, n_probed=n_probed)
+    # Without frames that show contours the probe measured nothing: no estimate, not one of 0.
+    est = estimated_error(pr) if pr.n_frames >= MIN_FRAMES else {}
+    return Assessment(v, est, unc, nd, list(held), list(frames), pr)
 
 
 # Warnings of a run that put its result in doubt on their own (the verdict is then at best uncertain).
