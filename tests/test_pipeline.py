@@ -284,4 +284,8 @@ def test_an_initialization_that_puts_the_scans_outside_the_images_ends_failed_no
     assert np.allclose(res.calibration.T_cam_lidar, up.T_cam_lidar) and res.log["iterations"] == []
     saved = Calibration.load(out / "calibration.yaml")
     assert saved.extras["verdict"]["status"] == "failed"
+    # No solve and no contours: nothing gets a sigma of 0, the rest is said not determined.
+    sigma = {k: v for k, v in saved.extras["uncertainty_1sigma"].items() if k != "units"}
+    assert all(v is None or v > 0 for v in sigma.values()), sigma
+    assert {"rz", "fx", "tz"} <= set(saved.extras["not_determined"])
     assert "Verdict: failed" in (out / "report.html").read_text()

@@ -128,6 +128,9 @@ def _finite(v: float) -> float:
     return float(v) if v is not None and math.isfinite(v) else 0.0
 
 
+NO_CONTOURS = "no held-out frame shows LiDAR contours in the image"
+
+
 def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | None,
                 unclaimed_translation: Sequence[str] = (), pp_unsplit_px: float | None = None,
                 halves_rotation_deg: float | None = None) -> tuple[dict[str, float | None], dict[str, str]]:
@@ -161,8 +164,11 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
                          "moving it 3 px does not change how the LiDAR contours meet the image edges)")
                 out[k] = None
                 continue
-            if k in params.TRANSLATION and not math.isfinite(pr.profile_t[k]):
-                nd[k] = "no held-out frame shows LiDAR contours in the image"
+            # No contours in view: the probe measured nothing, and without a solve's own sigma
+            # (a refinement that could not run) a rotation would be given 0 (KITTI 0000 with
+            # XFeat's SfM, 119 deg off: rz 1-sigma 0.0).
+            if not math.isfinite(pr.profile_t[k]) and (k in params.TRANSLATION or not _finite(formal.get(k))):
+                nd[k] = NO_CONTOURS
                 out[k] = None
                 continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), probe_part(k))
@@ -182,6 +188,9 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
     # with fx within 0.8 px, fx - fy ~ 2 px).
     aspect = abs(cam.fx - cam.fy)
     for k, f in (("fx", cam.fx), ("fy", cam.fy)):
+        if not math.isfinite(pr.profile_t["f"]) and not pr.seen["f"] and not _finite(formal.get(k)):
+            out[k], nd[k] = None, NO_CONTOURS
+            continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel, aspect)
     # A principal-point error moves the image as a rotation about the other axis does.
     for k, f in (("cx", cam.fx), ("cy", cam.fy)):
