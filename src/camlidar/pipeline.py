@@ -224,8 +224,9 @@ class CalibrationPipeline:
             # the assessment, which calls it failed, and writes what it has (KITTI 0000 with
             # XFeat's SfM: 0 correspondences; this used to end in an error blaming a guess that
             # was never given).
-            result = unrefined(initial.calibration, "the initialization put the scans outside the images (" + str(e)
-                               .split(":")[0] + "): the refinement was skipped and the result is the initialization")
+            result = unrefined(initial.calibration, f"the initialization put the scans outside the images (only "
+                               f"{e.count} correspondences): the refinement was skipped and the result is the "
+                               "initialization")
         if result.converged_early:
             self.console.print(f"converged after {len(result.iterations)} iterations")
         self.warnings.extend(result.warnings)

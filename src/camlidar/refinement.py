@@ -109,6 +109,11 @@ MIN_CORRESPONDENCES = 30
 class NoOverlapError(CamlidarError):
     """The scans do not project into the images under the calibration the refinement is at."""
 
+    def __init__(self, count: int, iteration: int) -> None:
+        self.count, self.iteration = count, iteration
+        super().__init__(f"only {count} correspondences at iteration {iteration}: the scans do not project into "
+                         "the images under the current calibration (check the initial guess or the --camera choice)")
+
 
 @dataclass
 class RefineResult:
@@ -275,10 +280,7 @@ class Refinement:
             conf.append(c)
         points = np.concatenate(pts) if pts else np.zeros((0, 3))
         if len(points) < MIN_CORRESPONDENCES:
-            raise NoOverlapError(
-                f"only {len(points)} correspondences at iteration {it + 1}: the scans do not project into "
-                "the images under the current calibration (check the initial guess or the --camera choice)"
-            )
+            raise NoOverlapError(len(points), it + 1)
         return points, np.concatenate(pix), np.concatenate(conf)
 
     def _solve(self, it: int) -> _Solve:
