@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
-from camlidar.init.handeye import GroundPlane, consistent_frames, hand_eye
+from camlidar.init.handeye import TRANSLATION_RESET, TRANSLATION_UNOBSERVED, GroundPlane, consistent_frames, hand_eye
 from camlidar.metrics import rotation_error_deg, translation_error
 
 # A KITTI-like extrinsic: LiDAR x forward / z up, camera z forward / y down.
@@ -100,7 +100,8 @@ def test_straight_drive_warns_and_keeps_only_what_is_determined():
     gc, gl = _ground(X_TRUE, 0.8, rng)
     res = hand_eye(cam, lidar, gc, gl)
     assert any("nearly straight" in w for w in res.warnings)
-    assert any("not observable" in w for w in res.warnings)
+    # initialize takes this warning back by its start where the LiDAR surfaces give the translation.
+    assert any(w.startswith(TRANSLATION_UNOBSERVED) for w in res.warnings)
     assert not res.translation_observable
     # Travel direction + ground normal pin the whole rotation.
     assert rotation_error_deg(X_TRUE, res.T_cam_lidar) < 1.0
@@ -144,7 +145,7 @@ def test_absurd_translation_is_reset_to_zero():
     gc = GroundPlane(gc.normal, gc.height + 6.0 / 0.8)  # a road plane 6 m off: wrong SfM points
     res = hand_eye(cam, lidar, gc, gl)
     assert np.linalg.norm(res.T_cam_lidar[:3, 3]) < 1e-9
-    assert any("no rig" in w for w in res.warnings)
+    assert any("no rig" in w and w.startswith(TRANSLATION_RESET) for w in res.warnings)
 
 
 def test_straight_drive_without_ground_takes_the_roll_from_the_mounting():

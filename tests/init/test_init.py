@@ -150,3 +150,32 @@ def test_pose_refinement_onto_previous_scans_keeps_a_32_beam_lidar_level(tmp_pat
     rot, t = drift(refine_poses(drive, raw, 0, len(drive) - 1)[0])
     assert rot < 0.25 and t < 0.04, (rot, t)
     assert rot < 0.5 * one_rot, (rot, one_rot, one_t)
+
+
+def test_warnings_the_surface_adjustment_made_untrue_are_taken_back():
+    from camlidar.init.handeye import TRANSLATION_RESET, TRANSLATION_UNOBSERVED
+    from camlidar.init.initialize import SFM_CAMERA_IMPLAUSIBLE, STRAIGHT_HEIGHT_ZEROED, superseded_warnings
+
+    unobserved = f"{TRANSLATION_UNOBSERVED} along x (LiDAR forward) (+-205 cm): those components are set to zero"
+    height = f"{STRAIGHT_HEIGHT_ZEROED} the motion cannot check: the translation is set to zero"
+    reset = f"{TRANSLATION_RESET} 6.1 m from the LiDAR, which no rig does: the translation is reset to zero"
+    sfm = SFM_CAMERA_IMPLAUSIBLE + "the motion does not determine the intrinsics: SfM kept them at its starting guess"
+    other = "the drive is nearly straight: hand-eye rotation comes from the direction of travel"
+    warnings = [sfm, other, unobserved, height, reset]
+    # A straight drive: the surfaces gave all of the translation and the camera.
+    kept, gone = superseded_warnings(warnings, {"used": True, "translation_from": "surfaces"}, hold_camera=False)
+    assert gone == [sfm, unobserved, height, reset]
+    assert kept[1:] == [other] and "set to zero" not in " ".join(kept)
+    assert kept[0].startswith("structure-from-motion alone did not determine the camera (the motion does not")
+    assert kept[0].endswith("the intrinsics come from the surface adjustment (SfM tracks on the LiDAR surfaces)")
+    # Claimed only in part: the motion's zeros stand where the surfaces did not replace them.
+    part = {"used": True, "translation_from": "surfaces where claimed, the motion elsewhere"}
+    kept, _ = superseded_warnings(warnings, part, hold_camera=False)
+    assert kept[1:] == [other, unobserved, height, reset]
+    # A camera the user gave and held: SfM's camera warning is about the user's camera, kept.
+    kept, _ = superseded_warnings(warnings, {"used": True, "translation_from": "surfaces"}, hold_camera=True)
+    assert kept == [sfm, other]
+    # The adjustment not used: everything stands, unless the user gave the extrinsic.
+    assert superseded_warnings(warnings, {"used": False}, hold_camera=False) == (warnings, [])
+    kept, _ = superseded_warnings(warnings, {"used": False}, hold_camera=False, extrinsic_given=True)
+    assert kept == [sfm, other]

@@ -42,6 +42,10 @@ MAX_ROT_STD = np.deg2rad(1.0)
 MAX_TRANS_STD = 0.05
 # A pair of paired frames that turned less than this everywhere: "nearly straight".
 STRAIGHT_MAX_ROT_DEG = 5.0
+# The start of the warning for translation components the motion leaves unobserved (zeroed):
+# initialize takes it back where the LiDAR surfaces gave those components instead.
+TRANSLATION_UNOBSERVED = "the translation is not observable from this motion"
+TRANSLATION_RESET = "the motion alignment put the camera"  # ... m from the LiDAR: reset to zero
 # Motions that disagree by more than this (median) mean one odometry is wrong.
 MAX_MEDIAN_ROT_RESIDUAL_DEG = 1.0
 # ... and by more than this, that the SfM model is wrong, not merely bent by a wrong focal length.
@@ -370,7 +374,7 @@ def hand_eye(
         weak = [f"{_describe_axis(ax, names_c)} (+-{std * 100:.0f} cm)" for std, ax in zip(tr_std, tr_axes)
                 if std > MAX_TRANS_STD]
         warnings.append(
-            "the translation is not observable from this motion along " + ", ".join(weak)
+            f"{TRANSLATION_UNOBSERVED} along " + ", ".join(weak)
             + ": those components are set to zero (drive with turns, or give an initial guess)"
         )
         # Keep only what the data determines: the component along claimed principal axes.
@@ -379,7 +383,7 @@ def hand_eye(
 
     if np.linalg.norm(t_x) > MAX_RIG_TRANSLATION_M:
         warnings.append(
-            f"the motion alignment put the camera {np.linalg.norm(t_x):.1f} m from the LiDAR, which no rig "
+            f"{TRANSLATION_RESET} {np.linalg.norm(t_x):.1f} m from the LiDAR, which no rig "
             "does: the translation is reset to zero (the visual scale or the road plane is wrong)"
         )
         t_x = np.zeros(3)

@@ -29,6 +29,8 @@ from camlidar.init.ground import camera_ground, lidar_ground
 from camlidar.init.handeye import (
     MODEL_WRONG_ROT_RESIDUAL_DEG,
     STRAIGHT_MAX_ROT_DEG,
+    TRANSLATION_RESET,
+    TRANSLATION_UNOBSERVED,
     GroundPlane,
     HandEyeResult,
     consistent_frames,
@@ -58,6 +60,10 @@ MIN_TRAVEL_M = 0.5  # below this the drive is taken as standing still: SfM has n
 # runs determine less than the whole model (see _sfm_attempt).
 MIN_CUT_FRAMES = 6
 DENSE_MAX_POINTS = 20000  # all of a drive's dense tracks (~9 000): the point is more observations
+# The starts of two warnings of the motion stages that the surface adjustment can make untrue
+# (see superseded_warnings).
+SFM_CAMERA_IMPLAUSIBLE = "the SfM camera looks implausible: "
+STRAIGHT_HEIGHT_ZEROED = "on a nearly straight drive the camera's height above the road rests on an SfM camera"
 
 
 @dataclass
@@ -196,6 +202,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         # motion's (none) was 27-148 cm off (KITTI 0009 and re-imaged, simulated van and roof rigs).
         claimed = np.zeros(3, dtype=bool)
         rep["translation_claimed"] = claimed.tolist()
+        rep["translation_from"] = "surfaces"
         warns.append("on a nearly straight drive the SfM points on the LiDAR surfaces give the translation but "
                      "cannot confirm it: it is not determined")
         t = ba.T_cam_lidar[:3, 3]
@@ -205,7 +212,40 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
                          + ", ".join(f"{100 * v:.0f}" for v in err) + " cm along camera x, y, z): the rest comes "
                          "from the motion")
         t = np.where(claimed, ba.T_cam_lidar[:3, 3], T[:3, 3])
+        rep["translation_from"] = "surfaces" if claimed.all() else "surfaces where claimed, the motion elsewhere"
     return make_pose(ba.T_cam_lidar[:3, :3], t), ba.camera, rep, warns
+
+
+def superseded_warnings(warnings: list[str], structure: dict, hold_camera: bool,
+                        extrinsic_given: bool = False) -> tuple[list[str], list[str]]:
+    """``warnings`` without what the surface adjustment's result (or the user's extrinsic, where
+    ``extrinsic_given``) made untrue, and those taken out.
+
+    The motion stages warn as they go: the hand-eye that it zeroes the translation components
+    the motion does not observe (or all of it, for a rig no car has), the straight-drive check
+    that it zeroes the whole translation, SfM that it kept its starting camera. Where the
+    adjustment was used (``structure``: its report from _structure_stage), its translation
+    replaces those zeros (on a straight drive all of it, reported as not determined; elsewhere
+    where claimed) and its camera SfM's: a user read "the translation is set to zero" twice
+    beside the surfaces' 1.48 m (simulated van rig,
+    benchmarks/bench_real.py s43; KITTI 0009 likewise), and "they stay at the starting guess"
+    beside fx 960 px where SfM had kept 745. The zeroing warnings go; SfM's is said of SfM, with
+    where the camera came from.
+    """
+    used = bool(structure.get("used"))
+    translation_replaced = extrinsic_given or (used and structure.get("translation_from") == "surfaces")
+    kept, gone = [], []
+    for w in warnings:
+        if translation_replaced and w.startswith((TRANSLATION_UNOBSERVED, TRANSLATION_RESET, STRAIGHT_HEIGHT_ZEROED)):
+            gone.append(w)
+        elif used and w.startswith(SFM_CAMERA_IMPLAUSIBLE) and not hold_camera:
+            gone.append(w)
+            why = w[len(SFM_CAMERA_IMPLAUSIBLE):]
+            kept.append(f"structure-from-motion alone did not determine the camera ({why}): the intrinsics come "
+                        "from the surface adjustment (SfM tracks on the LiDAR surfaces)")
+        else:
+            kept.append(w)
+    return kept, gone
 
 
 def _dense_features(run: _Run, reg: list[int], early: TrackFeatures | None = None) -> TrackFeatures | None:
@@ -290,7 +330,7 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
             return _SfMAttempt(None, [], None, [], {"error": str(e)}, str(e), e)
     cam = sfm.camera
     if sfm.problems:
-        warnings.append("the SfM camera looks implausible: " + "; ".join(sfm.problems))
+        warnings.append(SFM_CAMERA_IMPLAUSIBLE + "; ".join(sfm.problems))
     report = {"registered": sfm.n_registered, "input_frames": sfm.n_input,
               "mean_reprojection_px": sfm.mean_reprojection_px, "points": int(len(sfm.points)),
               "camera": _camera_dict(cam), "problems": sfm.problems,
@@ -419,11 +459,8 @@ def initialize(
                                                               config, hold_camera, dense)
         report["structure"] = sa_report
         run.warnings += sa_warnings
-        if sa_report.get("used") and all(sa_report.get("translation_claimed", [])):
-            # The motion could not fix the translation, the surfaces did: its warning no longer holds.
-            gone = [w for w in run.warnings if w.startswith("the translation is not observable from this motion")]
-            run.warnings = [w for w in run.warnings if w not in gone]
-            report["hand_eye"]["superseded_warnings"] = gone
+        run.warnings, report["superseded_warnings"] = superseded_warnings(run.warnings, sa_report, hold_camera,
+                                                                          T_init is not None)
         if T_init is not None:
             report["hand_eye"]["vs_T_init"] = {"rotation_deg": rotation_error_deg(T_init, T),
                                                "translation_m": translation_error(T_init, T)}
@@ -613,9 +650,8 @@ def _hand_eye_stage(run: _Run, sfm: SfMResult, cam_poses: np.ndarray, lid_poses:
         # 30 px off: the height 80 cm off, the translation 82 cm off against 27 cm for none).
         he = replace(he, T_cam_lidar=make_pose(he.T_cam_lidar[:3, :3], np.zeros(3)),
                      translation_claimed=np.zeros(3, dtype=bool))
-        run.warnings.append("on a nearly straight drive the camera's height above the road rests on an SfM camera "
-                            "the motion cannot check: the translation is set to zero (drive with turns, or give "
-                            "an initial camera)")
+        run.warnings.append(f"{STRAIGHT_HEIGHT_ZEROED} the motion cannot check: the translation is set to zero "
+                            "(drive with turns, or give an initial camera)")
     T = he.T_cam_lidar  # noqa: N806
     run.report["hand_eye"] = {
         "pairs": he.diagnostics["n_pairs"], "scale_m_per_unit": he.scale, "diversity": he.diversity,

@@ -383,7 +383,7 @@ def _sfm_result(rec, strategy: str, names: dict[str, int], full: tuple[int, int]
         if freed != "all":
             problems.append(
                 "the motion does not determine the intrinsics (forward motion with little rotation): "
-                + ("they stay at the starting guess" if freed == "none" else f"only {freed} refined")
+                + ("SfM kept them at its starting guess" if freed == "none" else f"SfM refined only {freed}")
             )
         else:
             # Seen on a simulated straight drive: every stage "plausible", focal 54 % off.
