@@ -250,6 +250,20 @@ def test_a_lens_step_beyond_the_stage_range_is_not_taken():
     assert taken.calibration.camera.fy == pytest.approx(1170.0, rel=0.01)
 
 
+def test_the_lenses_the_refinement_did_not_take_are_said_in_one_line():
+    from camlidar.refinement import LensProblem, lens_kept_warnings
+
+    fold = "the lens folds inside the image"
+    kept = [(1, LensProblem("implausible", fold)), (2, LensProblem("step", "3 %", "+-1 %")),
+            (3, LensProblem("step", "2 %", "+-1 %")), (4, LensProblem("implausible", fold))]
+    (line,) = lens_kept_warnings(kept)
+    assert line == ("the joint solve's lens was not taken (iterations 1, 4: an implausible lens (the lens folds "
+                    "inside the image); iterations 2, 3: a step of 3 %, 2 % in fx, fy, cx or cy, beyond 1.5x the "
+                    "stage's +-1 % training range): those iterations moved the extrinsic alone")
+    assert lens_kept_warnings([]) == []
+    assert lens_kept_warnings(kept[1:2])[0].startswith("the joint solve's lens was not taken (iteration 2: a step")
+
+
 def test_an_initialization_that_puts_the_scans_outside_the_images_ends_failed_not_in_an_error(tmp_path: Path):
     """No correspondences under the initialization's own extrinsic (KITTI 0000 with XFeat's SfM
     ended so): the run goes on to a `failed` verdict and writes its products; under a user's

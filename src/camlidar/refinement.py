@@ -137,6 +137,41 @@ def unrefined(calib: Calibration, why: str) -> RefineResult:
                         converged_early=False)
 
 
+@dataclass(frozen=True)
+class LensProblem:
+    """Why a joint solve's lens was not taken: ``kind`` "implausible" (``figure``: the camera's
+    plausibility problems) or "step" (``figure``: the largest relative step of fx, fy, cx, cy;
+    ``limit``: the stage's training range)."""
+
+    kind: str
+    figure: str
+    limit: str = ""
+
+
+def lens_kept_warnings(kept: list[tuple[int, LensProblem]]) -> list[str]:
+    """One line for every iteration whose solve's lens the refinement did not take (it moved the
+    extrinsic alone instead): a refinement of the untrained cascade refuses the lens in most of
+    its iterations (simulated van rig, benchmarks/bench_real.py s43: 5 of 5), and one warning a
+    time said the same five times."""
+    if not kept:
+        return []
+    parts = []
+    for kind in ("implausible", "step"):
+        items = [(it, p) for it, p in kept if p.kind == kind]
+        if not items:
+            continue
+        its = ", ".join(str(it) for it, _ in items)
+        label = f"iteration{'s' if len(items) > 1 else ''} {its}"
+        if kind == "implausible":
+            parts.append(f"{label}: an implausible lens (" + "; ".join(dict.fromkeys(p.figure for _, p in items)) + ")")
+        else:
+            limits = " or ".join(dict.fromkeys(p.limit for _, p in items))
+            parts.append(f"{label}: a step of {', '.join(p.figure for _, p in items)} in fx, fy, cx or cy, beyond "
+                         f"1.5x the stage's {limits} training range")
+    return ["the joint solve's lens was not taken (" + "; ".join(parts) + "): those iterations moved the "
+            "extrinsic alone"]
+
+
 @dataclass
 class _Solve:
     """One iteration's correspondences and the joint solve's proposal from them."""
@@ -178,6 +213,7 @@ class Refinement:
         self.rng = np.random.default_rng(self.config.seed)
         self.iterations: list[IterationRecord] = []
         self.warnings: list[str] = []
+        self.lens_kept: list[tuple[int, LensProblem]] = []  # (iteration, why): the solve's lens not taken
         self.last_change = init_uncertainty
         self.stage = 0
         self.pp_center = init.camera.params[2:4].copy()  # the paper anchors the prior at the initialization
@@ -246,7 +282,7 @@ class Refinement:
         """The refinement's outcome so far (the last accepted solve's uncertainty)."""
         if self.last_result is None:
             raise CamlidarError("the refinement ran no iteration")
-        warnings = list(self.warnings)
+        warnings = lens_kept_warnings(self.lens_kept) + list(self.warnings)
         if self.accepted is None:
             warnings.append("no refinement step improved the edge alignment of the scans with the images: the "
                             "result is the initialization (the correspondence network may not suit these images)")
@@ -297,21 +333,20 @@ class Refinement:
         result = joint_optimize(points, pixels, self.calibration, free=free, **kwargs)
         problem = self._lens_problem(free, result.calibration)
         if problem is not None:
-            self.warnings.append(f"iteration {it + 1}: the joint solve gave {problem}; intrinsics kept for that "
-                                 "iteration")
+            self.lens_kept.append((it + 1, problem))
             free = "extrinsics"
             result = joint_optimize(points, pixels, self.calibration, free=free, **kwargs)
         self.last_result = result
         return _Solve(points, pixels, weights, free, result, t_pred)
 
-    def _lens_problem(self, free: str | list[str], new: Calibration) -> str | None:
+    def _lens_problem(self, free: str | list[str], new: Calibration) -> LensProblem | None:
         """Why the solve's lens is not to be trusted, or None."""
         if free != "all":
             return None
         if not new.camera.is_plausible():
             # Correspondences that pull the lens into folding inside the image are not to be
             # trusted for the intrinsics: keep the lens, move only the extrinsic this time.
-            return f"an implausible lens ({'; '.join(new.camera.plausibility())})"
+            return LensProblem("implausible", "; ".join(new.camera.plausibility()))
         fractions = self.predictor.intrinsics
         if fractions is not None and self.config.guard:
             # As for the extrinsic: a stage trained on lenses +-frac off cannot have found a larger
@@ -320,8 +355,7 @@ class Refinement:
             old = self.calibration.camera.params[:4]
             lens_step = float(np.max(np.abs(new.camera.params[:4] / old - 1.0)))
             if lens_step > 1.5 * fractions[self.stage]:
-                return (f"a lens step of {100 * lens_step:.0f} % (fx, fy, cx or cy), beyond 1.5x the stage's "
-                        f"+-{100 * fractions[self.stage]:.0f} % training range")
+                return LensProblem("step", f"{100 * lens_step:.0f} %", f"+-{100 * fractions[self.stage]:.0f} %")
         return None
 
     def _judge(self, new: Calibration) -> _Judgement:
