@@ -261,7 +261,9 @@ def test_the_lenses_the_refinement_did_not_take_are_said_in_one_line():
                     "inside the image); iterations 2, 3: a step of 3 %, 2 % in fx, fy, cx or cy, beyond 1.5x the "
                     "stage's +-1 % training range): those iterations moved the extrinsic alone")
     assert lens_kept_warnings([]) == []
-    assert lens_kept_warnings(kept[1:2])[0].startswith("the joint solve's lens was not taken (iteration 2: a step")
+    (one,) = lens_kept_warnings(kept[1:2])
+    assert one.startswith("the joint solve's lens was not taken (iteration 2: a step") and one.endswith(
+        "range): that iteration moved the extrinsic alone")
 
 
 def test_an_initialization_that_puts_the_scans_outside_the_images_ends_failed_not_in_an_error(tmp_path: Path):

@@ -168,8 +168,8 @@ def lens_kept_warnings(kept: list[tuple[int, LensProblem]]) -> list[str]:
             limits = " or ".join(dict.fromkeys(p.limit for _, p in items))
             parts.append(f"{label}: a step of {', '.join(p.figure for _, p in items)} in fx, fy, cx or cy, beyond "
                          f"1.5x the stage's {limits} training range")
-    return ["the joint solve's lens was not taken (" + "; ".join(parts) + "): those iterations moved the "
-            "extrinsic alone"]
+    which = "those iterations" if len(kept) > 1 else "that iteration"
+    return [f"the joint solve's lens was not taken ({'; '.join(parts)}): {which} moved the extrinsic alone"]
 
 
 @dataclass
