@@ -204,7 +204,8 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         rep["translation_claimed"] = claimed.tolist()
         rep["translation_from"] = "surfaces"
         warns.append("on a nearly straight drive the SfM points on the LiDAR surfaces give the translation but "
-                     "cannot confirm it: it is not determined")
+                     "cannot confirm it: it is not claimed, and how far off it may be is what the image edges "
+                     "show (calibrate's verdict and 1 sigma)")
         t = ba.T_cam_lidar[:3, 3]
     else:
         if not claimed.all():
