@@ -96,7 +96,8 @@ def test_read_scan(tmp_path):
     pts = np.arange(40, dtype=np.float32).reshape(10, 4)
     pts[3, 1] = np.nan
     write_scan(tmp_path / "s.bin", pts)
-    back = read_scan(tmp_path / "s.bin")
+    with pytest.warns(UserWarning, match=r"s\.bin: 1 of 10 points with a non-finite coordinate dropped"):
+        back = read_scan(tmp_path / "s.bin")
     assert back.shape == (9, 4) and back.dtype == np.float32
     assert np.array_equal(back, np.delete(pts, 3, axis=0))
     # nuScenes-style 5 columns
