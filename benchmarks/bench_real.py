@@ -67,6 +67,19 @@ def prepare(name: str, work: Path, frames: int) -> tuple[Path, Calibration, str]
     return out, gt, f"sim {traj}, {rig} rig ({arm:.2f} m), kitti lens, seed {seed}"
 
 
+def diag_drives(doc: str, default: list[str], columns: list[str]):
+    """What the diag_*.py scripts share: ``--work DIR --only NAME ...``, a Markdown table's head
+    with ``columns``, then (name, drive folder, ground truth) for each drive asked for."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--work", required=True, help="bench_real.py's work folder")
+    ap.add_argument("--only", nargs="+", default=default)
+    a = ap.parse_args()
+    print("| " + " | ".join(columns) + " |\n|" + "---|" * len(columns))
+    for name in a.only:
+        root, gt, _ = prepare(name, Path(a.work), 30)
+        yield name, root, gt
+
+
 def row(name: str, what: str, r: dict) -> str:
     init = r["log"]["initialization"]
     sfm = init.get("sfm", {})

@@ -13,14 +13,12 @@ then runs again as it is and with the dense tracks on. The ground truth
 
 from __future__ import annotations
 
-import argparse
 import inspect
 import textwrap
 import time
-from pathlib import Path
 
 import numpy as np
-from bench_real import prepare
+from bench_real import diag_drives
 from diag_pp_prior import structure_stage_inputs
 
 import camlidar.init.initialize as ini
@@ -39,14 +37,9 @@ def dense_everywhere():
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--work", required=True)
-    ap.add_argument("--only", nargs="+", default=["k0009", "s41", "s43"])
-    a = ap.parse_args()
-    print("| drive | dense tracks | translation [cm] (x, y, z) | rotation [°] (x, y, z) | fx, cx, cy error [px] | tracks | s |")
-    print("|---|---|---|---|---|---|---|")
-    for name in a.only:
-        root, gt, _ = prepare(name, Path(a.work), 30)
+    columns = ["drive", "dense tracks", "translation [cm] (x, y, z)", "rotation [°] (x, y, z)",
+               "fx, cx, cy error [px]", "tracks", "s"]
+    for name, root, gt in diag_drives(__doc__, ["k0009", "s41", "s43"], columns):
         args, kwargs = structure_stage_inputs(root)
         g = gt.camera
         for label, stage in (("as now (off)", ini._structure_stage), ("on", dense_everywhere())):

@@ -20,12 +20,10 @@ points with the surfaces (the on-surface count is printed beside it).
 
 from __future__ import annotations
 
-import argparse
 import functools
-from pathlib import Path
 
 import numpy as np
-from bench_real import prepare
+from bench_real import diag_drives
 from diag_pp_prior import structure_stage_inputs
 
 import camlidar.init.initialize as ini
@@ -62,14 +60,9 @@ def _solve(a, kw, iterations: int = 30, gates=sba.GATES_M):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--work", required=True)
-    ap.add_argument("--only", nargs="+", default=["s43", "s41", "k0009"])
-    a = ap.parse_args()
-    print("| drive | adjustment | translation error x, y, z [cm] | rotation [°] | fx, cx, cy error [px] | cost (on surface) |")
-    print("|---|---|---|---|---|---|")
-    for name in a.only:
-        root, gt, _ = prepare(name, Path(a.work), 30)
+    columns = ["drive", "adjustment", "translation error x, y, z [cm]", "rotation [°]", "fx, cx, cy error [px]",
+               "cost (on surface)"]
+    for name, root, gt in diag_drives(__doc__, ["s43", "s41", "k0009"], columns):
         args, kw = _captured_adjustment(root)
         sfm, maps, poses, camera, T, scale = args  # noqa: N806
         first = _solve(args, kw)
