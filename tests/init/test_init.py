@@ -154,12 +154,18 @@ def test_pose_refinement_onto_previous_scans_keeps_a_32_beam_lidar_level(tmp_pat
 
 def test_warnings_the_surface_adjustment_made_untrue_are_taken_back():
     from camlidar.init.handeye import TRANSLATION_RESET, TRANSLATION_UNOBSERVED
-    from camlidar.init.initialize import SFM_CAMERA_IMPLAUSIBLE, STRAIGHT_HEIGHT_ZEROED, superseded_warnings
+    from camlidar.init.initialize import (
+        SFM_CAMERA_ADVICE,
+        SFM_CAMERA_IMPLAUSIBLE,
+        STRAIGHT_HEIGHT_ZEROED,
+        superseded_warnings,
+    )
 
     unobserved = f"{TRANSLATION_UNOBSERVED} along x (LiDAR forward) (+-205 cm): those components are set to zero"
     height = f"{STRAIGHT_HEIGHT_ZEROED} the motion cannot check: the translation is set to zero"
     reset = f"{TRANSLATION_RESET} 6.1 m from the LiDAR, which no rig does: the translation is reset to zero"
-    sfm = SFM_CAMERA_IMPLAUSIBLE + "the motion does not determine the intrinsics: SfM kept them at its starting guess"
+    sfm = (SFM_CAMERA_IMPLAUSIBLE + "the motion does not determine the intrinsics: SfM kept them at its starting guess"
+           + SFM_CAMERA_ADVICE)
     other = "the drive is nearly straight: hand-eye rotation comes from the direction of travel"
     warnings = [sfm, other, unobserved, height, reset]
     # A straight drive: the surfaces gave all of the translation and the camera.
@@ -167,6 +173,7 @@ def test_warnings_the_surface_adjustment_made_untrue_are_taken_back():
     assert gone == [sfm, unobserved, height, reset]
     assert kept[1:] == [other] and "set to zero" not in " ".join(kept)
     assert kept[0].startswith("structure-from-motion alone did not determine the camera (the motion does not")
+    assert "starting guess): the intrinsics come" in kept[0]  # SfM's advice goes with its camera
     assert kept[0].endswith("the intrinsics come from the surface adjustment (SfM tracks on the LiDAR surfaces)")
     # Claimed only in part: the motion's zeros stand where the surfaces did not replace them.
     part = {"used": True, "translation_from": "surfaces where claimed, the motion elsewhere"}

@@ -63,6 +63,7 @@ DENSE_MAX_POINTS = 20000  # all of a drive's dense tracks (~9 000): the point is
 # The starts of two warnings of the motion stages that the surface adjustment can make untrue
 # (see superseded_warnings).
 SFM_CAMERA_IMPLAUSIBLE = "the SfM camera looks implausible: "
+SFM_CAMERA_ADVICE = " (check it, or give an initial camera)"
 STRAIGHT_HEIGHT_ZEROED = "on a nearly straight drive the camera's height above the road rests on an SfM camera"
 
 
@@ -241,7 +242,7 @@ def superseded_warnings(warnings: list[str], structure: dict, hold_camera: bool,
             gone.append(w)
         elif used and w.startswith(SFM_CAMERA_IMPLAUSIBLE) and not hold_camera:
             gone.append(w)
-            why = w[len(SFM_CAMERA_IMPLAUSIBLE):]
+            why = w[len(SFM_CAMERA_IMPLAUSIBLE):].removesuffix(SFM_CAMERA_ADVICE)
             kept.append(f"structure-from-motion alone did not determine the camera ({why}): the intrinsics come "
                         "from the surface adjustment (SfM tracks on the LiDAR surfaces)")
         else:
@@ -331,7 +332,8 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
             return _SfMAttempt(None, [], None, [], {"error": str(e)}, str(e), e)
     cam = sfm.camera
     if sfm.problems:
-        warnings.append(SFM_CAMERA_IMPLAUSIBLE + "; ".join(sfm.problems))
+        # The advice is for a camera that stays SfM's (see superseded_warnings).
+        warnings.append(SFM_CAMERA_IMPLAUSIBLE + "; ".join(sfm.problems) + SFM_CAMERA_ADVICE)
     report = {"registered": sfm.n_registered, "input_frames": sfm.n_input,
               "mean_reprojection_px": sfm.mean_reprojection_px, "points": int(len(sfm.points)),
               "camera": _camera_dict(cam), "problems": sfm.problems,

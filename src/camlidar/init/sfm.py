@@ -387,7 +387,7 @@ def _sfm_result(rec, strategy: str, names: dict[str, int], full: tuple[int, int]
             )
         else:
             # Seen on a simulated straight drive: every stage "plausible", focal 54 % off.
-            problems.append("the intrinsics are weakly determined by this motion (SfM registered the frames "
-                            "only with them held at a starting guess): check them or give an initial camera")
+            problems.append("the intrinsics are weakly determined by this motion: SfM registered the frames "
+                            "only with them held at a starting guess")
     return SfMResult(cam_full, dict(sorted(poses.items())), points, reproj, n_input, problems, timings,
                      strategy, attempts, observations, point_errors)
