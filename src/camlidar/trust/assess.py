@@ -27,7 +27,7 @@ change is not determined by these frames.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -286,15 +286,26 @@ def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Cal
            held: Sequence[str] = (), seed: int = 0, frames_are: str = "the fit did not use",
            pp_unsplit_px: float | None = None, halves_rotation_deg: float | None = None,
            probe_result: ProbeResult | None = None,
-           probe_frames: Sequence[ProbeFrame] | None = None) -> Assessment:
+           probe_frames: Sequence[ProbeFrame] | None = None,
+           declared_not_determined: Mapping[str, str] | None = None) -> Assessment:
     """The assessment of ``calib`` on these frames' images and (motion-compensated) scans
     (``probe_result``: the probe of these already, e.g. kept by a benchmark; ``probe_frames``:
-    these frames already prepared for the probe)."""
+    these frames already prepared for the probe).
+
+    ``declared_not_determined``: the components the calibration's own run found not determined
+    (its ``not_determined`` block; ``check`` passes it). Those the probe has no direction for,
+    the principal point apart from the rotation, stay so: the edges see only their sum. Without
+    this, ``check`` of calibrate's own KITTI 0009 result said `good` (estimated 0.08 deg) where
+    calibrate had said `uncertain`, not determined: cx, cy (the result 0.43 deg and 5.6 px off).
+    """
     if probe_result is None:
         pf = probe_frames if probe_frames is not None else prepare(images, scans, seed=seed)
         probe_result = probe(pf, calib, bootstrap=BOOTSTRAP, seed=seed)
     pr = probe_result
     unc, nd = uncertainty(calib, pr, formal, unclaimed_translation, pp_unsplit_px, halves_rotation_deg)
+    for k, why in (declared_not_determined or {}).items():
+        if k in params.PP_ROTATION and k not in nd:
+            unc[k], nd[k] = None, f"{why} (the calibration's own run found it so; the edges cannot split it)"
     for k in held:
         unc[k] = 0.0
         nd.pop(k, None)

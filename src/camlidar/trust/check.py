@@ -7,6 +7,11 @@ times. The result is ``DIR/check.yaml`` (the same ``verdict`` block as ``calibra
 ``estimated_error`` and the per-direction offsets) and ``DIR/check.jpg``: frames with the
 LiDAR contours drawn where the calibration puts them (red) and where the image edges want
 them (green).
+
+A calibration that says what its own run could not determine (``calibrate`` writes a
+``not_determined`` block) keeps what the edges cannot split either, the principal point apart
+from the rotation: its verdict is then at best `uncertain`, as calibrate's was (see
+:func:`camlidar.trust.assess.assess`).
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ import yaml
 from rich.console import Console
 from rich.progress import Progress
 
+from camlidar import params
 from camlidar.alignment import lidar_edge_points, seen_by_camera
 from camlidar.data.calibration import Calibration, atomic_write_bytes, atomic_write_text
 from camlidar.data.dataset import open_dataset
@@ -65,6 +71,8 @@ def check_document(assessment: Assessment, calibration: str, dataset: str, frame
         "dataset": dataset,
         "verdict": assessment.verdict.to_dict(),
         "estimated_error": {k: float(v) for k, v in assessment.estimated_error.items()},
+        # The distortion's entries are calibrate's (held in its final solve): not this check's to say.
+        "not_determined": {k: v for k, v in assessment.not_determined.items() if k not in params.DISTORTION},
         "offset_to_edge_optimum": offsets_in_units(assessment),
         "seen": {k: bool(p.seen[k]) for k in DIRECTIONS},
         "edge_score": {"given": p.score_given, "edge_optimum": p.score_best,
@@ -91,6 +99,12 @@ def contour_overlay(image: np.ndarray, scan: np.ndarray, given: Calibration, bes
         for u, v in np.round(uv[ok]).astype(int):
             cv2.circle(out, (int(u), int(v)), 1, colour, -1)
     return out
+
+
+def _declared_not_determined(calib: Calibration) -> dict[str, str]:
+    """The calibration file's own ``not_determined`` block (calibrate writes one), as text per component."""
+    block = calib.extras.get("not_determined")
+    return {str(k): str(v) for k, v in block.items()} if isinstance(block, dict) else {}
 
 
 def check(dataset: str | Path, calibration: str | Path, out: str | Path | None = None, *,
@@ -131,7 +145,8 @@ def check(dataset: str | Path, calibration: str | Path, out: str | Path | None =
     concerns = ["the calibration's lens is implausible: " + "; ".join(problems)] if problems else []
     t0 = time.perf_counter()
     with console.status("probing the edge agreement"):
-        result = assess(images, scans, calib, frames=chosen, concerns=concerns, frames_are="of this drive")
+        result = assess(images, scans, calib, frames=chosen, concerns=concerns, frames_are="of this drive",
+                        declared_not_determined=_declared_not_determined(calib))
     seconds["probe"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_start
     if out_dir is not None:
