@@ -5,7 +5,7 @@ On every row of results_real.md the translation's error along camera z (forward,
 road) is positive: +1.3 to +4.5 cm. Does the adjustment stop short of its minimum (more
 iterations, the last gate again), or does its cost prefer that place? For each drive,
 ``initialize`` runs as in ``calibrate`` with no guess, the arguments of its surface adjustment
-are kept (``initialize.lidar_bundle_adjust``, called by ``_structure_stage``), and it is solved
+are kept (``diag_valley.capture``: the last call of ``initialize.lidar_bundle_adjust``), and it is solved
 again: as run; with 100 instead of 30 iterations per gate and two more 0.1 m gates; started at
 the ground truth (camera and extrinsic; the SfM points placed through it); started from its own
 result, the points placed again through that. The ground truth (``bench_real.prepare``) is read
@@ -24,29 +24,10 @@ import functools
 
 import numpy as np
 from bench_real import diag_drives
-from diag_pp_prior import structure_stage_inputs
+from diag_valley import capture
 
-import camlidar.init.initialize as ini
 import camlidar.init.surface_ba as sba
 from camlidar.geometry.transforms import matrix_to_rotvec
-
-
-def _captured_adjustment(root) -> tuple[tuple, dict]:
-    """The (args, kwargs) of the drive's surface adjustment as ``initialize`` called it."""
-    args, kwargs = structure_stage_inputs(root)
-    kept: dict = {}
-    real = ini.lidar_bundle_adjust
-
-    def keep(*a, **kw):
-        kept["call"] = (a, kw)
-        return real(*a, **kw)
-
-    ini.lidar_bundle_adjust = keep
-    try:
-        ini._structure_stage(*args, **kwargs)
-    finally:
-        ini.lidar_bundle_adjust = real
-    return kept["call"]
 
 
 def _solve(a, kw, iterations: int = 30, gates=sba.GATES_M):
@@ -63,7 +44,7 @@ def main() -> None:
     columns = ["drive", "adjustment", "translation error x, y, z [cm]", "rotation [°]", "fx, cx, cy error [px]",
                "cost (on surface)"]
     for name, root, gt in diag_drives(__doc__, ["s43", "s41", "k0009"], columns):
-        args, kw = _captured_adjustment(root)
+        args, kw = capture(root)  # initialize's last surface adjustment
         sfm, maps, poses, camera, T, scale = args  # noqa: N806
         first = _solve(args, kw)
         rows = [("as run", first),

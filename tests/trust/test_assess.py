@@ -253,12 +253,12 @@ def test_the_scorer_gives_what_each_frame_projected_and_sampled_alone_gives(sim_
 def test_a_principal_point_the_calibration_says_is_not_determined_stays_so_in_a_check(tmp_path):
     # check of calibrate's own KITTI 0009 result said good (estimated 0.08 deg) where calibrate
     # had said uncertain, cx and cy not determined (the result 0.43 deg and 5.6 px off).
-    from camlidar.trust.check import _declared_not_determined
+    from camlidar.trust.check import declared_not_determined
 
     calib = kitti_like_calibration()
     calib.extras = {"not_determined": {"cx": "no turns", "cy": "no turns", "tx": "not claimed", "k1": "held"}}
     calib.save(tmp_path / "c.yaml")
-    declared = _declared_not_determined(Calibration.load(tmp_path / "c.yaml"))
+    declared = declared_not_determined(Calibration.load(tmp_path / "c.yaml"))
     assert declared == {"cx": "no turns", "cy": "no turns", "tx": "not claimed", "k1": "held"}
     pr, frames = _probe_result({"rx": 0.5}), list(range(12))
     assert assess([], [], calib, frames=frames, probe_result=pr).verdict.status == "good"
@@ -267,4 +267,4 @@ def test_a_principal_point_the_calibration_says_is_not_determined_stays_so_in_a_
     assert a.uncertainty["cx"] is None and a.not_determined["cx"].startswith("no turns")
     # What the edges measure themselves is theirs to say: the translation keeps its sigma.
     assert a.uncertainty["tx"] is not None and "tx" not in a.not_determined
-    assert _declared_not_determined(kitti_like_calibration()) == {}
+    assert declared_not_determined(kitti_like_calibration()) == {}

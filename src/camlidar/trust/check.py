@@ -101,7 +101,7 @@ def contour_overlay(image: np.ndarray, scan: np.ndarray, given: Calibration, bes
     return out
 
 
-def _declared_not_determined(calib: Calibration) -> dict[str, str]:
+def declared_not_determined(calib: Calibration) -> dict[str, str]:
     """The calibration file's own ``not_determined`` block (calibrate writes one), as text per component."""
     block = calib.extras.get("not_determined")
     return {str(k): str(v) for k, v in block.items()} if isinstance(block, dict) else {}
@@ -146,7 +146,7 @@ def check(dataset: str | Path, calibration: str | Path, out: str | Path | None =
     t0 = time.perf_counter()
     with console.status("probing the edge agreement"):
         result = assess(images, scans, calib, frames=chosen, concerns=concerns, frames_are="of this drive",
-                        declared_not_determined=_declared_not_determined(calib))
+                        declared_not_determined=declared_not_determined(calib))
     seconds["probe"] = time.perf_counter() - t0
     seconds["total"] = time.perf_counter() - t_start
     if out_dir is not None:
