@@ -4,7 +4,8 @@ bench_trust.py measures coverage per group (the norm of the translation, rotatio
 errors against the norm of their sigmas); this table is per component, from the runs that
 bench_real.py left in its work folder (``DIR/runs/NAME/calibration.yaml`` and ``log.json``),
 with the edge probe's offset, spread and unit (the change that moves the contours by one pixel
-on average) that the sigma is made of (``trust.assess.uncertainty``). The ground truth
+on average) that the sigma is made of (``trust.assess.uncertainty``); the distortion's sigma is the
+final solve's alone (the probe does not resolve it). The ground truth
 (``bench_real.prepare``) is read here only. Seconds per drive; nothing is recomputed:
 
     .venv/bin/python benchmarks/diag_component_sigma.py --work DIR [--only k0009 s44 ...]
@@ -21,7 +22,7 @@ from bench_real import NAMES, prepare
 
 from camlidar.data.calibration import Calibration
 from camlidar.geometry.transforms import matrix_to_rotvec
-from camlidar.params import PP_ROTATION
+from camlidar.params import DISTORTION, PP_ROTATION
 from camlidar.trust.assess import RESOLUTION_PX
 
 EXTRINSIC = ("rx", "ry", "rz", "tx", "ty", "tz")
@@ -48,6 +49,7 @@ def errors(est: Calibration, gt: Calibration) -> dict[str, float]:
     dt = est.T_cam_lidar[:3, 3] - gt.T_cam_lidar[:3, 3]
     out = dict(zip(EXTRINSIC, [*dr, *dt]))
     out.update({k: getattr(est.camera, k) - getattr(gt.camera, k) for k in LENS})
+    out.update(zip(DISTORTION, (e - g for e, g in zip(est.camera.distortion, gt.camera.distortion))))
     return out
 
 
@@ -60,8 +62,8 @@ def main() -> None:
     a = ap.parse_args()
     with_resolution = a.with_resolution
     work = Path(a.work)
-    print("| drive | verdict | " + " | ".join(EXTRINSIC + LENS) + " |")
-    print("|---|---|" + "---|" * len(EXTRINSIC + LENS))
+    print("| drive | verdict | " + " | ".join(EXTRINSIC + LENS + DISTORTION) + " |")
+    print("|---|---|" + "---|" * len(EXTRINSIC + LENS + DISTORTION))
     beyond, beyond_floor, claimed = [], [], 0
     norms: list[tuple] = []
     for name in a.only:
@@ -86,7 +88,7 @@ def main() -> None:
             if z > 3:
                 beyond.append(f"{name} {k} ({z:.1f})")
             cells.append(f"{z:.1f}" + (" **>3**" if z > 3 else ""))
-            if not with_resolution:
+            if not with_resolution and k not in DISTORTION:  # the probe does not resolve the distortion
                 # The sigma as trust.assess now makes it from the run's (made before the probe's
                 # resolution joined it): that term added in quadrature, where the principal
                 # point's through the rotation it is traded against.

@@ -15,7 +15,8 @@ change is not determined by these frames.
   direction; the principal point, which moves the image as a rotation does, takes the
   rotation's pixel equivalent (f times its sigma) beside its own formal sigma. The
   distortion keeps its formal sigma (the contours do not resolve it), ``None`` where the final
-  solve held it. A component neither the fit nor the probe determines is ``None`` with a
+  solve held it or where the principal point is not determined (the distortion moves with it).
+  A component neither the fit nor the probe determines is ``None`` with a
   reason in ``not_determined``.
 - **Verdict**: ``failed`` when the held-out frames clearly prefer a calibration beyond the
   limits (:data:`FAIL_LIMITS`), ``good`` when even the offset plus twice its spread is
@@ -209,6 +210,15 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
         if out[k] is None:
             # Held in the final solve at the initialization's value; the edges do not resolve it.
             nd[k] = "held at the initialization's value in the final solve: its uncertainty is not measured"
+        elif pp_unsplit_px is not None:
+            # The distortion is the valley's third partner (a yaw with cx, a pitch with cy, and the
+            # lens terms that take up what the shift leaves: benchmarks/results_valley.md), and the
+            # edges do not resolve it: the solve's own sigma, which takes the principal point as
+            # fixed by the data, was 12-55x smaller than the error of p1, p2 and 4-30x of k1, k2
+            # (KITTI 0009: p1 -0.00254 +- 0.00005, true 0; simulated straight s41 likewise).
+            out[k] = None
+            nd[k] = (f"changes with the principal point, which this drive does not determine: the final solve's "
+                     f"1 sigma ({f:.2g}) takes the principal point as known")
     return out, nd
 
 
