@@ -10,7 +10,8 @@ adjustment is then solved again, everything else unchanged, with
   distortion, which takes up part of a yaw (p2) or a pitch (p1) that a shift of the principal
   point leaves (``surface_priors.TANGENTIAL_PRIOR``)?
 - the principal point held at the ground truth (its prior 0.01 px): what the rest does then;
-- no test for sliding tracks (``surface_ba.SLIDE_CHI2``), or a looser one.
+- no test for sliding tracks (``surface_ba.SLIDE_CHI2``), or a looser one;
+- or (``--tangential-scan``) the tangential prior's 1 sigma alone, from calibrate's to tight.
 
 The ground truth (``bench_real.prepare``) is read here only, to score each solve and for the
 two oracle rows. Rows go to stdout as Markdown; each drive takes its ``initialize`` (2-5 min)
@@ -98,6 +99,9 @@ def main() -> None:
     ap.add_argument("--work", required=True, help="bench_real.py's work folder")
     ap.add_argument("--only", nargs="*", default=["k0009", "k0009-lens", "s41", "s42", "s43", "s44"], choices=NAMES)
     ap.add_argument("--frames", type=int, default=30, help="frames of a simulated drive made here")
+    ap.add_argument("--tangential-scan", action="store_true",
+                    help="instead of the variants above: the tangential prior's 1 sigma at 0.002 (as in calibrate), "
+                         "1e-3, 5e-4 and 2e-4")
     args = ap.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -117,6 +121,9 @@ def main() -> None:
                     ("principal point held at the truth", {"pp": (g.cx, g.cy)}),
                     ("no sliding-track test", {"slide": None}),
                     ("sliding-track test chi2 36 (16)", {"slide": 36.0})]
+        if args.tangential_scan:
+            variants = [(f"p1, p2 prior 1 sigma {t:g}" + (" (as in calibrate)" if t == sp.TANGENTIAL_PRIOR else ""),
+                         {"tangential": t}) for t in (sp.TANGENTIAL_PRIOR, 1e-3, 5e-4, 2e-4)]
         for label, opts in variants:
             r = solve(cargs, ckw, **opts)
             c = r.camera
