@@ -311,6 +311,7 @@ def test_rotation_pp_coupling_depends_on_the_lens():
     # KITTI's short, strongly distorted image leaves ~0.3 px/° of yaw; the tall wide lens 2 px/°.
     assert kitti["yaw"]["residual_rms_px_per_deg"] < COUPLING_WEAK_PX_PER_DEG
     assert "cx" in coupling_warning(kitti) and "yaw" in coupling_warning(kitti)
+    assert "--init" in coupling_warning(kitti)  # what takes the trade out: a camera known from elsewhere
     wide = rotation_pp_coupling(CAMERA_PRESETS["wide"])
     assert min(c["residual_rms_px_per_deg"] for c in wide.values()) > 3 * COUPLING_WEAK_PX_PER_DEG
     assert coupling_warning(wide) is None

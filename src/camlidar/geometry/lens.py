@@ -76,7 +76,10 @@ def rotation_pp_coupling(camera: Camera, angle_deg: float = 0.5, grid: int = 24)
 
 
 def coupling_warning(coupling: dict[str, dict[str, float]]) -> str | None:
-    """A sentence for the weakest of the two couplings, or None when both are told apart."""
+    """A sentence for the weakest of the two couplings, or None when both are told apart, with
+    the one remedy no drive gives: a camera known from elsewhere, held (the six drives of
+    benchmarks/results_real_camera.md with their true camera given alone: rotation 0.02-0.12 deg,
+    against 0.17-1.28 deg with the camera estimated, benchmarks/results_real.md)."""
     if not coupling:
         return None
     name = min(coupling, key=lambda k: coupling[k]["residual_rms_px_per_deg"])
@@ -87,4 +90,6 @@ def coupling_warning(coupling: dict[str, dict[str, float]]) -> str | None:
     shift = abs(c["pp_shift_px_per_deg"])
     return (f"on this lens a {shift:.0f} px error of {pp} looks like a 1° {name} of the extrinsic to within "
             f"{c['residual_rms_px_per_deg']:.2f} px over the image: the principal point is weakly determined "
-            f"and its error appears as extrinsic rotation (the overlay can look right while both are off)")
+            f"and its error appears as extrinsic rotation (the overlay can look right while both are off); "
+            f"a camera known from elsewhere, given alone as known (calibrate --init FILE with a camera section), "
+            f"takes it out")
