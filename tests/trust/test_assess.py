@@ -153,19 +153,21 @@ def test_without_turns_the_principal_point_is_not_determined_and_the_rotation_ca
     assert verdict(pr, not_determined=nd).status == "uncertain"
 
 
-def test_without_turns_the_distortion_moves_with_the_principal_point_and_its_solve_sigma_is_not_given():
-    # KITTI drive 0009, calibrate with no guess: p1 -0.00254 +- 0.00005 (the final solve's sigma),
-    # true 0, beside cx, cy not determined; k1 0.025 +- 0.00086, true 0.
+def test_the_distortion_gets_no_sigma_from_the_solve_alone():
+    # calibrate with no guess printed the final solve's sigma for the distortion, which the edges
+    # do not check: KITTI drive 0009 p1 -0.00254 +- 0.00005 (true 0) beside cx, cy not determined;
+    # a simulated turning drive with a wide lens (t58) p1 10 sigma, k3 9 sigma off.
     calib = kitti_like_calibration()
     pr = _probe_result({"rx": 0.5})
     formal = {"k1": 0.00086, "k2": 0.0023, "p1": 5e-5, "p2": 1.8e-4, "k3": 0.0019}
     unc, nd = uncertainty(calib, pr, formal, pp_unsplit_px=20.0)
     for k in ("k1", "k2", "p1", "p2", "k3"):
-        assert unc[k] is None and "principal point" in nd[k]
+        assert unc[k] is None and "not measured" in nd[k] and "principal point" in nd[k]
     assert "5e-05" in nd["p1"]  # the solve's own figure stays in the reason
     assert verdict(pr, not_determined=nd).reasons == ["not determined: cx, cy"]  # the verdict as before
     unc_turns, nd_turns = uncertainty(calib, pr, formal)
-    assert unc_turns["p1"] == 5e-5 and "p1" not in nd_turns
+    assert unc_turns["p1"] is None and "not measured" in nd_turns["p1"] and "principal point" not in nd_turns["p1"]
+    assert verdict(pr, not_determined=nd_turns).status == "good"  # what the distortion's sigma never decided
     _, nd_held = uncertainty(calib, pr, {}, pp_unsplit_px=20.0)
     assert "held" in nd_held["k1"]  # held in the final solve: said so, as before
 

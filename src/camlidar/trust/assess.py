@@ -14,10 +14,9 @@ change is not determined by these frames.
   :data:`RESOLUTION_PX` of contour motion along a direction. The focal lengths take the probe's common focal
   direction; the principal point, which moves the image as a rotation does, takes the
   rotation's pixel equivalent (f times its sigma) beside its own formal sigma. The
-  distortion keeps its formal sigma (the contours do not resolve it), ``None`` where the final
-  solve held it or where the principal point is not determined (the distortion moves with it).
-  A component neither the fit nor the probe determines is ``None`` with a
-  reason in ``not_determined``.
+  distortion has none (``None``): the contours do not resolve it, and the final solve's own
+  sigma was 3-55x smaller than its error where it was checked. A component neither the fit
+  nor the probe determines is ``None`` with a reason in ``not_determined``.
 - **Verdict**: ``failed`` when the held-out frames clearly prefer a calibration beyond the
   limits (:data:`FAIL_LIMITS`), ``good`` when even the offset plus twice its spread is
   within :data:`GOOD_LIMITS` with every direction seen and nothing in the run's own record
@@ -206,19 +205,20 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
                      f"only their sum is checked, by the edges")
     for k in params.DISTORTION:
         f = _finite(formal.get(k, 0.0))
-        out[k] = f if f > 0 else None
-        if out[k] is None:
-            # Held in the final solve at the initialization's value; the edges do not resolve it.
+        # The edges do not resolve the distortion, and the final solve's own sigma, the only other
+        # figure, was no error bar: on the drives measured 14 of 20 freed coefficients were 3.3-55
+        # sigma off (benchmarks/results_real.md, session 31: KITTI 0009 p1 -0.00254 +- 0.00005, true 0;
+        # simulated straight s41; with turns, the wide lens of t58 and the pinhole of t64).
+        out[k] = None
+        if f <= 0:
             nd[k] = "held at the initialization's value in the final solve: its uncertainty is not measured"
-        elif pp_unsplit_px is not None:
-            # The distortion is the valley's third partner (a yaw with cx, a pitch with cy, and the
-            # lens terms that take up what the shift leaves: benchmarks/results_valley.md), and the
-            # edges do not resolve it: the solve's own sigma, which takes the principal point as
-            # fixed by the data, was 12-55x smaller than the error of p1, p2 and 4-30x of k1, k2
-            # (KITTI 0009: p1 -0.00254 +- 0.00005, true 0; simulated straight s41 likewise).
-            out[k] = None
-            nd[k] = (f"changes with the principal point, which this drive does not determine: the final solve's "
-                     f"1 sigma ({f:.2g}) takes the principal point as known")
+        else:
+            nd[k] = (f"its uncertainty is not measured: the edges do not resolve it, and the final solve's own "
+                     f"1 sigma ({f:.2g}) was 3-55x smaller than the error where it was checked")
+            if pp_unsplit_px is not None:
+                # The valley's third partner (a yaw with cx, a pitch with cy, and the lens terms
+                # that take up what the shift leaves: benchmarks/results_valley.md).
+                nd[k] += "; it changes with the principal point, which this drive does not determine"
     return out, nd
 
 
