@@ -15,7 +15,7 @@ change is not determined by these frames.
   direction; the principal point, which moves the image as a rotation does, takes the
   rotation's pixel equivalent (f times its sigma) beside its own formal sigma. The
   distortion has none (``None``): the contours do not resolve it, and the final solve's own
-  sigma was 3-55x smaller than its error where it was checked. A component neither the fit
+  sigma was up to 55x smaller than its error where it was checked. A component neither the fit
   nor the probe determines is ``None`` with a reason in ``not_determined``.
 - **Verdict**: ``failed`` when the held-out frames clearly prefer a calibration beyond the
   limits (:data:`FAIL_LIMITS`), ``good`` when even the offset plus twice its spread is
@@ -214,7 +214,7 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
             nd[k] = "held at the initialization's value in the final solve: its uncertainty is not measured"
         else:
             nd[k] = (f"its uncertainty is not measured: the edges do not resolve it, and the final solve's own "
-                     f"1 sigma ({f:.2g}) was 3-55x smaller than the error where it was checked")
+                     f"1 sigma ({f:.2g}) was up to 55x smaller than the error where it was checked")
             if pp_unsplit_px is not None:
                 # The valley's third partner (a yaw with cx, a pitch with cy, and the lens terms
                 # that take up what the shift leaves: benchmarks/results_valley.md).
