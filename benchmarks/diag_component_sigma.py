@@ -4,8 +4,8 @@ bench_trust.py measures coverage per group (the norm of the translation, rotatio
 errors against the norm of their sigmas); this table is per component, from the runs that
 bench_real.py left in its work folder (``DIR/runs/NAME/calibration.yaml`` and ``log.json``),
 with the edge probe's offset, spread and unit (the change that moves the contours by one pixel
-on average) that the sigma is made of (``trust.assess.uncertainty``); the distortion's sigma is the
-final solve's alone (the probe does not resolve it). The ground truth
+on average) that the sigma is made of (``trust.assess.uncertainty``); the distortion's sigma, in
+runs made before session 31's change (none since), is the final solve's alone. The ground truth
 (``bench_real.prepare``) is read here only. Seconds per drive; nothing is recomputed:
 
     .venv/bin/python benchmarks/diag_component_sigma.py --work DIR [--only k0009 s44 ...]

@@ -71,7 +71,7 @@ def check_document(assessment: Assessment, calibration: str, dataset: str, frame
         "dataset": dataset,
         "verdict": assessment.verdict.to_dict(),
         "estimated_error": {k: float(v) for k, v in assessment.estimated_error.items()},
-        # The distortion's entries are calibrate's (held in its final solve): not this check's to say.
+        # The distortion has no sigma anywhere (the edges do not resolve it): not this check's to say.
         "not_determined": {k: v for k, v in assessment.not_determined.items() if k not in params.DISTORTION},
         "offset_to_edge_optimum": offsets_in_units(assessment),
         "seen": {k: bool(p.seen[k]) for k in DIRECTIONS},
