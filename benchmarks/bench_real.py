@@ -9,7 +9,9 @@ straight and turning drives with the ``roof`` (1.0 m) and ``van`` (1.48 m) rigs.
 errors, what SfM registered and the focal length it found, which translation components the
 initialization claimed, what the edge search of the rest did (translation error before it
 and at its move, the held-out frames' paired t, kept or undone), the verdict, wall time and
-peak memory (the run's own ru_maxrss). Rows go to
+peak memory (the run's own ru_maxrss), and where the result draws the LiDAR points on the
+images against the truth (median / 90th percentile over five scans' points in the image,
+``_runs.points_error``): what a user overlaying the two sees. Rows go to
 ``benchmarks/results_real.md`` after every run (rows of drives not run again are kept; hand
 notes below "## Notes" too).
 
@@ -89,7 +91,7 @@ def row(name: str, what: str, r: dict) -> str:
     c = sfm.get("camera") or {}
     lens = "-" if "fx" not in c else f"{c['fx']:.0f} / {c['cx']:.0f} / {c['cy']:.0f}"
     return (f"| {name} | {what} | {r['translation_cm']:.2f} | {r['rotation_deg']:.3f} | {r['reprojection_px']:.2f} | "
-            f"{sfm.get('registered', '-')}/{sfm.get('input_frames', '-')} | "
+            f"{r['points_px']:.2f} / {r['points_p90_px']:.2f} | {sfm.get('registered', '-')}/{sfm.get('input_frames', '-')} | "
             f"{lens} | {claim or 'none'} | {edge_cell(r['edge'])} | {r['verdict']} | {r['wall_s']:.0f} | "
             f"{r['peak_mb']:.0f} |")
 
@@ -131,9 +133,9 @@ def write(args, rows: list[str]) -> None:
         + (" --init CAMERA.yaml` (the true camera alone: held, the extrinsic found for it)" if given else
            "` (no --init)") + ", errors against the ground truth.",
         "",
-        "| drive | what | translation [cm] | rotation [°] | lens [px] | SfM registered | SfM fx / cx / cy [px] | "
-        "translation claimed (camera axes) | edge search of the rest | verdict | wall [s] | peak RSS [MB] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| drive | what | translation [cm] | rotation [°] | lens [px] | LiDAR points [px] | SfM registered | "
+        "SfM fx / cx / cy [px] | translation claimed (camera axes) | edge search of the rest | verdict | wall [s] | peak RSS [MB] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
     ]
     args.out.write_text("\n".join(lines) + "\n" + notes(args.out))

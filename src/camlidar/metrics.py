@@ -6,6 +6,12 @@
   grid unprojected with the ground-truth camera), projected with the estimated camera,
   the median pixel distance.
 
+And, beside them, what a user of the calibration sees when drawing LiDAR points on the images
+(:func:`point_projection_error_px`): the same points projected with the true and the estimated
+calibration. A rotation of the camera frame with the principal point and the decentering
+distortion re-fit moves these by a fraction of a pixel (geometry.lens.coupling_warning), so a
+calibration can be a degree and 20 px off in the paper's measures and still overlay well.
+
 And, without ground truth, how far a parameter's 1σ moves image points
 (:func:`sigma_pixel_effect`): the one measure of "poorly determined" (above
 :data:`POOR_PX`) for the report's checks and tables and the solver's observability analysis.
@@ -61,6 +67,21 @@ def calibration_errors(gt: Calibration, est: Calibration, step: float = 4.0) -> 
         "rotation_deg": rotation_error_deg(gt.T_cam_lidar, est.T_cam_lidar),
         "reprojection_px": reprojection_error_px(gt.camera, est.camera, step),
     }
+
+
+def point_projection_error_px(gt: Calibration, est: Calibration, points_lidar: np.ndarray,
+                              min_depth_m: float = 1.0) -> np.ndarray:
+    """Pixel distance, per LiDAR point (N,3) the true calibration puts in its image (and at least
+    ``min_depth_m`` in front of the camera), between its projections with ``gt`` and with ``est``
+    (inf where the estimate cannot project it)."""
+    p = np.asarray(points_lidar, dtype=np.float64)[:, :3]
+    cam = p @ gt.R.T + gt.t
+    uv, ok = gt.camera.project(cam, in_image=True)
+    ok &= cam[:, 2] >= min_depth_m
+    uv_est, ok_est = est.camera.project(p[ok] @ est.R.T + est.t)
+    d = np.linalg.norm(uv_est - uv[ok], axis=1)
+    d[~ok_est] = np.inf
+    return d
 
 
 def border_rays(camera: Camera) -> np.ndarray:

@@ -12,6 +12,7 @@ from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import make_pose, pose_from_rotvec, rotvec_to_matrix
 from camlidar.metrics import (
     calibration_errors,
+    point_projection_error_px,
     reprojection_error_px,
     rotation_error_deg,
     sigma_pixel_effect,
@@ -84,3 +85,35 @@ def test_sigma_pixel_effect_matches_pinhole_geometry():
     assert eff["cx"] == pytest.approx(0.7)
     assert eff["rx"] == pytest.approx(0.5)  # f·σ
     assert eff["tz"] == pytest.approx(500.0 * 0.05 / 10.0)
+
+
+def test_point_projection_error_sees_the_overlay_not_the_parameters():
+    rng = np.random.default_rng(0)
+    depth = rng.uniform(5.0, 40.0, 4000)
+    rays = CAM.unproject(np.c_[rng.uniform(0, 1241, 4000), rng.uniform(0, 374, 4000)])
+    pts_cam = rays / rays[:, 2:3] * depth[:, None]
+    gt = Calibration(CAM, GT)
+    pts_lidar = (pts_cam - GT[:3, 3]) @ GT[:3, :3]  # X_lidar = R^T (X_cam - t)
+    assert np.max(point_projection_error_px(gt, gt, pts_lidar)) == pytest.approx(0.0, abs=1e-6)
+    # 10 cm along the camera's x moves a point at depth Z by fx * 0.1 / Z pixels (a pinhole).
+    pinhole = Calibration(Camera(CAM.fx, CAM.fy, CAM.cx, CAM.cy, (0.0,) * 5, 1242, 375), GT)
+    moved = GT.copy()
+    moved[:3, 3] += [0.1, 0.0, 0.0]
+    d = point_projection_error_px(pinhole, Calibration(pinhole.camera, moved), pts_lidar)
+    inside = pinhole.camera.project(pts_cam, in_image=True)[1]
+    assert d.size == inside.sum() > 3500
+    assert np.allclose(d, CAM.fx * 0.1 / depth[inside], rtol=1e-6)
+    # A yaw of the camera frame with cx and p2 moved to match (p2 takes the perspective's x^2
+    # term): 0.5 deg and 7.5 px off in the paper's measures, a fifth of a pixel on the points.
+    yaw = math.radians(0.5)
+    turned = make_pose(rotvec_to_matrix([0.0, yaw, 0.0]) @ GT[:3, :3], GT[:3, 3])
+    k1, k2, p1, p2, k3 = CAM.distortion
+    shifted = Camera(CAM.fx, CAM.fy, CAM.cx - CAM.fx * yaw, CAM.cy, (k1, k2, p1, p2 - yaw / 3, k3), 1242, 375)
+    assert rotation_error_deg(GT, turned) == pytest.approx(0.5, abs=1e-9)
+    assert reprojection_error_px(CAM, shifted) > 7.0
+    d = point_projection_error_px(gt, Calibration(shifted, turned), pts_lidar)
+    assert np.median(d) < 0.3 and np.max(d) < 1.5
+    # With the lens as it was, the same yaw moves them by 4 px.
+    assert np.median(point_projection_error_px(gt, Calibration(CAM, turned), pts_lidar)) > 3.0
+    # Points behind the camera or outside the true image are not counted.
+    assert point_projection_error_px(gt, gt, -pts_lidar).size == 0
