@@ -5,8 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from camlidar.config import CalibrateConfig
 from camlidar.data.calibration import Calibration
+from camlidar.data.dataset import open_dataset
 from camlidar.errors import CamlidarError
 from camlidar.metrics import calibration_errors
 from camlidar.pipeline import CalibrateOutcome, calibrate
@@ -53,8 +56,10 @@ def run_demo(out: str | Path | None = None, frames: int = 24, seed: int = 0, for
     config.init.verbose = verbose
     res = calibrate(drive_dir, root / "calibration", config, force=True, ground_truth=gt, progress=progress,
                     command=f"camlidar demo --out {root} --frames {frames} --seed {seed}")
+    drive = open_dataset(drive_dir)
+    scans = [drive[int(i)].load_points() for i in np.unique(np.linspace(0, len(drive) - 1, 5).round())]
     errors = {
-        "initialization": calibration_errors(gt, res.initial),
-        "final": calibration_errors(gt, res.calibration),
+        "initialization": calibration_errors(gt, res.initial, scans=scans),
+        "final": calibration_errors(gt, res.calibration, scans=scans),
     }
     return DemoOutcome(res, errors)

@@ -20,6 +20,7 @@ And, without ground truth, how far a parameter's 1σ moves image points
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -60,13 +61,20 @@ def reprojection_error_px(camera_gt: Camera, camera_est: Camera, step: float = 4
     return float(np.median(d))
 
 
-def calibration_errors(gt: Calibration, est: Calibration, step: float = 4.0) -> dict[str, float]:
-    """Errors of a :class:`~camlidar.Calibration` against ground truth, in report units."""
-    return {
+def calibration_errors(gt: Calibration, est: Calibration, step: float = 4.0,
+                       scans: Sequence[np.ndarray] = ()) -> dict[str, float]:
+    """Errors of a :class:`~camlidar.Calibration` against ground truth, in report units; with
+    ``scans`` (LiDAR points, (N,3+) each) also ``points_px``, the median of
+    :func:`point_projection_error_px` over their points in the image."""
+    out = {
         "translation_cm": 100.0 * translation_error(gt.T_cam_lidar, est.T_cam_lidar),
         "rotation_deg": rotation_error_deg(gt.T_cam_lidar, est.T_cam_lidar),
         "reprojection_px": reprojection_error_px(gt.camera, est.camera, step),
     }
+    px = [point_projection_error_px(gt, est, p) for p in scans]
+    if px and sum(d.size for d in px):
+        out["points_px"] = float(np.median(np.concatenate(px)))
+    return out
 
 
 def point_projection_error_px(gt: Calibration, est: Calibration, points_lidar: np.ndarray,

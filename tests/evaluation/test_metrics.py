@@ -111,9 +111,15 @@ def test_point_projection_error_sees_the_overlay_not_the_parameters():
     shifted = Camera(CAM.fx, CAM.fy, CAM.cx - CAM.fx * yaw, CAM.cy, (k1, k2, p1, p2 - yaw / 3, k3), 1242, 375)
     assert rotation_error_deg(GT, turned) == pytest.approx(0.5, abs=1e-9)
     assert reprojection_error_px(CAM, shifted) > 7.0
-    d = point_projection_error_px(gt, Calibration(shifted, turned), pts_lidar)
+    est = Calibration(shifted, turned)
+    d = point_projection_error_px(gt, est, pts_lidar)
     assert np.median(d) < 0.3 and np.max(d) < 1.5
     # With the lens as it was, the same yaw moves them by 4 px.
     assert np.median(point_projection_error_px(gt, Calibration(CAM, turned), pts_lidar)) > 3.0
     # Points behind the camera or outside the true image are not counted.
     assert point_projection_error_px(gt, gt, -pts_lidar).size == 0
+    # calibration_errors gives their median where it is given scans, and nothing where none land.
+    halves = [pts_lidar[:1500], pts_lidar[1500:]]
+    assert calibration_errors(gt, est, scans=halves)["points_px"] == pytest.approx(np.median(d), abs=1e-12)
+    assert "points_px" not in calibration_errors(gt, est)
+    assert "points_px" not in calibration_errors(gt, est, scans=[-pts_lidar])

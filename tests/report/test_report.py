@@ -215,6 +215,10 @@ def test_page_shows_warnings_parameters_and_errors(page, report_data):
     assert fmt_value("fx", report_data.initial.camera.fx) in page  # initial column
     # Ground truth errors table and per-iteration errors.
     assert 'id="errors"' in page and "intrinsic re-projection" in page
+    # Where the calibrations draw the overlays' scan points, against the truth's.
+    err = ground_truth_errors(report_data)
+    assert 0.0 < err["final"]["points_px"] < err["initial"]["points_px"]
+    assert "LiDAR points drawn" in page and f"{err['final']['points_px']:.3f}" in page
     assert page.count("<tr>") > 11  # iteration rows exist
     assert "camlidar calibrate data/drive --out out/ --seed 0" in page
     # Warning severity is colour coded and the verdict reflects the worst level.
@@ -423,3 +427,16 @@ def test_the_banner_says_what_the_estimated_error_leaves_out():
     _, fixed = _trust_banner({**v, "not_determined": {"k1": "held"}}, [])
     assert "0.04 deg" in free and "without the rotation ry, rx traded against cx, cy" in free
     assert "0.04 deg" in fixed and "without the rotation" not in fixed
+
+
+def test_summary_table_shows_the_points_column_only_where_every_row_has_it():
+    from camlidar.report.summary import summary_table
+
+    c = _minimal_data().final
+    base = {"translation_cm": 1.5, "rotation_deg": 0.07, "reprojection_px": 1.3}
+    with_points = summary_table(c, {}, {"initialization": {**base, "points_px": 0.42},
+                                        "final": {**base, "points_px": 0.4}})
+    head, final = with_points.splitlines()[-3], with_points.splitlines()[-1]
+    assert "LiDAR points [px]" in head and final.split()[-1] == "0.40"
+    without = summary_table(c, {}, {"initialization": base, "final": {**base, "points_px": 0.4}})
+    assert "LiDAR points" not in without and without.splitlines()[-1].split()[-1] == "1.30"

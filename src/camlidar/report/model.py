@@ -226,8 +226,9 @@ def ground_truth_errors(data: ReportData) -> dict[str, dict[str, float]]:
     """
     out: dict[str, dict[str, float]] = {}
     if data.ground_truth is not None:
-        out["initial"] = calibration_errors(data.ground_truth, data.initial)
-        out["final"] = calibration_errors(data.ground_truth, data.final)
+        scans = [f.points_lidar for f in data.frames]  # the overlays' scans: where their points are drawn
+        out["initial"] = calibration_errors(data.ground_truth, data.initial, scans=scans)
+        out["final"] = calibration_errors(data.ground_truth, data.final, scans=scans)
     if data.errors is not None:
         out["final"] = {k: float(v) for k, v in data.errors.items()}
     return out

@@ -109,7 +109,9 @@ def _quality_cards(data: ReportData, gt_err: dict[str, dict[str, float]]) -> lis
                 ("translation_cm", "translation", "cm"),
                 ("rotation_deg", "rotation", "deg"),
                 ("reprojection_px", "re-projection", "px"),
+                ("points_px", "LiDAR points", "px"),
             )
+            if key in e
         )
         cards.append(
             f'<div class="card"><div class="label">Error against ground truth</div><table class="mini">{rows}</table>'

@@ -30,9 +30,12 @@ def summary_table(calib: Calibration, std: dict[str, float], errors: dict[str, d
                  f"(1σ {', '.join(_sigma(std, k, float, '.4f') for k in params.TRANSLATION)})")
     if errors:
         lines.append("")
-        lines.append(f"{'error vs ground truth':<24}{'translation [cm]':>18}{'rotation [deg]':>16}{'reproj. [px]':>14}")
+        points = all("points_px" in e for e in errors.values())
+        lines.append(f"{'error vs ground truth':<24}{'translation [cm]':>18}{'rotation [deg]':>16}{'reproj. [px]':>14}"
+                     + (f"{'LiDAR points [px]':>19}" if points else ""))
         for key, e in errors.items():
-            lines.append(f"{key:<24}{e['translation_cm']:>18.2f}{e['rotation_deg']:>16.3f}{e['reprojection_px']:>14.2f}")
+            lines.append(f"{key:<24}{e['translation_cm']:>18.2f}{e['rotation_deg']:>16.3f}{e['reprojection_px']:>14.2f}"
+                         + (f"{e['points_px']:>19.2f}" if points else ""))
     return "\n".join(lines)
 
 

@@ -76,6 +76,7 @@ def errors_table(gt_err: dict[str, dict[str, float]]) -> str:
         "translation_cm": ("translation", "cm"),
         "rotation_deg": ("rotation", "deg"),
         "reprojection_px": ("intrinsic re-projection (median)", "px"),
+        "points_px": ("LiDAR points drawn (median)", "px"),
     }
     keys = list(labels) + [k for k in gt_err["final"] if k not in labels]
     cols = [c for c in ("initial", "final") if c in gt_err]
@@ -83,7 +84,10 @@ def errors_table(gt_err: dict[str, dict[str, float]]) -> str:
     for k in keys:
         name, u = labels.get(k, (k, ""))
         rows.append([f"{esc(name)} <span class='unit'>{u}</span>"] + [num(gt_err[c].get(k), "{:.3f}") for c in cols])
-    note = "Errors against the ground-truth calibration (available in demo and evaluation runs only)."
+    note = ("Errors against the ground-truth calibration (available in demo and evaluation runs only). "
+            "LiDAR points drawn: how far from where the truth draws them the calibration draws the "
+            "overlays' scan points; a rotation and a principal-point error that undo each other "
+            "leave it small while the rotation and the lens are both off.")
     return section("errors", "Errors against ground truth", table(["error"] + cols, rows, "narrow"), note)
 
 
