@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from camlidar import params
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import open_folder
 from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
@@ -168,8 +169,11 @@ def test_the_distortion_gets_no_sigma_from_the_solve_alone():
     unc_turns, nd_turns = uncertainty(calib, pr, formal)
     assert unc_turns["p1"] is None and "not measured" in nd_turns["p1"] and "principal point" not in nd_turns["p1"]
     assert verdict(pr, not_determined=nd_turns).status == "good"  # what the distortion's sigma never decided
-    _, nd_held = uncertainty(calib, pr, {}, pp_unsplit_px=20.0)
-    assert "held" in nd_held["k1"]  # held in the final solve: said so, as before
+    _, nd_held = uncertainty(calib, pr, {"rx": 1e-3, "tz": 0.01}, pp_unsplit_px=20.0)
+    assert "held" in nd_held["k1"]  # held in the final solve (the extrinsic's alone): said so, as before
+    for no_solve in (None, {}):  # camlidar check; a refinement that could not start: none held anything
+        _, nd_check = uncertainty(calib, pr, no_solve)
+        assert all("not measured" in nd_check[k] and "final solve" not in nd_check[k] for k in params.DISTORTION)
 
 
 def test_the_estimated_error_says_it_leaves_out_the_rotation_a_free_principal_point_takes():

@@ -147,6 +147,9 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
     (simulated s-curve, seed 54: cx 5.5 px and yaw 0.35 deg off together, the halves 0.59 deg
     apart, the edges' offset 0.1 deg).
     """
+    # No sigma at all: no solve ran (camlidar check; a refinement that could not start), so none
+    # held a parameter either (a solve gives its free extrinsic's sigma at least).
+    solved = bool(formal)
     formal = formal or {}
     out: dict[str, float | None] = {}
     nd: dict[str, str] = {}
@@ -210,7 +213,9 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
         # sigma off (benchmarks/results_real.md, session 31: KITTI 0009 p1 -0.00254 +- 0.00005, true 0;
         # simulated straight s41; with turns, the wide lens of t58 and the pinhole of t64).
         out[k] = None
-        if f <= 0:
+        if not solved:
+            nd[k] = "its uncertainty is not measured: the edges do not resolve it"
+        elif f <= 0:
             nd[k] = "held at the initialization's value in the final solve: its uncertainty is not measured"
         else:
             nd[k] = (f"its uncertainty is not measured: the edges do not resolve it, and the final solve's own "
