@@ -85,12 +85,14 @@ def git_commit(root: Path) -> str:
     return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, cwd=root).stdout.strip()
 
 
-def keep_rows(path: Path, prefix: str, rerun: set[str]) -> list[str]:
-    """Table rows of an earlier results file (starting with ``prefix``) whose first cell is not run again."""
+def keep_rows(path: Path, prefix: str, rerun: set[str], cells: int | None = None) -> list[str]:
+    """Table rows of an earlier results file (starting with ``prefix``) whose first cell is not run
+    again; with ``cells``, only rows of that many cells (a row of an older table, before a column
+    was added, would not fit the new one)."""
     if not path.is_file():
         return []
     return [r for r in path.read_text().splitlines() if r.startswith(prefix)
-            and r.split("|")[1].strip() not in rerun]
+            and r.split("|")[1].strip() not in rerun and (cells is None or r.count("|") - 1 == cells)]
 
 
 def notes(path: Path) -> str:

@@ -44,6 +44,9 @@ SIM = {  # name: (trajectory, rig, seed)
     "s43": ("straight", "van", 43), "s44": ("scurve", "van", 44),
 }
 NAMES = ("k0000", "k0009", "k0009-lens", *SIM)
+HEADER = ("drive", "what", "translation [cm]", "rotation [°]", "lens [px]", "LiDAR points [px]", "SfM registered",
+          "SfM fx / cx / cy [px]", "translation claimed (camera axes)", "edge search of the rest", "verdict",
+          "wall [s]", "peak RSS [MB]")
 
 
 def prepare(name: str, work: Path, frames: int) -> tuple[Path, Calibration, str]:
@@ -106,7 +109,7 @@ def main() -> None:
     args = ap.parse_args()
     if args.out is None:
         args.out = ROOT / ("benchmarks/results_real_camera.md" if args.camera_given else "benchmarks/results_real.md")
-    rows = keep_rows(args.out, "| ", set(args.only) | {"drive", "---"})
+    rows = keep_rows(args.out, "| ", set(args.only) | {"drive", "---"}, cells=len(HEADER))
     for name in args.only:
         drive, gt, what = prepare(name, args.work, args.frames)
         extra, out = [], args.work / "runs" / name
@@ -133,9 +136,8 @@ def write(args, rows: list[str]) -> None:
         + (" --init CAMERA.yaml` (the true camera alone: held, the extrinsic found for it)" if given else
            "` (no --init)") + ", errors against the ground truth.",
         "",
-        "| drive | what | translation [cm] | rotation [°] | lens [px] | LiDAR points [px] | SfM registered | "
-        "SfM fx / cx / cy [px] | translation claimed (camera axes) | edge search of the rest | verdict | wall [s] | peak RSS [MB] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| " + " | ".join(HEADER) + " |",
+        "|" + "---|" * len(HEADER),
         *rows,
     ]
     args.out.write_text("\n".join(lines) + "\n" + notes(args.out))
