@@ -10,7 +10,9 @@ And, beside them, what a user of the calibration sees when drawing LiDAR points 
 (:func:`point_projection_error_px`): the same points projected with the true and the estimated
 calibration. A rotation of the camera frame with the principal point and the decentering
 distortion re-fit moves these by a fraction of a pixel (geometry.lens.coupling_warning), so a
-calibration can be a degree and 20 px off in the paper's measures and still overlay well.
+calibration can be a degree and 20 px off in the paper's measures and still overlay well
+(re-imaged KITTI 0009 with no guess: 1.28 deg and 21 px off, its points 1.6 px median;
+benchmarks/results_real.md, session 32).
 
 And, without ground truth, how far a parameter's 1σ moves image points
 (:func:`sigma_pixel_effect`): the one measure of "poorly determined" (above
