@@ -13,7 +13,8 @@ import numpy as np
 
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
-from camlidar.metrics import calibration_errors, point_projection_error_px
+from camlidar.frames import spread_frames
+from camlidar.metrics import POINT_SCANS, calibration_errors, point_projection_error_px
 
 CAMLIDAR = str(Path(sys.executable).with_name("camlidar"))
 # A wrapper whose own children's ru_maxrss is the one calibrate's: the peak of that run alone.
@@ -38,20 +39,24 @@ def run_calibrate(drive: Path, out: Path, ground_truth: Calibration, extra: list
     points_error), wall_s, peak_mb and the run's log."""
     wall, peak_mb = run_camlidar(["calibrate", drive, "--out", out, "--force", *extra])
     result = Calibration.load(out / "calibration.yaml")
-    errors = {**calibration_errors(ground_truth, result), **points_error(drive, ground_truth, result)}
+    errors = {**calibration_errors(ground_truth, result), **points_error(spread_scans(drive), ground_truth, result)}
     log = json.loads((out / "log.json").read_text())
     verdict = (log.get("assessment") or {}).get("verdict", {}).get("status", "-")
     return {**errors, "wall_s": wall, "peak_mb": peak_mb, "log": log, "verdict": verdict,
-            "edge": edge_search(log, ground_truth, Calibration.load(out / "calibration.yaml"))}
+            "edge": edge_search(log, ground_truth, result)}
 
 
-def points_error(drive: Path, ground_truth: Calibration, result: Calibration, n_frames: int = 5) -> dict:
-    """Where the result draws the LiDAR points on the images, against the ground truth
-    (metrics.point_projection_error_px): median and 90th percentile in px over every point the
-    true calibration puts in the image, on ``n_frames`` scans spread over the drive."""
+def spread_scans(drive: Path, n: int = POINT_SCANS) -> list[np.ndarray]:
+    """The LiDAR points of ``n`` scans spread over the drive (camlidar.frames.spread_frames)."""
     d = open_dataset(drive)
-    frames = np.unique(np.linspace(0, len(d) - 1, n_frames).round().astype(int))
-    px = np.concatenate([point_projection_error_px(ground_truth, result, d[int(i)].load_points()) for i in frames])
+    return [d[i].load_points() for i in spread_frames(len(d), n)]
+
+
+def points_error(scans: list[np.ndarray], ground_truth: Calibration, result: Calibration) -> dict:
+    """Where the result draws the LiDAR points on the images, against the ground truth
+    (metrics.point_projection_error_px): median and 90th percentile in px over every point of
+    ``scans`` the true calibration puts in the image."""
+    px = np.concatenate([point_projection_error_px(ground_truth, result, p) for p in scans])
     return {"points_px": float(np.median(px)), "points_p90_px": float(np.percentile(px, 90))}
 
 

@@ -18,19 +18,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
+from _runs import points_error, spread_scans
 from bench_real import NAMES, prepare
 
 from camlidar.data.calibration import Calibration
-from camlidar.data.dataset import open_dataset
-from camlidar.metrics import point_projection_error_px
 
 COLUMNS = ["drive", "the result", "its translation alone", "its rotation and camera", "its camera alone"]
-
-
-def _cell(gt: Calibration, calib: Calibration, scans: list[np.ndarray]) -> str:
-    px = np.concatenate([point_projection_error_px(gt, calib, p) for p in scans])
-    return f"{np.median(px):.2f} / {np.percentile(px, 90):.2f}"
 
 
 def main() -> None:
@@ -42,13 +35,12 @@ def main() -> None:
     for name in a.only:
         root, gt, _ = prepare(name, a.work, 30)
         est = Calibration.load(a.work / "runs" / name / "calibration.yaml")
-        drive = open_dataset(root)
-        frames = np.unique(np.linspace(0, len(drive) - 1, 5).round().astype(int))
-        scans = [drive[int(i)].load_points() for i in frames]
+        scans = spread_scans(root)
         t_only, rc_only = gt.T_cam_lidar.copy(), est.T_cam_lidar.copy()
         t_only[:3, 3], rc_only[:3, 3] = est.t, gt.t
-        cells = [_cell(gt, c, scans) for c in (est, Calibration(gt.camera, t_only), Calibration(est.camera, rc_only),
-                                               Calibration(est.camera, gt.T_cam_lidar))]
+        errs = [points_error(scans, gt, c) for c in (est, Calibration(gt.camera, t_only),
+                                                     Calibration(est.camera, rc_only), Calibration(est.camera, gt.T_cam_lidar))]
+        cells = [f"{e['points_px']:.2f} / {e['points_p90_px']:.2f}" for e in errs]
         print(f"| {name} | " + " | ".join(cells) + " |", flush=True)
 
 

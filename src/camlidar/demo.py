@@ -5,13 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
 from camlidar.config import CalibrateConfig
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
 from camlidar.errors import CamlidarError
-from camlidar.metrics import calibration_errors
+from camlidar.frames import spread_frames
+from camlidar.metrics import POINT_SCANS, calibration_errors
 from camlidar.pipeline import CalibrateOutcome, calibrate
 from camlidar.sim.drive import simulate_drive
 
@@ -57,7 +56,7 @@ def run_demo(out: str | Path | None = None, frames: int = 24, seed: int = 0, for
     res = calibrate(drive_dir, root / "calibration", config, force=True, ground_truth=gt, progress=progress,
                     command=f"camlidar demo --out {root} --frames {frames} --seed {seed}")
     drive = open_dataset(drive_dir)
-    scans = [drive[int(i)].load_points() for i in np.unique(np.linspace(0, len(drive) - 1, 5).round())]
+    scans = [drive[i].load_points() for i in spread_frames(len(drive), POINT_SCANS)]
     errors = {
         "initialization": calibration_errors(gt, res.initial, scans=scans),
         "final": calibration_errors(gt, res.calibration, scans=scans),

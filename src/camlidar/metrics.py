@@ -36,6 +36,9 @@ from camlidar.geometry.transforms import invert, rotation_angle
 # REFERENCE_DEPTH_M (see sigma_pixel_effect).
 POOR_PX = 2.0
 REFERENCE_DEPTH_M = 10.0
+# Scans spread over a drive for points_px where a whole drive is at hand (the demo, the
+# benchmarks): tens of thousands of points in the image, the median to 0.01 px.
+POINT_SCANS = 5
 
 
 def translation_error(t_gt: np.ndarray, t_est: np.ndarray) -> float:
