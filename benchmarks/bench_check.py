@@ -49,6 +49,13 @@ def random_delta(rng: np.random.Generator, rot_deg: float, trans_m: float, focal
     return np.r_[unit() * np.deg2rad(rot_deg), unit() * trans_m, focal * rng.choice([-1.0, 1.0])]
 
 
+def estimate_cells(e: dict) -> str:
+    """check.yaml's estimated error as "cm / deg / px", "-" for a figure it did not measure."""
+    def cell(v, scale: float, nd: int) -> str:
+        return "-" if v is None else f"{scale * v:.{nd}f}"
+    return f"{cell(e['translation_m'], 100, 1)} / {cell(e['rotation_deg'], 1, 2)} / {cell(e['reprojection_px'], 1, 1)}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", type=Path, required=True)
@@ -86,8 +93,7 @@ def main() -> None:
                 totals[size][1] += a.verdict.status == "failed"
                 totals[size][2] += 1
         counts = {k: {s: said[k].count(s) for s in ("good", "uncertain", "failed")} for k in SIZES}
-        rows.append(f"| {name} | {v['status']} (exit {proc.returncode}) | {100 * e['translation_m']:.1f} / "
-                    f"{e['rotation_deg']:.2f} / {e['reprojection_px']:.1f} | "
+        rows.append(f"| {name} | {v['status']} (exit {proc.returncode}) | {estimate_cells(e)} | "
                     + " | ".join(f"{c['good']} / {c['uncertain']} / {c['failed']}" for c in counts.values())
                     + f" | {wall:.0f} | {np.median(probe_s):.0f} |")
         print(rows[-1], flush=True)

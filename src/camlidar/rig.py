@@ -47,6 +47,7 @@ from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import invert, matrix_to_rotvec
 from camlidar.outputs import staged_output
 from camlidar.pipeline import CalibrateOutcome, CalibrationPipeline
+from camlidar.report.summary import estimate_text
 
 RIG_PRODUCTS = ("rig.yaml", "rig.html")
 # Above this median Sampson distance a pair's derived transform contradicts what the two cameras
@@ -220,8 +221,7 @@ def rig_html(result: RigOutcome, names: dict[str, str]) -> str:
     for cam, o in result.cameras.items():
         v = o.assessment.verdict
         e = o.assessment.estimated_error
-        est = (f"{100 * e['translation_m']:.1f} cm, {e['rotation_deg']:.2f}&deg;, {e['reprojection_px']:.1f} px"
-               if e else "not measured")  # no frame showed LiDAR contours
+        est = html.escape(estimate_text(e)) if e else "not measured"  # no frame showed LiDAR contours
         rows.append(f"<tr><td><a href='{html.escape(names[cam])}/report.html'>{html.escape(cam)}</a></td>"
                     f"<td>{html.escape(v.status)}</td><td>{est}</td>"
                     f"<td>{html.escape('; '.join(v.reasons)[:300])}</td></tr>")

@@ -291,3 +291,30 @@ def test_a_principal_point_the_calibration_says_is_not_determined_stays_so_in_a_
     # What the edges measure themselves is theirs to say: the translation keeps its sigma.
     assert a.uncertainty["tx"] is not None and "tx" not in a.not_determined
     assert declared_not_determined(kitti_like_calibration()) == {}
+
+
+def test_the_estimated_error_leaves_unseen_directions_out_and_says_not_measured():
+    # Along a direction the held-out edges do not see, the probe's offset is wherever its search
+    # stopped: KITTI 0000's no-guess result (every direction unseen, 28.6 cm / 20 deg off) was
+    # written "estimated error 0.0 cm, 10.50 deg, contours 114.5 px".
+    from camlidar.report.summary import estimate_text, verdict_line
+
+    none_seen = dict.fromkeys(DIRECTIONS, False)
+    blind = estimated_error(_probe_result({"ry": 40.0, "tz": 5.0}, shift=114.0, seen=none_seen))
+    assert blind == {"translation_m": None, "rotation_deg": None, "reprojection_px": None}
+    assert estimate_text(blind) == "not measured: the held-out edges see no direction"
+    pp_free = {"cx": "no turns", "cy": "no turns"}
+    blind_line = verdict_line(Assessment(verdict(_probe_result({}, seen=none_seen)), blind, {}, pp_free, [], [], None))
+    assert "not measured" in blind_line and "without the rotation" not in blind_line  # nothing to leave out of
+    rotation_only = {**none_seen, "rx": True, "ry": True, "rz": True}
+    pr = _probe_result({"ry": 2.0, "tz": 5.0}, shift=1.5, seen=rotation_only)
+    est = estimated_error(pr)
+    assert est["translation_m"] is None and est["rotation_deg"] == pytest.approx(np.degrees(2e-3))
+    line = verdict_line(Assessment(verdict(pr), est, {}, {}, [], [], pr))
+    assert "translation not measured, 0.11 deg, contours 1.5 px off" in line and "0.0 cm" not in line
+    assert Assessment(verdict(pr), est, {}, {}, [], [], pr).calibration_extras()["estimated_error"] == {
+        "translation_m": None, "rotation_deg": pytest.approx(np.degrees(2e-3)), "reprojection_px": 1.5}
+    # An unseen direction's offset does not fail a calibration either: only what the edges see counts.
+    assert verdict(_probe_result({"ry": 40.0}, shift=1.0)).status == "failed"  # 2.3 deg, seen
+    assert verdict(_probe_result({"ry": 40.0}, shift=1.0, seen={**dict.fromkeys(DIRECTIONS, True), "ry": False})
+                   ).status != "failed"

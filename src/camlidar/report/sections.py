@@ -24,7 +24,7 @@ from camlidar.report.model import (
     report_sigmas,
     report_values,
 )
-from camlidar.report.summary import estimate_leaves_out
+from camlidar.report.summary import estimate_leaves_out, estimate_text
 
 _VERDICT = {
     "error": ("bad", "Do not use this calibration without checking the problems below"),
@@ -169,9 +169,8 @@ def _trust_banner(v: dict, counts: list[str]) -> tuple[str, str]:
     e = v.get("estimated_error") or {}
     est = ""
     if e:
-        left_out = estimate_leaves_out(v.get("not_determined"))
-        est = (f"estimated error {100 * e.get('translation_m', 0.0):.1f} cm, {e.get('rotation_deg', 0.0):.2f} deg, "
-               f"contours {e.get('reprojection_px', 0.0):.1f} px off (from {len(v.get('frames', []))} held-out frames"
+        left_out = estimate_leaves_out(v.get("not_determined"), e)
+        est = (f"estimated error {estimate_text(e)} (from {len(v.get('frames', []))} held-out frames"
                + (f"; {left_out}" if left_out else "") + ")")
     reasons = "".join(f"<li>{esc(r)}</li>" for r in v.get("reasons", []))
     html = (esc(text) + (f' <span class="count">({", ".join(counts)})</span>' if counts else "")

@@ -44,12 +44,15 @@ def _sigma(std: dict, key: str, unit, fmt: str) -> str:
     return "not determined" if s is None or math.isnan(s) else format(unit(s), fmt)
 
 
-def estimate_leaves_out(not_determined: dict[str, str] | None) -> str:
+def estimate_leaves_out(not_determined: dict[str, str] | None, estimate: dict | None = None) -> str:
     """What the estimated error does not contain: the rotation traded against a principal point
     that is not determined. The estimate is where the held-out edges would move the image, and
     a rotation with a principal-point shift that undoes it moves them nowhere (re-imaged KITTI
     0009: estimated 0.04 deg, 0.7 px; the result was 1.28 deg and 21 px off, cx 21 px and the
-    yaw 1.27 deg the other way). Empty where both are determined."""
+    yaw 1.27 deg the other way). Empty where both are determined, and where ``estimate`` has no
+    figure at all to leave anything out of."""
+    if estimate is not None and all(v is None for v in estimate.values()):
+        return ""
     pairs = [(pp, rot) for pp, rot in params.PP_ROTATION.items() if pp in (not_determined or {})]
     if not pairs:
         return ""
@@ -57,12 +60,22 @@ def estimate_leaves_out(not_determined: dict[str, str] | None) -> str:
     return f"without the rotation {rots} traded against {pps}, which the edges do not see"
 
 
+def estimate_text(e: dict) -> str:
+    """An estimated error in words: "2.1 cm, 0.04 deg, contours 0.7 px off", each figure the
+    held-out edges do not see said to be not measured (never a 0 for it)."""
+    t, r, px = e.get("translation_m"), e.get("rotation_deg"), e.get("reprojection_px")
+    if t is None and r is None and px is None:
+        return "not measured: the held-out edges see no direction"
+    return ", ".join(("translation not measured" if t is None else f"{100 * t:.1f} cm",
+                      "rotation not measured" if r is None else f"{r:.2f} deg",
+                      "contour shift not measured" if px is None else f"contours {px:.1f} px off"))
+
+
 def verdict_line(assessment: Assessment) -> str:
     """The CLI's last line: the verdict, the estimated error (and what it leaves out) and the first reasons."""
     verdict, e = assessment.verdict, assessment.estimated_error or {}
-    left_out = estimate_leaves_out(assessment.not_determined)
-    est = (f" (estimated error {100 * e['translation_m']:.1f} cm, {e['rotation_deg']:.2f} deg, contours "
-           f"{e['reprojection_px']:.1f} px" + (f", {left_out}" if left_out else "") + ")" if e else "")
+    left_out = estimate_leaves_out(assessment.not_determined, e)
+    est = (f" (estimated error {estimate_text(e)}" + (f", {left_out}" if left_out else "") + ")" if e else "")
     more = len(verdict.reasons) - 3
     reasons = "; ".join(verdict.reasons[:3]) + (f"; +{more} more" if more > 0 else "")
     return f"verdict: {verdict.status}{est}" + (f": {reasons}" if reasons else "")

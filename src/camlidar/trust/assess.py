@@ -77,7 +77,7 @@ class Assessment:
     """What a calibration's trust rests on, as written beside it."""
 
     verdict: Verdict
-    estimated_error: dict[str, float]  # translation_m, rotation_deg, reprojection_px (contour shift)
+    estimated_error: dict[str, float | None]  # translation_m, rotation_deg, reprojection_px; None: not seen
     uncertainty: dict[str, float | None]  # params.ALL: 1 sigma, None where not determined
     not_determined: dict[str, str]
     held: list[str]
@@ -91,7 +91,7 @@ class Assessment:
             "not_determined": dict(self.not_determined),
             "held": list(self.held),
             "verdict": self.verdict.to_dict(),
-            "estimated_error": {k: float(v) for k, v in self.estimated_error.items()},
+            "estimated_error": plain_estimate(self.estimated_error),
         }
 
     def to_dict(self) -> dict:
@@ -106,13 +106,29 @@ def held_out_frames(n_available: int, used: Sequence[int], n: int = MAX_PROBE_FR
     return [pool[i] for i in spread_frames(len(pool), n)]
 
 
-def estimated_error(pr: ProbeResult) -> dict[str, float]:
-    o = pr.offset
+def estimated_error(pr: ProbeResult) -> dict[str, float | None]:
+    """Where the held-out edges would move the calibration: the translation and the rotation over
+    the directions they see, the contour shift; None for a figure none of whose directions they
+    see. Along an unseen direction the offset is wherever the search happened to stop, not a
+    measurement: KITTI 0000's no-guess result (28.6 cm, 20 deg off, every direction unseen) was
+    written "estimated error 0.0 cm, 10.50 deg, contours 114.5 px"."""
+    o, seen = pr.offset, pr.seen
+
+    def norm(keys: Sequence[str]) -> float | None:
+        ks = [k for k in keys if seen[k]]
+        return math.sqrt(sum(o[k] ** 2 for k in ks)) if ks else None
+
+    rot = norm(params.ROTATION)
     return {
-        "translation_m": math.sqrt(sum(o[k] ** 2 for k in ("tx", "ty", "tz") if pr.seen[k])),
-        "rotation_deg": math.degrees(math.sqrt(sum(o[k] ** 2 for k in ("rx", "ry", "rz")))),
-        "reprojection_px": pr.shift_px,
+        "translation_m": norm(params.TRANSLATION),
+        "rotation_deg": None if rot is None else math.degrees(rot),
+        "reprojection_px": float(pr.shift_px) if any(seen.values()) else None,
     }
+
+
+def plain_estimate(est: Mapping[str, float | None]) -> dict[str, float | None]:
+    """An estimated error as YAML writes it (floats, None kept: "not measured")."""
+    return {k: None if v is None else float(v) for k, v in est.items()}
 
 
 def _upper(pr: ProbeResult) -> tuple[float, float]:
@@ -265,10 +281,11 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
                        f"{pr.chance['chance']:.3f} by chance, paired t {ch_t:.1f}): the calibration lines nothing up")
         return Verdict("failed", reasons + dependent + list(concerns))
     clear = math.isfinite(pr.gain_t) and pr.gain_t >= FAIL_MIN_T
-    measured = (("translation", est["translation_m"] * 100, FAIL_LIMITS[0] * 100, "cm", 1),
-                ("rotation", est["rotation_deg"], FAIL_LIMITS[1], "deg", 2),
-                ("contour shift", est["reprojection_px"], FAIL_LIMITS[2], "px", 1))
-    beyond = [f"{name} {val:.{nd}f} {unit} (limit {lim:g})" for name, val, lim, unit, nd in measured if val > lim]
+    measured = (("translation", est["translation_m"], 100, FAIL_LIMITS[0] * 100, "cm", 1),
+                ("rotation", est["rotation_deg"], 1, FAIL_LIMITS[1], "deg", 2),
+                ("contour shift", est["reprojection_px"], 1, FAIL_LIMITS[2], "px", 1))
+    beyond = [f"{name} {scale * val:.{nd}f} {unit} (limit {lim:g})"
+              for name, val, scale, lim, unit, nd in measured if val is not None and scale * val > lim]
     if clear and beyond:
         reasons.append(f"on {pr.n_frames} frames {frames_are}, the LiDAR contours meet the image edges clearly "
                        f"better (paired t {pr.gain_t:.1f}) with a calibration off from this one by "
@@ -278,7 +295,7 @@ def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[s
         reasons.append(f"the held-out frames put the translation within {100 * t_up:.1f} cm only (2 sigma)")
     if r_up > GOOD_LIMITS[1]:
         reasons.append(f"the held-out frames put the rotation within {r_up:.2f} deg only (2 sigma)")
-    if est["reprojection_px"] > GOOD_LIMITS[2]:
+    if est["reprojection_px"] is not None and est["reprojection_px"] > GOOD_LIMITS[2]:
         reasons.append(f"the LiDAR contours meet the image edges best {est['reprojection_px']:.1f} px away on the "
                        "held-out frames")
     if lens_px is not None and LENS_GOOD_SIGMAS * lens_px > GOOD_LIMITS[2]:

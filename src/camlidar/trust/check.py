@@ -37,7 +37,7 @@ from camlidar.geometry.transforms import transform_points
 from camlidar.init.motion import compensate
 from camlidar.outputs import check_output_dir, staged_output
 from camlidar.report.images import encode_jpeg
-from camlidar.trust.assess import Assessment, assess
+from camlidar.trust.assess import Assessment, assess, plain_estimate
 from camlidar.trust.edge_probe import DIRECTIONS
 
 PRODUCTS = ("check.yaml", "check.jpg")
@@ -70,7 +70,7 @@ def check_document(assessment: Assessment, calibration: str, dataset: str, frame
         "calibration": calibration,
         "dataset": dataset,
         "verdict": assessment.verdict.to_dict(),
-        "estimated_error": {k: float(v) for k, v in assessment.estimated_error.items()},
+        "estimated_error": plain_estimate(assessment.estimated_error),
         # The distortion has no sigma anywhere (the edges do not resolve it): not this check's to say.
         "not_determined": {k: v for k, v in assessment.not_determined.items() if k not in params.DISTORTION},
         "offset_to_edge_optimum": offsets_in_units(assessment),
