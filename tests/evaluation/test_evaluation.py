@@ -128,7 +128,10 @@ def test_protocol_writes_csv_table_and_resumes(tiny_drive: Path, shipped_weights
     assert rows[0]["init_fx"] != rows[1]["init_fx"]  # each run its own noisy intrinsics
     for r in rows:
         assert float(r["translation_cm"]) >= 0 and float(r["rotation_deg"]) >= 0 and float(r["seconds"]) > 0
+        # Where the guess and the result draw the LiDAR points: ~1 deg and 5 cm of noise is pixels off.
+        assert float(r["init_points_px"]) > 1.0 and 0 <= float(r["points_px"]) < 100
     table = (out / "table.md").read_text()
+    assert "draw the LiDAR points against the truth" in table
     assert "2.27 ± 0.09" in table and "| **this run: full, GT init** (2 runs)" in table
     assert (out / "errors.png").stat().st_size > 1000
     first = (out / "runs" / "001" / "calibration.yaml").stat().st_mtime_ns

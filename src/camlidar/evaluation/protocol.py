@@ -42,11 +42,11 @@ from camlidar.data.dataset import open_dataset
 from camlidar.data.kitti import load_ground_truth
 from camlidar.errors import CamlidarError
 from camlidar.evaluation.results import error_summary, finished_runs, load_records, run_name, write_summaries
-from camlidar.frames import choose_frames
+from camlidar.frames import choose_frames, spread_frames
 from camlidar.init.initialize import initialize, write_outputs
 from camlidar.init.motion import compensated
 from camlidar.matching.samples import perturb_intrinsics, random_extrinsic_error
-from camlidar.metrics import calibration_errors
+from camlidar.metrics import POINT_SCANS, calibration_errors
 from camlidar.outputs import jsonable
 from camlidar.predictors import get_predictor
 from camlidar.refinement import Refinement, calibration_params, init_uncertainty
@@ -198,7 +198,8 @@ def _worker_init(dataset: str, source: dict, frames: list[int], matcher: Matcher
     drive = compensated(drive, init.motion_compensation, init.max_range)
     images = [drive[i].load_image() for i in frames]
     scans = [drive[i].load_points() for i in frames]
-    _WORKER.update(predictor=get_predictor(matcher, images, scans), images=images, scans=scans)
+    _WORKER.update(predictor=get_predictor(matcher, images, scans), images=images, scans=scans,
+                   point_scans=[scans[i] for i in spread_frames(len(scans), POINT_SCANS)])
 
 
 def _do_run(job: _Job) -> dict[str, Any]:
@@ -214,8 +215,8 @@ def _do_run(job: _Job) -> dict[str, Any]:
         "seed": job.seed,
         "initial": calibration_params(job.init),
         "final": calibration_params(final),
-        "initial_errors": calibration_errors(job.gt, job.init),
-        "errors": calibration_errors(job.gt, final),
+        "initial_errors": calibration_errors(job.gt, job.init, scans=_WORKER["point_scans"]),
+        "errors": calibration_errors(job.gt, final, scans=_WORKER["point_scans"]),
         "seconds": seconds,
         "iterations": len(ref.iterations),
         "warnings": ref.warnings,

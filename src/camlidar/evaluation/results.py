@@ -27,6 +27,9 @@ if TYPE_CHECKING:
 
 PARAM_COLUMNS = params.ALL
 ERROR_COLUMNS = ("translation_cm", "rotation_deg", "reprojection_px")
+# Where the result draws the LiDAR points against the truth (median px, metrics.points_px): not
+# in the paper's table; blank for runs recorded before it was kept.
+POINTS_COLUMN = "points_px"
 
 # Table I of the paper: (translation cm, rotation deg, re-projection px), mean and std over 100 runs.
 PAPER_TABLE = {
@@ -67,7 +70,8 @@ def load_records(runs_dir: Path, gt: Calibration) -> list[dict[str, Any]]:
 
 def csv_columns() -> list[str]:
     return (["run", "seed"] + [f"init_{p}" for p in PARAM_COLUMNS] + [f"final_{p}" for p in PARAM_COLUMNS]
-            + [f"init_{e}" for e in ERROR_COLUMNS] + list(ERROR_COLUMNS) + ["seconds"])
+            + [f"init_{e}" for e in ERROR_COLUMNS] + list(ERROR_COLUMNS) + [f"init_{POINTS_COLUMN}", POINTS_COLUMN]
+            + ["seconds"])
 
 
 def runs_csv(records: Sequence[dict[str, Any]]) -> str:
@@ -89,6 +93,7 @@ def runs_csv(records: Sequence[dict[str, Any]]) -> str:
         row += [rec.get("final", {}).get(p) for p in PARAM_COLUMNS]
         row += [_num(ie.get(e)) for e in ERROR_COLUMNS]
         row += [_num(rec["errors"].get(e)) for e in ERROR_COLUMNS]
+        row += [ie.get(POINTS_COLUMN), rec["errors"].get(POINTS_COLUMN)]
         row += [rec.get("seconds")]
         w.writerow([fmt(v) for v in row])
     return buf.getvalue()
@@ -148,6 +153,11 @@ def table_markdown(records: Sequence[dict[str, Any]], settings: ProtocolSettings
         mark = " ← same setting" if name == label else ""
         lines.append(f"| paper: {name}{mark} | {t[0]:.2f} ± {t[1]:.2f} | {r[0]:.3f} ± {r[1]:.3f} | "
                      f"{p[0]:.2f} ± {p[1]:.2f} |")
+    points = [r["errors"][POINTS_COLUMN] for r in records if r["errors"].get(POINTS_COLUMN) is not None]
+    if points:
+        lines += ["", f"Where the results draw the LiDAR points against the truth (median over each run's points, "
+                      f"px): {np.median(points):.2f} over {len(points)} runs (mean {np.mean(points):.2f}, "
+                      f"90th percentile {np.percentile(points, 90):.2f})."]
     secs = [r["seconds"] for r in records if r.get("seconds") is not None]
     lines += ["", "Paper: KITTI raw right camera of sequence 00, 100 runs (Table I); MDPCalib 2.94 cm / 0.14°.",
               f"Median seconds per run: {np.median(secs):.1f}." if secs else ""]
