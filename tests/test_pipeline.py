@@ -305,3 +305,36 @@ def test_an_initialization_that_puts_the_scans_outside_the_images_ends_failed_no
     assert all(v is None or v > 0 for v in sigma.values()), sigma
     assert {"rz", "fx", "tz"} <= set(saved.extras["not_determined"])
     assert "Verdict: failed" in (out / "report.html").read_text()
+
+
+def test_with_every_step_refused_the_statistics_are_those_of_the_calibration_kept():
+    """A refused step's solve sits elsewhere: its sigma and residuals are not the output's. Exact
+    matches to an extrinsic 3 deg off, a stage whose range is 1 deg: refused, and the residuals
+    and the sigma written are those of the initialization kept, under the same matches."""
+    from camlidar.config import RefineConfig
+    from camlidar.data.calibration import Calibration
+    from camlidar.geometry.camera import Camera
+    from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
+    from camlidar.predictors import Predictor
+    from camlidar.refinement import Refinement
+
+    cam = Camera(900.0, 900.0, 620.0, 190.0, (-0.2, 0.05, 0.0, 0.0, 0.0), width=1242, height=375)
+    t = make_pose(np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), [0.0, -0.08, -0.27])
+    far = make_pose(rotvec_to_matrix(np.deg2rad([0.0, 3.0, 0.0])) @ t[:3, :3], t[:3, 3])
+    rng = np.random.default_rng(0)
+    pts_c = np.stack([rng.uniform(-15, 15, 4000), rng.uniform(-2, 2, 4000), rng.uniform(5, 40, 4000)], 1)
+    uv, ok = cam.project(pts_c, in_image=True)
+    pts_l = pts_c[ok] @ invert(far)[:3, :3].T + invert(far)[:3, 3]
+    uv = uv[ok]
+
+    def exact(images, scans, calib, stage):
+        return [(pts_l, uv, np.ones(len(uv)))]
+
+    images, scans = [np.zeros((375, 1242, 3), np.uint8)], [pts_l]
+    res = Refinement(images, scans, Calibration(cam, t), Predictor(exact, [(1.0, 0.05)]),
+                     RefineConfig(n_total=1, n_intr=0)).run()
+    assert res.iterations[0].verdict == "refused: step beyond the stage's range"
+    assert np.allclose(res.calibration.T_cam_lidar, t)
+    assert np.allclose(res.joint.calibration.T_cam_lidar, t)  # not the refused solve's, 3 deg away
+    assert np.nanmedian(res.residuals_px) > 20.0  # 3 deg at 900 px: ~47 px; the refused solve's are ~0
+    assert res.joint.summary.iterations == 0 and set(res.std) == set(params.ALL)

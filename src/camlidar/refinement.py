@@ -217,7 +217,7 @@ class Refinement:
         self.last_change = init_uncertainty
         self.stage = 0
         self.pp_center = init.camera.params[2:4].copy()  # the paper anchors the prior at the initialization
-        self.last_result: JointResult | None = None
+        self.last_solve: _Solve | None = None
         self.accepted: JointResult | None = None
         self.converged_early = False
         self.done = False
@@ -280,13 +280,13 @@ class Refinement:
 
     def result(self) -> RefineResult:
         """The refinement's outcome so far (the last accepted solve's uncertainty)."""
-        if self.last_result is None:
+        if self.last_solve is None:
             raise CamlidarError("the refinement ran no iteration")
         warnings = lens_kept_warnings(self.lens_kept) + list(self.warnings)
         if self.accepted is None:
             warnings.append("no refinement step improved the edge alignment of the scans with the images: the "
                             "result is the initialization (the correspondence network may not suit these images)")
-        final = self.accepted if self.accepted is not None else self.last_result
+        final = self.accepted if self.accepted is not None else self.statistics_at_kept()
         obs = getattr(final, "observability", None) or {}
         warnings.extend(obs.get("warnings", []) if isinstance(obs, dict) else [])
         return RefineResult(
@@ -301,6 +301,17 @@ class Refinement:
             joint=final,
             edge_alignment=(self.score_initial, self.score),
         )
+
+    def statistics_at_kept(self) -> JointResult:
+        """The last iteration's correspondences evaluated at the calibration kept, without a step:
+        with every step refused, the sigma, residuals and inliers that go with the output. Before,
+        they were the refused solve's (6 of the 7 no-guess drives of results_real.md), figures of a
+        calibration that was not written."""
+        s = self.last_solve
+        cfg = self.config
+        return joint_optimize(s.points, s.pixels, self.calibration, free=s.free, weights=s.weights,
+                              loss_scale_px=cfg.loss_scale_px, pp_prior_sigma_px=cfg.pp_prior_sigma_px,
+                              pp_prior_center=self.pp_center, max_iterations=0)
 
     # ------------------------------------------------------------------ the steps of one iteration
     def _correspondences(self, it: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -336,8 +347,8 @@ class Refinement:
             self.lens_kept.append((it + 1, problem))
             free = "extrinsics"
             result = joint_optimize(points, pixels, self.calibration, free=free, **kwargs)
-        self.last_result = result
-        return _Solve(points, pixels, weights, free, result, t_pred)
+        self.last_solve = _Solve(points, pixels, weights, free, result, t_pred)
+        return self.last_solve
 
     def _lens_problem(self, free: str | list[str], new: Calibration) -> LensProblem | None:
         """Why the solve's lens is not to be trusted, or None."""

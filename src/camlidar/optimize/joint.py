@@ -242,6 +242,8 @@ def _solve_graduated(prob: Problem, st: State, scales: list[float], loss: str, f
     """One LM stage per loss scale, each warm-started from the last; returns (state, iterations, termination)."""
     iterations = 0
     lam = 1e-3
+    if max_iterations <= 0:
+        return st, 0, "not solved: evaluated at the given calibration"
     term = "max_iterations"
     for k, sc in enumerate(scales):
         last = k == len(scales) - 1
@@ -296,7 +298,8 @@ def joint_optimize(
     prior elsewhere than at ``init`` (the coupled loop keeps it at the first
     initialization, as the paper does, so that it does not follow the estimate from
     iteration to iteration). ``max_iterations`` bounds the LM iterations of all stages
-    together. ``graduated`` enables the shrinking loss scale (see module doc).
+    together (0: no step; the residuals, inliers and covariance of ``init`` itself under these
+    correspondences). ``graduated`` enables the shrinking loss scale (see module doc).
     """
     t_start = time.perf_counter()
     x, uv, conf = _checked_inputs(points_lidar, pixels, init, weights, loss, loss_scale_px)
