@@ -62,7 +62,9 @@ def report_data(dataset: str, initial: Calibration, final: Calibration, refined:
                 images: Sequence[np.ndarray], scans: Sequence[np.ndarray], frames: Sequence[int],
                 warnings: Sequence[str], log: dict[str, Any], ground_truth: Calibration | None,
                 assessment=None) -> ReportData:
-    """The report's inputs: the last accepted solve's statistics, a few overlays, the run's metadata."""
+    """The report's inputs: the statistics of the calibration written (the last accepted solve's;
+    with every step refused, the last correspondences at the calibration kept), a few overlays,
+    the run's metadata."""
     fields = fields_from_joint_result(refined.joint)
     fields["warnings"] = list(warnings) + [w for w in fields["warnings"] if str(w.text) not in warnings]
     verdict = None

@@ -125,7 +125,7 @@ class RefineResult:
     inliers: np.ndarray
     warnings: list[str]
     converged_early: bool
-    joint: JointResult | None = None  # the joint solve of the last accepted iteration
+    joint: JointResult | None = None  # the last accepted solve; none accepted: the last matches at the kept calibration
     edge_alignment: tuple[float, float] = (float("nan"), float("nan"))  # before, after
 
 
@@ -279,7 +279,7 @@ class Refinement:
         return record
 
     def result(self) -> RefineResult:
-        """The refinement's outcome so far (the last accepted solve's uncertainty)."""
+        """The refinement's outcome so far (the uncertainty of the calibration it keeps)."""
         if self.last_solve is None:
             raise CamlidarError("the refinement ran no iteration")
         warnings = lens_kept_warnings(self.lens_kept) + list(self.warnings)
