@@ -217,27 +217,43 @@ def test_network_scale_and_pixel_mapping_round_trip():
     assert np.abs((uv_small + 0.5) / s - 0.5 - uv_full).max() < 1e-9
 
 
-def test_a_lens_step_beyond_the_stage_range_is_not_taken():
-    """Exact matches to a lens 30 % off in fy: a stage trained on +-10 % lenses may not take it."""
-    from camlidar.config import RefineConfig
-    from camlidar.data.calibration import Calibration
+def _refinement_rig():
+    """A KITTI-like camera and extrinsic for the refinement's tests on exact matches."""
     from camlidar.geometry.camera import Camera
-    from camlidar.geometry.transforms import invert, make_pose
-    from camlidar.predictors import Predictor
-    from camlidar.refinement import Refinement
+    from camlidar.geometry.transforms import make_pose
 
     cam = Camera(900.0, 900.0, 620.0, 190.0, (-0.2, 0.05, 0.0, 0.0, 0.0), width=1242, height=375)
-    far = cam.with_params(np.r_[900.0, 1170.0, cam.params[2:]])
-    t = make_pose(np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), [0.0, -0.08, -0.27])
+    return cam, make_pose(np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), [0.0, -0.08, -0.27])
+
+
+def _exact_matches(camera, T_cam_lidar):  # noqa: N803
+    """Points 5-40 m ahead with their pixels through ``camera``, in the LiDAR frame through
+    ``T_cam_lidar`` (the calibration the matches are exact for), and a predictor's function
+    that gives them at every iteration."""
+    from camlidar.geometry.transforms import invert
+
     rng = np.random.default_rng(0)
     pts_c = np.stack([rng.uniform(-15, 15, 4000), rng.uniform(-2, 2, 4000), rng.uniform(5, 40, 4000)], 1)
-    uv, ok = far.project(pts_c, in_image=True)
-    pts_l = pts_c[ok] @ invert(t)[:3, :3].T + invert(t)[:3, 3]
-    uv = uv[ok]
+    uv, ok = camera.project(pts_c, in_image=True)
+    back = invert(T_cam_lidar)
+    pts_l, uv = pts_c[ok] @ back[:3, :3].T + back[:3, 3], uv[ok]
 
     def exact(images, scans, calib, stage):
         return [(pts_l, uv, np.ones(len(uv)))]
 
+    return pts_l, exact
+
+
+def test_a_lens_step_beyond_the_stage_range_is_not_taken():
+    """Exact matches to a lens 30 % off in fy: a stage trained on +-10 % lenses may not take it."""
+    from camlidar.config import RefineConfig
+    from camlidar.data.calibration import Calibration
+    from camlidar.predictors import Predictor
+    from camlidar.refinement import Refinement
+
+    cam, t = _refinement_rig()
+    far = cam.with_params(np.r_[900.0, 1170.0, cam.params[2:]])
+    pts_l, exact = _exact_matches(far, t)
     images, scans = [np.zeros((375, 1242, 3), np.uint8)], [pts_l]
     cfg = RefineConfig(n_total=1, n_intr=1)
     narrow = Predictor(exact, [(10.0, 0.5)], intrinsics=[0.10])
@@ -313,23 +329,13 @@ def test_with_every_step_refused_the_statistics_are_those_of_the_calibration_kep
     and the sigma written are those of the initialization kept, under the same matches."""
     from camlidar.config import RefineConfig
     from camlidar.data.calibration import Calibration
-    from camlidar.geometry.camera import Camera
-    from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix
+    from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
     from camlidar.predictors import Predictor
     from camlidar.refinement import Refinement
 
-    cam = Camera(900.0, 900.0, 620.0, 190.0, (-0.2, 0.05, 0.0, 0.0, 0.0), width=1242, height=375)
-    t = make_pose(np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]), [0.0, -0.08, -0.27])
+    cam, t = _refinement_rig()
     far = make_pose(rotvec_to_matrix(np.deg2rad([0.0, 3.0, 0.0])) @ t[:3, :3], t[:3, 3])
-    rng = np.random.default_rng(0)
-    pts_c = np.stack([rng.uniform(-15, 15, 4000), rng.uniform(-2, 2, 4000), rng.uniform(5, 40, 4000)], 1)
-    uv, ok = cam.project(pts_c, in_image=True)
-    pts_l = pts_c[ok] @ invert(far)[:3, :3].T + invert(far)[:3, 3]
-    uv = uv[ok]
-
-    def exact(images, scans, calib, stage):
-        return [(pts_l, uv, np.ones(len(uv)))]
-
+    pts_l, exact = _exact_matches(cam, far)
     images, scans = [np.zeros((375, 1242, 3), np.uint8)], [pts_l]
     res = Refinement(images, scans, Calibration(cam, t), Predictor(exact, [(1.0, 0.05)]),
                      RefineConfig(n_total=1, n_intr=0)).run()
