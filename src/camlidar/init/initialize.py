@@ -55,10 +55,6 @@ from camlidar.metrics import rotation_error_deg, translation_error
 from camlidar.outputs import jsonable as _jsonable
 from camlidar.outputs import staged_output
 
-# The deskew and the pose refinement, each along the other's last result: up to this many rounds,
-# until no pose moves by more than DESKEW_SETTLED_M (see _deskew_until_settled).
-MAX_DESKEW_ROUNDS = 5
-DESKEW_SETTLED_M = 0.003
 MIN_TRAVEL_M = 0.5  # below this the drive is taken as standing still: SfM has no baseline
 # A model cut at a jump of its scale keeps at least this many frames (and half of them); shorter
 # runs determine less than the whole model (see _sfm_attempt).
@@ -551,34 +547,14 @@ def _lidar_refinement(run: _Run) -> None:
     report, st, motion, drive = run.report, run.st, run.motion, run.drive
     run.refine("LiDAR pose refinement", min(run.sel.indices) - 2, max(run.sel.indices) + 2)
     if motion.source is not None:
-        _deskew_until_settled(run)
-        drive = run.drive
+        # Deskewed along the refined poses, then refined again (see MotionResult.redeskewed).
+        run.drive = drive = motion.redeskewed(run.lidar_poses).drive
+        run.refine("LiDAR pose refinement (deskewed again)", *run.window)
 
     with st.stage("time alignment"):
         run.lidar_at_images, max_shift = poses_at_image_times(drive, run.lidar_poses)
     report["time_alignment"] = {"max_image_scan_offset_s": max_shift,
                                 "interpolated": bool(max_shift > 0)}
-
-
-def _deskew_until_settled(run: _Run) -> None:
-    """The scans deskewed again along the refined poses and the poses refined again on them (see
-    MotionResult.redeskewed), until no pose of the window moves by DESKEW_SETTLED_M.
-
-    The deskew follows the poses it is given and the refinement the scans it is given, so one
-    round leaves part of the error: on the simulated turning drive s42 the poses were 0.87 cm
-    rms from the true ones after it, 0.59, 0.44, 0.33, 0.24 cm after each further round (10 s
-    each, 30 frames), and 0.09 cm when refined on scans deskewed along the true poses; the
-    s-curve s44 0.24, 0.17, 0.16 cm (benchmarks/results_real.md, session 33)."""
-    lo, hi = max(run.window[0], 0), min(run.window[1], len(run.drive) - 1)
-    per_round = max(1, hi - lo)
-    with run.st.stage("LiDAR pose refinement (deskewed again)", total=per_round * MAX_DESKEW_ROUNDS) as adv:
-        rounds, change = 0, np.inf
-        while rounds < MAX_DESKEW_ROUNDS and change >= DESKEW_SETTLED_M:
-            drive = run.motion.redeskewed(run.lidar_poses).drive
-            poses, stats = refine_poses(drive, run.raw_poses, lo, hi, on_frame=adv)
-            change = float(np.max(np.linalg.norm(poses[lo:hi + 1, :3, 3] - run.lidar_poses[lo:hi + 1, :3, 3], axis=1)))
-            run.drive, run.lidar_poses, rounds = drive, poses, rounds + 1
-    run.report["lidar_odometry"]["refinement"] = {**stats, "deskew_rounds": rounds, "last_change_m": change}
 
 
 def _focal_hint(run: _Run) -> float | None:
