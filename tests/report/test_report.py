@@ -427,6 +427,11 @@ def test_the_banner_says_what_the_estimated_error_leaves_out():
     _, fixed = _trust_banner({**v, "not_determined": {"k1": "held"}}, [])
     assert "0.04 deg" in free and "without the rotation ry, rx traded against cx, cy" in free
     assert "0.04 deg" in fixed and "without the rotation" not in fixed
+    # Nothing seen by the edges (KITTI 0000's failed result): no figure, and nothing to leave out of one.
+    blind = {**v, "estimated_error": dict.fromkeys(est), "not_determined": {"cx": "no turns", "cy": "no turns"}}
+    _, none_seen = _trust_banner(blind, [])
+    assert "estimated error not measured" in none_seen and "0.0 cm" not in none_seen
+    assert "without the rotation" not in none_seen
 
 
 def test_summary_table_shows_the_points_column_only_where_every_row_has_it():
