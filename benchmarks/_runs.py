@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
+from camlidar import frames
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
-from camlidar.frames import spread_frames
 from camlidar.metrics import POINT_SCANS, calibration_errors, point_projection_error_px
 
 CAMLIDAR = str(Path(sys.executable).with_name("camlidar"))
@@ -46,10 +46,9 @@ def run_calibrate(drive: Path, out: Path, ground_truth: Calibration, extra: list
             "edge": edge_search(log, ground_truth, result)}
 
 
-def spread_scans(drive: Path, n: int = POINT_SCANS) -> list[np.ndarray]:
-    """The LiDAR points of ``n`` scans spread over the drive (camlidar.frames.spread_frames)."""
-    d = open_dataset(drive)
-    return [d[i].load_points() for i in spread_frames(len(d), n)]
+def spread_scans(drive: Path) -> list[np.ndarray]:
+    """The scans of the points figure on the drive folder (camlidar.frames.spread_scans)."""
+    return frames.spread_scans(open_dataset(drive), POINT_SCANS)
 
 
 def points_error(scans: list[np.ndarray], ground_truth: Calibration, result: Calibration) -> dict:

@@ -9,7 +9,7 @@ from camlidar.config import CalibrateConfig
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
 from camlidar.errors import CamlidarError
-from camlidar.frames import spread_frames
+from camlidar.frames import spread_scans
 from camlidar.metrics import POINT_SCANS, calibration_errors
 from camlidar.pipeline import CalibrateOutcome, calibrate
 from camlidar.sim.drive import simulate_drive
@@ -55,8 +55,7 @@ def run_demo(out: str | Path | None = None, frames: int = 24, seed: int = 0, for
     config.init.verbose = verbose
     res = calibrate(drive_dir, root / "calibration", config, force=True, ground_truth=gt, progress=progress,
                     command=f"camlidar demo --out {root} --frames {frames} --seed {seed}")
-    drive = open_dataset(drive_dir)
-    scans = [drive[i].load_points() for i in spread_frames(len(drive), POINT_SCANS)]
+    scans = spread_scans(open_dataset(drive_dir), POINT_SCANS)
     errors = {
         "initialization": calibration_errors(gt, res.initial, scans=scans),
         "final": calibration_errors(gt, res.calibration, scans=scans),

@@ -24,6 +24,12 @@ def spread_frames(n_available: int, n: int) -> list[int]:
     return [int(round(v)) for v in np.linspace(0, n_available - 1, n)]
 
 
+def spread_scans(drive, n: int) -> list[np.ndarray]:
+    """The LiDAR points of ``n`` of ``drive``'s frames spread over it (:func:`spread_frames`):
+    the scans the points figure (metrics.points_px) is taken on where a whole drive is at hand."""
+    return [drive[i].load_points() for i in spread_frames(len(drive), n)]
+
+
 def parse_frame_spec(spec: str | Sequence[int] | None) -> list[int] | None:
     """'a:b[:step]' or 'i,j,k' (or a list of ints) -> frame indices; None or '' -> None (choose)."""
     if spec is None:

@@ -308,10 +308,14 @@ class Refinement:
         they were the refused solve's (6 of the 7 no-guess drives of results_real.md), figures of a
         calibration that was not written."""
         s = self.last_solve
+        return joint_optimize(s.points, s.pixels, self.calibration, free=s.free, max_iterations=0,
+                              **self._solve_options(s.weights))
+
+    def _solve_options(self, weights: np.ndarray) -> dict[str, Any]:
+        """The joint solve's settings from the config, the same for every solve of the refinement."""
         cfg = self.config
-        return joint_optimize(s.points, s.pixels, self.calibration, free=s.free, weights=s.weights,
-                              loss_scale_px=cfg.loss_scale_px, pp_prior_sigma_px=cfg.pp_prior_sigma_px,
-                              pp_prior_center=self.pp_center, max_iterations=0)
+        return dict(weights=weights, loss_scale_px=cfg.loss_scale_px, pp_prior_sigma_px=cfg.pp_prior_sigma_px,
+                    pp_prior_center=self.pp_center)
 
     # ------------------------------------------------------------------ the steps of one iteration
     def _correspondences(self, it: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -339,8 +343,7 @@ class Refinement:
         stage_free = self.predictor.free[self.stage] if self.predictor.free is not None else None
         if stage_free is not None:
             free = list(stage_free)
-        kwargs = dict(weights=weights, loss_scale_px=cfg.loss_scale_px, pp_prior_sigma_px=cfg.pp_prior_sigma_px,
-                      pp_prior_center=self.pp_center)
+        kwargs = self._solve_options(weights)
         result = joint_optimize(points, pixels, self.calibration, free=free, **kwargs)
         problem = self._lens_problem(free, result.calibration)
         if problem is not None:
