@@ -25,7 +25,7 @@ from camlidar.config import CalibrateConfig, InitConfig
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
 from camlidar.data.drive import Drive
-from camlidar.errors import CamlidarError, InputError
+from camlidar.errors import CamlidarError, Concern, InputError
 from camlidar.frames import choose_frames
 from camlidar.init.initialize import InitResult, initialize, sift_ahead, write_outputs
 from camlidar.init.motion import MotionResult, compensate
@@ -46,7 +46,7 @@ from camlidar.refinement import (
     progress_line,
     unrefined,
 )
-from camlidar.trust.assess import Assessment, assess_run, held_out_frames, translation_to_search
+from camlidar.trust.assess import Assessment, assess_run, concerns_from, held_out_frames, translation_to_search
 from camlidar.trust.edge_probe import ProbeFrame, translation_from_edges
 from camlidar.trust.edge_probe import prepare as prepare_probe
 
@@ -184,7 +184,7 @@ class CalibrationPipeline:
             initial = self._initial(motion)
         problems = initial.calibration.camera.plausibility()
         if problems:
-            initial.warnings.append("the initial lens is implausible: " + "; ".join(problems))
+            initial.warnings.append(Concern("the initial lens is implausible: " + "; ".join(problems)))
         self.warnings.extend(initial.warnings)
         return initial
 
@@ -271,7 +271,7 @@ class CalibrationPipeline:
     def finalize(self, refined: RefineResult, frames: list[int]) -> Calibration:
         problems = refined.calibration.camera.plausibility()
         if problems:
-            self.warnings.append("the final lens is implausible: " + "; ".join(problems))
+            self.warnings.append(Concern("the final lens is implausible: " + "; ".join(problems)))
         final = Calibration(refined.calibration.camera, refined.calibration.T_cam_lidar)
         final.extras = {
             "uncertainty_1sigma": {"units": params.UNITS_NOTE, **{k: float(v) for k, v in refined.std.items()}},
@@ -310,6 +310,7 @@ class CalibrationPipeline:
             "converged_early": refined.converged_early,
             "edge_alignment": {"initial": refined.edge_alignment[0], "final": refined.edge_alignment[1]},
             "warnings": self.warnings,
+            "concerns": [str(w) for w in concerns_from(self.warnings)],  # which warnings are Concerns
             "seconds": self.times,
             "environment": environment(),
             "matcher": predictor.name,

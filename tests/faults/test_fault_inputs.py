@@ -207,3 +207,7 @@ def test_init_lens_folding_inside_the_image_finishes_and_says_so(drive4, tmp_pat
     assert "the initial lens is implausible: the lens folds inside the image" in res.out
     log = yaml.safe_load((out / "log.json").read_text())
     assert any("folds inside the image" in w for w in log["warnings"])
+    # The warning doubts the result, and the log says so for a later assessment (trust.assess_result).
+    assert [w for w in log["concerns"] if "the initial lens is implausible" in w]
+    assert set(log["concerns"]) <= set(log["warnings"])
+    assert log["assessment"]["verdict"]["status"] != "good"

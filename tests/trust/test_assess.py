@@ -7,10 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from camlidar import params
 from camlidar.data.calibration import Calibration
 from camlidar.data.drive import open_folder
+from camlidar.errors import Concern
 from camlidar.geometry.transforms import make_pose, rotvec_to_matrix
 from camlidar.sim.drive import simulate_drive
 from camlidar.trust.assess import (
@@ -19,8 +21,10 @@ from camlidar.trust.assess import (
     RESOLUTION_PX,
     Assessment,
     assess,
+    concerns_from,
     estimated_error,
     held_out_frames,
+    translation_to_search,
     uncertainty,
     unclaimed_translation,
     verdict,
@@ -98,6 +102,19 @@ def test_a_direction_the_edges_do_not_see_makes_the_verdict_uncertain_never_good
     assert v.status == "uncertain" and any("tz" in r for r in v.reasons)
     assert verdict(_probe_result({}, n_frames=2)).status == "uncertain"
     assert verdict(_probe_result({}), concerns=["the SfM points do not meet the LiDAR surfaces"]).status == "uncertain"
+
+
+def test_a_concern_doubts_the_result_and_a_warning_that_quotes_one_does_not():
+    # A first SfM failed and its retry on more frames held: the retry's result is not in doubt.
+    retry = ("SfM on 12 frames failed (its motion agrees with the LiDAR's over fewer than 3 consecutive "
+             "frames): it was run again on 20 frames")
+    doubt = Concern("the SfM points do not meet the LiDAR surfaces (3 of 900 near one): extrinsic from the motion")
+    assert concerns_from([retry, doubt]) == [doubt]
+    report = {"hand_eye": {"translation_claimed": [True, True, False]}}
+    assert translation_to_search(report, [retry]) == ["tz"]
+    assert translation_to_search(report, [retry, doubt]) == []
+    # A concern is its text in the files a run writes.
+    assert yaml.safe_load(yaml.safe_dump({"warnings": [doubt]})) == {"warnings": [str(doubt)]}
 
 
 def test_an_unclaimed_translation_the_edges_do_not_see_is_not_determined_not_a_tiny_sigma():

@@ -19,7 +19,7 @@ import numpy as np
 from camlidar.config import InitConfig
 from camlidar.data.calibration import Calibration, atomic_write_text
 from camlidar.data.drive import Drive
-from camlidar.errors import CamlidarError
+from camlidar.errors import CamlidarError, Concern
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.lens import coupling_warning, rotation_pp_coupling
 from camlidar.geometry.transforms import invert, make_pose, matrix_to_rotvec
@@ -137,7 +137,7 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         # The SfM model is wrong (its rotations disagree with the LiDAR's by degrees): nothing to
         # register (a model with a wrong focal length but consistent motion is what the
         # adjustment below repairs, so only a clear disagreement stops it).
-        return T, cam, rep, ["structure alignment skipped: the camera and LiDAR motions disagree"]
+        return T, cam, rep, [Concern("structure alignment skipped: the camera and LiDAR motions disagree")]
     reg = sorted(sfm.poses)
     maps = build_local_maps(reg, lidar_poses, lambda k: drive[k].load_scan(), view_dir=T[2, :3], progress=adv)
     # Without turns neither SfM nor the turns measure the focal length: the registration scans it.
@@ -157,8 +157,8 @@ def _structure_stage(drive: Drive, sfm: SfMResult, lidar_poses: np.ndarray, he: 
         cam_ba = Camera(cam.fx / m, cam.fy / m, cam.cx, cam.cy, cam.distortion, width=cam.width, height=cam.height)
         rep["focal_from_surfaces"] = {"lateral_scale": m, "fx": cam_ba.fx, "sfm_fx": sfm.camera.fx}
     if st1.get("failed"):
-        return T, cam, rep, [f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of {st1['n_total']} "
-                             "near one): extrinsic from the motion alone"]
+        return T, cam, rep, [Concern(f"the SfM points do not meet the LiDAR surfaces ({st1['n_points']} of "
+                                     f"{st1['n_total']} near one): extrinsic from the motion alone")]
     prior, widened = surface_rotation_prior(he, cam, sfm.principal_point_refined, straight, hold_camera)
     if widened:
         rep["rotation_prior_widened_for_pp_deg"] = np.rad2deg(prior[1]).tolist()
@@ -366,8 +366,8 @@ def _sfm_attempt(st: Stages, stage: str, drive: Drive, indices: list[int], lidar
             first = None
         else:
             failure = "its motion agrees with the LiDAR's over fewer than 3 consecutive frames"
-            warnings.append("the SfM motion agrees with the LiDAR's over fewer than 3 consecutive frames: "
-                            "the whole model is used, and the motion alignment may be wrong")
+            warnings.append(Concern("the SfM motion agrees with the LiDAR's over fewer than 3 consecutive "
+                                    "frames: the whole model is used, and the motion alignment may be wrong"))
     return _SfMAttempt(sfm, reg, first, warnings, report, failure)
 
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from camlidar import params
 from camlidar.data.calibration import Calibration
+from camlidar.errors import Concern
 from camlidar.frames import spread_frames
 from camlidar.trust.edge_probe import DIRECTIONS, MIN_FRAMES, ProbeFrame, ProbeResult, prepare, probe
 
@@ -350,17 +351,9 @@ def assess(images: Sequence[np.ndarray], scans: Sequence[np.ndarray], calib: Cal
     return Assessment(v, est, unc, nd, list(held), list(frames), pr)
 
 
-# Warnings of a run that put its result in doubt on their own (the verdict is then at best uncertain).
-CONCERNS = (
-    "agrees with the LiDAR's over fewer than 3 consecutive frames",
-    "the SfM points do not meet the LiDAR surfaces",
-    "structure alignment skipped",
-    "lens is implausible",
-)
-
-
 def concerns_from(warnings: Sequence[str]) -> list[str]:
-    return [w for w in warnings if any(c in w for c in CONCERNS)]
+    """The warnings that put the run's result in doubt on their own (see camlidar.errors.Concern)."""
+    return [w for w in warnings if isinstance(w, Concern)]
 
 
 def unclaimed_translation(init_report: dict) -> list[str]:
@@ -444,7 +437,8 @@ def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translati
     used = log.get("frames", [])
     frames = held_out_frames(len(drive), used)
     init_report = log.get("initialization", {})
-    warnings = log.get("warnings", [])
+    doubting = set(log.get("concerns", []))
+    warnings = [Concern(w) if w in doubting else w for w in log.get("warnings", [])]
     seed = cfg.get("refine", {}).get("seed", 0)
     cached, images, scans, held = None, [], [], None
     if have_probe:

@@ -31,7 +31,7 @@ from camlidar import params
 from camlidar.alignment import lidar_edge_points, seen_by_camera
 from camlidar.data.calibration import Calibration, atomic_write_bytes, atomic_write_text
 from camlidar.data.dataset import open_dataset
-from camlidar.errors import CamlidarError
+from camlidar.errors import CamlidarError, Concern
 from camlidar.frames import check_frames, parse_frame_spec, spread_frames
 from camlidar.geometry.transforms import transform_points
 from camlidar.init.motion import compensate
@@ -142,7 +142,7 @@ def check(dataset: str | Path, calibration: str | Path, out: str | Path | None =
     scans = [src[i].load_points() for i in chosen]
     seconds["load_frames"] = time.perf_counter() - t0
     problems = calib.camera.plausibility()
-    concerns = ["the calibration's lens is implausible: " + "; ".join(problems)] if problems else []
+    concerns = [Concern("the calibration's lens is implausible: " + "; ".join(problems))] if problems else []
     t0 = time.perf_counter()
     with console.status("probing the edge agreement"):
         result = assess(images, scans, calib, frames=chosen, concerns=concerns, frames_are="of this drive",
