@@ -24,6 +24,7 @@ from camlidar.trust.assess import (
     concerns_from,
     estimated_error,
     held_out_frames,
+    lens_sigma_px,
     translation_to_search,
     uncertainty,
     unclaimed_translation,
@@ -128,6 +129,21 @@ def test_an_unclaimed_translation_the_edges_do_not_see_is_not_determined_not_a_t
     # and the probe's spread and resolution (0.2 and 1 px).
     assert math.isclose(unc["tx"], math.hypot(1e-4, 0.04, 0.004, RESOLUTION_PX * 0.02), rel_tol=1e-6)
     assert unc["cx"] > calib.camera.fx * unc["ry"] * 0.99
+
+
+def test_a_rotation_or_focal_length_the_edges_do_not_see_gets_no_sigma_from_where_the_probe_stopped():
+    # KITTI 0000 with no guess, its contours at chance level: the flat profiles peaked 3-10 deg
+    # away, and that offset was its "1 sigma" (20 deg off).
+    seen = dict.fromkeys(DIRECTIONS, True) | {"ry": False, "f": False}
+    pr = _probe_result({"ry": 40.0, "f": 30.0}, seen=seen)
+    calib = kitti_like_calibration()
+    formal = dict.fromkeys(["tx", "ty", "tz", "rx", "ry", "rz", "fx", "fy", "cx", "cy"], 1e-4)
+    unc, nd = uncertainty(calib, pr, formal)
+    assert unc["ry"] is None and unc["fx"] is None and unc["fy"] is None
+    assert "not measured" in nd["ry"] and "not measured" in nd["fx"]
+    assert unc["cx"] is None and "ry" in nd["cx"]  # it takes the yaw's sigma, which is not known
+    assert unc["rx"] is not None and unc["tz"] is not None and unc["cy"] is not None
+    assert lens_sigma_px(calib, unc) is None
 
 
 def test_a_probe_whose_maximum_lies_on_the_calibration_still_gives_its_resolution():

@@ -15,8 +15,9 @@ change is not determined by these frames.
   direction; the principal point, which moves the image as a rotation does, takes the
   rotation's pixel equivalent (f times its sigma) beside its own formal sigma. The
   distortion has none (``None``): the contours do not resolve it, and the final solve's own
-  sigma was up to 55x smaller than its error where it was checked. A component neither the fit
-  nor the probe determines is ``None`` with a reason in ``not_determined``.
+  sigma was up to 55x smaller than its error where it was checked. Nor has a direction the
+  held-out edges do not see (:data:`UNSEEN`). A component without a sigma is ``None`` with a
+  reason in ``not_determined``.
 - **Verdict**: ``failed`` when the held-out frames clearly prefer a calibration beyond the
   limits (:data:`FAIL_LIMITS`), ``good`` when even the offset plus twice its spread is
   within :data:`GOOD_LIMITS` with every direction seen and nothing in the run's own record
@@ -146,6 +147,13 @@ def _finite(v: float) -> float:
 
 
 NO_CONTOURS = "no held-out frame shows LiDAR contours in the image"
+# A direction the held-out edges do not see has no sigma from them: the probe's offset along it
+# is where a flat profile happened to peak, and the solve's own sigma is no error bar (KITTI 0000
+# with no guess, its contours at chance level: rx, ry, rz "1 sigma" 3.1, 9.6, 4.2 deg and fx
+# 232 px, of a result 20 deg and 85 px off; formal rotation sigmas 0.07-0.12 deg where the
+# rotation was 0.2-2.4 deg off, see camlidar.init.surface_priors).
+UNSEEN = ("its uncertainty is not measured: moving it 3 px does not change how the LiDAR contours of the "
+          "held-out frames meet the image edges")
 
 
 def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | None,
@@ -191,6 +199,8 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
                 nd[k] = NO_CONTOURS
                 out[k] = None
                 continue
+            nd[k], out[k] = UNSEEN, None
+            continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), probe_part(k))
     cam = calib.camera
     if halves_rotation_deg:
@@ -208,8 +218,9 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
     # with fx within 0.8 px, fx - fy ~ 2 px).
     aspect = abs(cam.fx - cam.fy)
     for k, f in (("fx", cam.fx), ("fy", cam.fy)):
-        if not math.isfinite(pr.profile_t["f"]) and not pr.seen["f"] and not _finite(formal.get(k)):
-            out[k], nd[k] = None, NO_CONTOURS
+        if not pr.seen["f"]:
+            no_contours = not math.isfinite(pr.profile_t["f"]) and not _finite(formal.get(k))
+            out[k], nd[k] = None, NO_CONTOURS if no_contours else UNSEEN
             continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel, aspect)
     # A principal-point error moves the image as a rotation about the other axis does.
@@ -247,8 +258,8 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
 def lens_sigma_px(calib: Calibration, unc: dict[str, float | None]) -> float | None:
     """The lens's 1 sigma as image motion (px): the principal point's, and the focal lengths' at
     a quarter of the image from its centre (the typical point of the lens error's pixel grid);
-    None where a principal-point component is not determined."""
-    if unc.get("cx") is None or unc.get("cy") is None:
+    None where one of them is not determined."""
+    if any(unc.get(k) is None for k in ("fx", "fy", "cx", "cy")):
         return None
     cam = calib.camera
     return math.hypot(unc["cx"], unc["cy"], _finite(unc.get("fx")) * 0.25 * cam.width / cam.fx,
