@@ -11,7 +11,10 @@ adjustment is then solved again, everything else unchanged, with
   point leaves (``surface_priors.TANGENTIAL_PRIOR``)?
 - the principal point held at the ground truth (its prior 0.01 px): what the rest does then;
 - no test for sliding tracks (``surface_ba.SLIDE_CHI2``), or a looser one;
-- or (``--tangential-scan``) the tangential prior's 1 sigma alone, from calibrate's to tight.
+- or (``--tangential-scan``) the tangential prior's 1 sigma alone, from calibrate's to tight;
+- or (``--aspect-scan``) the square-pixel prior's 1 sigma alone (``surface_priors.ASPECT_PRIOR``),
+  calibrate's and wider: the simulated drives' and the re-imaged KITTI lens has fy / fx - 1 =
+  -0.003, the rectified KITTI images 0.
 
 The ground truth (``bench_real.prepare``) is read here only, to score each solve and for the
 two oracle rows. Rows go to stdout as Markdown; each drive takes its ``initialize`` (2-5 min)
@@ -38,7 +41,7 @@ import camlidar.init.surface_ba as sb
 import camlidar.init.surface_priors as sp
 from camlidar.data.dataset import open_dataset
 from camlidar.geometry.transforms import matrix_to_rotvec
-from camlidar.metrics import rotation_error_deg
+from camlidar.metrics import reprojection_error_px, rotation_error_deg
 
 
 def capture(drive_dir, target: str = "lidar_bundle_adjust") -> tuple[tuple, dict]:
@@ -73,9 +76,9 @@ class _TangentialAt(sp.SurfacePriors):
 
 
 def solve(args: tuple, kwargs: dict, *, seed: int = 0, tangential: float | None = None,
-          tangential_centre=None, pp=None, slide: float | None | str = "default"):
+          tangential_centre=None, pp=None, slide: float | None | str = "default", aspect: float | None = None):
     """One adjustment of the captured inputs with the variant's settings (module state restored)."""
-    saved = (sb.SurfacePriors, sb.SLIDE_CHI2, sp.PP_PRIOR_PX)
+    saved = (sb.SurfacePriors, sb.SLIDE_CHI2, sp.PP_PRIOR_PX, sp.ASPECT_PRIOR)
     kw = {**kwargs, "seed": seed}
     a = list(args)
     try:
@@ -89,9 +92,11 @@ def solve(args: tuple, kwargs: dict, *, seed: int = 0, tangential: float | None 
             sp.PP_PRIOR_PX = 0.01
         if slide != "default":
             sb.SLIDE_CHI2 = slide
+        if aspect is not None:
+            sp.ASPECT_PRIOR = aspect
         return sb.lidar_bundle_adjust(*a, **kw)
     finally:
-        sb.SurfacePriors, sb.SLIDE_CHI2, sp.PP_PRIOR_PX = saved
+        sb.SurfacePriors, sb.SLIDE_CHI2, sp.PP_PRIOR_PX, sp.ASPECT_PRIOR = saved
 
 
 def main() -> None:
@@ -102,6 +107,8 @@ def main() -> None:
     ap.add_argument("--tangential-scan", action="store_true",
                     help="instead of the variants above: the tangential prior's 1 sigma at 0.002 (as in calibrate), "
                          "1e-3, 5e-4 and 2e-4")
+    ap.add_argument("--aspect-scan", action="store_true",
+                    help="instead: the square-pixel prior's 1 sigma at 0.002 (as in calibrate), 0.005, 0.01 and 0.03")
     args = ap.parse_args()
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
@@ -110,9 +117,9 @@ def main() -> None:
         t0 = time.perf_counter()
         cargs, ckw = capture(drive_dir)
         print(f"\n### {name}: {what} (initialize {time.perf_counter() - t0:.0f} s)\n")
-        print("| variant | cost | cx, cy error [px] | p1, p2 (truth) | rotation error x, y, z [deg] | rotation [deg] "
-              "| translation [cm] | halves' cx error [px] |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| variant | cost | fx, fy error [px] | cx, cy error [px] | p1, p2 (truth) | rotation error x, y, z [deg] "
+              "| rotation [deg] | translation [cm] | lens [px] | halves' cx error [px] |")
+        print("|---|---|---|---|---|---|---|---|---|---|")
         g = gt.camera
         true_p = np.asarray(g.distortion[2:4], float)
         variants = [("as in calibrate (seed 0)", {}), *[(f"seed {s}", {"seed": s}) for s in (1, 2, 3)],
@@ -124,15 +131,20 @@ def main() -> None:
         if args.tangential_scan:
             variants = [(f"p1, p2 prior 1 sigma {t:g}" + (" (as in calibrate)" if t == sp.TANGENTIAL_PRIOR else ""),
                          {"tangential": t}) for t in (sp.TANGENTIAL_PRIOR, 1e-3, 5e-4, 2e-4)]
+        if args.aspect_scan:
+            variants = [(f"fy / fx prior 1 sigma {a:g}" + (" (as in calibrate)" if a == sp.ASPECT_PRIOR else ""),
+                         {"aspect": a}) for a in (sp.ASPECT_PRIOR, 0.005, 0.01, 0.03)]
         for label, opts in variants:
             r = solve(cargs, ckw, **opts)
             c = r.camera
             e = np.degrees(matrix_to_rotvec(r.T_cam_lidar[:3, :3] @ gt.T_cam_lidar[:3, :3].T))
             hp = np.asarray(r.diagnostics["halves_principal_point"])[:, 0] - g.cx
-            print(f"| {label} | {r.diagnostics['cost']:.1f} | {c.cx - g.cx:+.1f}, {c.cy - g.cy:+.1f} | "
+            lens = reprojection_error_px(g, c)
+            print(f"| {label} | {r.diagnostics['cost']:.1f} | {c.fx - g.fx:+.1f}, {c.fy - g.fy:+.1f} | "
+                  f"{c.cx - g.cx:+.1f}, {c.cy - g.cy:+.1f} | "
                   f"{c.distortion[2]:+.5f}, {c.distortion[3]:+.5f} ({true_p[0]:+.5f}, {true_p[1]:+.5f}) | "
                   f"{e[0]:+.3f}, {e[1]:+.3f}, {e[2]:+.3f} | {rotation_error_deg(gt.T_cam_lidar, r.T_cam_lidar):.3f} | "
-                  f"{100 * np.linalg.norm(r.T_cam_lidar[:3, 3] - gt.T_cam_lidar[:3, 3]):.2f} | "
+                  f"{100 * np.linalg.norm(r.T_cam_lidar[:3, 3] - gt.T_cam_lidar[:3, 3]):.2f} | {lens:.2f} | "
                   f"{hp[0]:+.1f}, {hp[1]:+.1f} |", flush=True)
 
 

@@ -26,7 +26,10 @@ FREE_INTRINSICS = (0, 1, 2, 3, 4, 5, 6, 7, 8)
 # A camera the user gave as known (``calibrate --init`` with a camera alone): nothing is freed.
 HELD_INTRINSICS: tuple[int, ...] = ()
 PP_PRIOR_PX = 50.0
-ASPECT_PRIOR = 0.002  # fy / fx - 1: square pixels (the short vertical field of view pins fy weakly)
+# fy / fx - 1 about square pixels: the short vertical field of view pins fy weakly, and this
+# holds it near fx (wider, 0.005 to 0.03, it helped one of six drives and hurt the others:
+# benchmarks/results_valley.md, session 34).
+ASPECT_PRIOR = 0.002
 ROT_PRIOR_FLOOR_DEG = 0.1
 # Without turns the hand-eye's rotation about the direction of travel (nearly the optical axis)
 # rests on the road normals (SfM's ground points, 5 % of its points on a simulated drive) and
