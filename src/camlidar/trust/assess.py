@@ -262,8 +262,8 @@ def lens_sigma_px(calib: Calibration, unc: dict[str, float | None]) -> float | N
     if any(unc.get(k) is None for k in ("fx", "fy", "cx", "cy")):
         return None
     cam = calib.camera
-    return math.hypot(unc["cx"], unc["cy"], _finite(unc.get("fx")) * 0.25 * cam.width / cam.fx,
-                      _finite(unc.get("fy")) * 0.25 * cam.height / cam.fy)
+    return math.hypot(unc["cx"], unc["cy"], unc["fx"] * 0.25 * cam.width / cam.fx,
+                      unc["fy"] * 0.25 * cam.height / cam.fy)
 
 
 def verdict(pr: ProbeResult, *, independent: bool = True, not_determined: dict[str, str] | None = None,
