@@ -8,7 +8,10 @@ the direction of travel, which the optical axis nearly is, by speed x time. Here
 drive (``bench_real.py``'s s44: s-curve, van rig, seed 44) is made again with every scan from one
 pose (``simulate --sweep instant``: nothing to deskew) and at half and twice its speed, and
 ``initialize`` runs on each with the true camera held, as ``calibrate --init CAMERA`` runs it.
-The truth is read here only. About 1.5 min to simulate and 1-1.5 min to initialize each:
+On the drive with nothing to deskew, its last surface adjustment is solved again started at the
+truth with the simulator's true poses (which then fit its scans exactly), its local maps built
+along them with voxels of 5, 10 (as in calibrate) and 20 cm. The truth is read here only. About
+1.5 min to simulate and 1-1.5 min to initialize each:
 
     .venv/bin/python benchmarks/diag_tz_sweep.py --work DIR
 """
@@ -16,14 +19,18 @@ The truth is read here only. About 1.5 min to simulate and 1-1.5 min to initiali
 from __future__ import annotations
 
 import argparse
+import functools
 import subprocess
 import time
 from pathlib import Path
 
 from _runs import CAMLIDAR
 from bench_real import SIM, prepare
+from diag_tz_poses import held_capture, true_poses
 
 import camlidar.init.initialize as ini
+import camlidar.init.structure as stc
+import camlidar.init.surface_ba as sba
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
 from camlidar.metrics import rotation_error_deg
@@ -35,6 +42,25 @@ VARIANTS = (  # label, simulate options beside the base drive's
     ("half the speed (--speed 3.3)", ("--speed", "3.3")),
     ("twice the speed (--speed 13.2)", ("--speed", "13.2")),
 )
+INSTANT = 1  # the variant whose scans need no deskew
+
+
+def map_rows(root, gt) -> list[tuple[str, object]]:
+    """The last surface adjustment of the camera-held ``initialize``, started at the truth with
+    the true poses, its maps built with other voxels."""
+    args, kw, drive = held_capture(root, gt.camera)
+    sfm, maps, poses, camera, T, scale = args  # noqa: N806
+    truth = true_poses(root, len(poses))
+    rows, real = [], stc.local_map
+    for voxel in (0.05, 0.1, 0.2):
+        stc.local_map = functools.partial(real, voxel=voxel)
+        try:
+            m = stc.build_local_maps(sorted(maps), truth, lambda j: drive[j].load_scan(), view_dir=T[2, :3])
+        finally:
+            stc.local_map = real
+        rows.append((f"  its adjustment: true poses, from the truth, map voxel {100 * voxel:.0f} cm",
+                     sba.lidar_bundle_adjust(sfm, m, truth, camera, gt.T_cam_lidar, scale, **kw)))
+    return rows
 
 
 def main() -> None:
@@ -65,6 +91,11 @@ def main() -> None:
         axes = "".join(k for k, c in zip("xyz", claimed or ()) if c) or "none"
         print(f"| {label} | {speed:.1f} | {dt[0]:+.2f}, {dt[1]:+.2f}, {dt[2]:+.2f} | "
               f"{rotation_error_deg(gt.T_cam_lidar, T):.3f} | {axes} | {time.perf_counter() - t0:.0f} |", flush=True)
+        if i == INSTANT:
+            for tag, r in map_rows(root, gt):
+                d = 100 * (r.T_cam_lidar[:3, 3] - gt.T_cam_lidar[:3, 3])
+                print(f"| {tag} | {speed:.1f} | {d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f} | "
+                      f"{rotation_error_deg(gt.T_cam_lidar, r.T_cam_lidar):.3f} | | |", flush=True)
 
 
 if __name__ == "__main__":
