@@ -430,7 +430,8 @@ def assess_result(dataset, out_dir, *, camera: str | None = None, edge_translati
     ``CalibrationPipeline.translation_from_edges``), then the assessment on
     the held-out frames. For runs made before calibrate had these stages: the refinement's
     result is the same, the scans are compensated by :func:`camlidar.init.motion.compensated`
-    (calibrate uses its own deskew along the refined poses, within millimetres of it)."""
+    (calibrate uses its own deskew along the refined poses, within millimetres of it). A
+    log.json without ``concerns`` (written before they were listed) is read as doubting nothing."""
     import json
     from pathlib import Path
 
