@@ -185,21 +185,17 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
         # the error (benchmarks/results_real.md, session 28: 8 of 57 components beyond 3 sigma, 0 with it).
         return math.hypot(pr.offset[k], _finite(pr.spread[k]), RESOLUTION_PX * _finite(pr.units.get(k)))
 
+    def unseen(k: str) -> str:
+        # No contours in view (an infinite profile): the probe measured nothing at all (KITTI 0000
+        # with XFeat's SfM, 119 deg off, once had rz 1-sigma 0.0 for it).
+        return NO_CONTOURS if not math.isfinite(pr.profile_t[k]) else UNSEEN
+
     for k in params.ROTATION + params.TRANSLATION:
         if not pr.seen[k]:
-            if k in unclaimed_translation:
-                nd[k] = ("neither the drive's motion nor the edges of the held-out frames fix it (no turns, and "
-                         "moving it 3 px does not change how the LiDAR contours meet the image edges)")
-                out[k] = None
-                continue
-            # No contours in view: the probe measured nothing, and without a solve's own sigma
-            # (a refinement that could not run) a rotation would be given 0 (KITTI 0000 with
-            # XFeat's SfM, 119 deg off: rz 1-sigma 0.0).
-            if not math.isfinite(pr.profile_t[k]) and (k in params.TRANSLATION or not _finite(formal.get(k))):
-                nd[k] = NO_CONTOURS
-                out[k] = None
-                continue
-            nd[k], out[k] = UNSEEN, None
+            out[k] = None
+            nd[k] = ("neither the drive's motion nor the edges of the held-out frames fix it (no turns, and "
+                     "moving it 3 px does not change how the LiDAR contours meet the image edges)"
+                     if k in unclaimed_translation else unseen(k))
             continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), probe_part(k))
     cam = calib.camera
@@ -219,8 +215,7 @@ def uncertainty(calib: Calibration, pr: ProbeResult, formal: dict[str, float] | 
     aspect = abs(cam.fx - cam.fy)
     for k, f in (("fx", cam.fx), ("fy", cam.fy)):
         if not pr.seen["f"]:
-            no_contours = not math.isfinite(pr.profile_t["f"]) and not _finite(formal.get(k))
-            out[k], nd[k] = None, NO_CONTOURS if no_contours else UNSEEN
+            out[k], nd[k] = None, unseen("f")
             continue
         out[k] = math.hypot(_finite(formal.get(k, 0.0)), f * f_rel, aspect)
     # A principal-point error moves the image as a rotation about the other axis does.
