@@ -49,7 +49,8 @@ def pose_errors_cm(poses: np.ndarray, truth: np.ndarray, frames: list[int]) -> t
 
 def held_capture(root, camera) -> tuple[tuple, dict, object]:
     """``initialize`` as ``calibrate --init CAMERA`` runs it (the camera held): its last surface
-    adjustment's (args, kwargs) and the motion-compensated scans its maps were built from."""
+    adjustment's (args, kwargs) and its result (``.drive``: the motion-compensated scans its
+    maps were built from)."""
     real, kept = ini.initialize, {}
 
     def held(drive, *args, **kw):
@@ -61,11 +62,12 @@ def held_capture(root, camera) -> tuple[tuple, dict, object]:
         args, kw = capture(root)
     finally:
         ini.initialize = real
-    return args, kw, kept["result"].drive
+    return args, kw, kept["result"]
 
 
 def rows_for(root, gt) -> tuple[tuple[float, float, float], list]:
-    args, kw, scans = held_capture(root, gt.camera)
+    args, kw, init = held_capture(root, gt.camera)
+    scans = init.drive
     sfm, maps, poses, camera, T, scale = args  # noqa: N806
     frames = sorted(maps)
     truth = true_poses(root, len(poses))

@@ -28,11 +28,9 @@ from _runs import CAMLIDAR
 from bench_real import SIM, prepare
 from diag_tz_poses import held_capture, true_poses
 
-import camlidar.init.initialize as ini
 import camlidar.init.structure as stc
 import camlidar.init.surface_ba as sba
 from camlidar.data.calibration import Calibration
-from camlidar.data.dataset import open_dataset
 from camlidar.metrics import rotation_error_deg
 
 BASE = "s44"
@@ -45,10 +43,9 @@ VARIANTS = (  # label, simulate options beside the base drive's
 INSTANT = 1  # the variant whose scans need no deskew
 
 
-def map_rows(root, gt) -> list[tuple[str, object]]:
-    """The last surface adjustment of the camera-held ``initialize``, started at the truth with
-    the true poses, its maps built with other voxels."""
-    args, kw, drive = held_capture(root, gt.camera)
+def map_rows(root, gt, args: tuple, kw: dict, drive) -> list[tuple[str, object]]:
+    """The camera-held ``initialize``'s last surface adjustment (its ``args``, ``kw``), started at
+    the truth with the true poses, its maps built from ``drive``'s scans with other voxels."""
     sfm, maps, poses, camera, T, scale = args  # noqa: N806
     truth = true_poses(root, len(poses))
     rows, real = [], stc.local_map
@@ -83,7 +80,7 @@ def main() -> None:
                                capture_output=True)
             gt = Calibration.load(root / "ground_truth.yaml")
         t0 = time.perf_counter()
-        res = ini.initialize(open_dataset(root), camera=gt.camera, hold_camera=True, progress=False)
+        args, kw, res = held_capture(root, gt.camera)
         T = res.calibration.T_cam_lidar  # noqa: N806
         dt = 100 * (T[:3, 3] - gt.T_cam_lidar[:3, 3])
         speed = gt.extras.get("simulation", {}).get("speed_mps", float("nan"))
@@ -92,7 +89,7 @@ def main() -> None:
         print(f"| {label} | {speed:.1f} | {dt[0]:+.2f}, {dt[1]:+.2f}, {dt[2]:+.2f} | "
               f"{rotation_error_deg(gt.T_cam_lidar, T):.3f} | {axes} | {time.perf_counter() - t0:.0f} |", flush=True)
         if i == INSTANT:
-            for tag, r in map_rows(root, gt):
+            for tag, r in map_rows(root, gt, args, kw, res.drive):
                 d = 100 * (r.T_cam_lidar[:3, 3] - gt.T_cam_lidar[:3, 3])
                 print(f"| {tag} | {speed:.1f} | {d[0]:+.2f}, {d[1]:+.2f}, {d[2]:+.2f} | "
                       f"{rotation_error_deg(gt.T_cam_lidar, r.T_cam_lidar):.3f} | | |", flush=True)
