@@ -25,7 +25,7 @@ from camlidar.config import CalibrateConfig, InitConfig
 from camlidar.data.calibration import Calibration
 from camlidar.data.dataset import open_dataset
 from camlidar.data.drive import Drive
-from camlidar.errors import CamlidarError, Concern, InputError
+from camlidar.errors import LENS_FOLDS, CamlidarError, Concern, InputError
 from camlidar.frames import choose_frames
 from camlidar.init.initialize import InitResult, initialize, sift_ahead, write_outputs
 from camlidar.init.motion import MotionResult, compensate
@@ -271,7 +271,8 @@ class CalibrationPipeline:
     def finalize(self, refined: RefineResult, frames: list[int]) -> Calibration:
         problems = refined.calibration.camera.plausibility()
         if problems:
-            self.warnings.append(Concern("the final lens is implausible: " + "; ".join(problems)))
+            # The report's lens check reads the same camera.plausibility(): one box, not two.
+            self.warnings.append(Concern("the final lens is implausible: " + "; ".join(problems), LENS_FOLDS))
         final = Calibration(refined.calibration.camera, refined.calibration.T_cam_lidar)
         final.extras = {
             "uncertainty_1sigma": {"units": params.UNITS_NOTE, **{k: float(v) for k, v in refined.std.items()}},

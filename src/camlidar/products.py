@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -18,11 +19,12 @@ from camlidar.data.formats import (
     to_ros_camera_info,
     to_urdf_joint,
 )
+from camlidar.errors import POORLY_DETERMINED
 from camlidar.frames import spread_frames
 from camlidar.outputs import write_json
 from camlidar.refinement import RefineResult
-from camlidar.report import ReportData, ReportFrame, write_report
-from camlidar.report.model import fields_from_joint_result
+from camlidar.report import ReportData, ReportFrame, ReportWarning, write_report
+from camlidar.report.model import fields_from_joint_result, normalize_warnings
 
 PRODUCTS = (
     "calibration.yaml",
@@ -58,6 +60,21 @@ def write_products(folder: Path, final: Calibration, log: dict[str, Any], camera
                                                          warnings, log, ground_truth, assessment))
 
 
+def report_warnings(warnings: Sequence[str], solve_warnings: Sequence[ReportWarning],
+                    held_out_sigma: bool) -> list[ReportWarning]:
+    """The run's warnings, then the final solve's (the report shows a text given twice once).
+
+    With ``held_out_sigma`` the report's cards show the uncertainty measured on the held-out
+    frames, and its own "poorly determined" check judges those; the solve's "poorly determined"
+    judged its formal sigma, so it no longer stands for that check (KITTI 0009's page showed the
+    solve's k2, k3, twice, and left out the report's own: fx ±2.9 px, rx and ry ±1.6°, ty ±7.1 cm,
+    tz ±5.2 cm)."""
+    merged = normalize_warnings([*warnings, *solve_warnings])
+    if held_out_sigma:
+        merged = [replace(w, code="") if w.code == POORLY_DETERMINED else w for w in merged]
+    return merged
+
+
 def report_data(dataset: str, initial: Calibration, final: Calibration, refined: RefineResult,
                 images: Sequence[np.ndarray], scans: Sequence[np.ndarray], frames: Sequence[int],
                 warnings: Sequence[str], log: dict[str, Any], ground_truth: Calibration | None,
@@ -66,7 +83,7 @@ def report_data(dataset: str, initial: Calibration, final: Calibration, refined:
     with every step refused, the last correspondences at the calibration kept), a few overlays,
     the run's metadata."""
     fields = fields_from_joint_result(refined.joint)
-    fields["warnings"] = list(warnings) + [w for w in fields["warnings"] if str(w.text) not in warnings]
+    fields["warnings"] = report_warnings(warnings, fields["warnings"], held_out_sigma=assessment is not None)
     verdict = None
     if assessment is not None:
         # The cards show the uncertainty from the held-out frames, not the solve's formal one.

@@ -9,6 +9,7 @@ import pytest
 
 from camlidar import CamlidarError, joint_optimize
 from camlidar.data.calibration import Calibration
+from camlidar.errors import FEW_CORRESPONDENCES, POORLY_DETERMINED
 from camlidar.geometry.lens import COUPLING_WEAK_PX_PER_DEG, coupling_warning, rotation_pp_coupling
 from camlidar.geometry.transforms import invert, make_pose, rotvec_to_matrix, transform_points
 from camlidar.metrics import calibration_errors
@@ -145,10 +146,15 @@ def test_observability_warnings():
     assert any("cover only" in w for w in res.observability["warnings"])
     assert any(w.startswith("poorly determined") and "k2" in w for w in res.observability["warnings"])
     assert any("cx and ry" in w for w in res.observability["warnings"])  # cx is poor there: a warning
+    # The report knows the one that says what its own check of the sigmas says by its code, not its
+    # words: the coverage warning also says "poorly determined" and carries none.
+    codes = {w: getattr(w, "code", "") for w in res.observability["warnings"]}
+    assert {c for w, c in codes.items() if w.startswith("poorly determined")} == {POORLY_DETERMINED}
+    assert all(c == "" for w, c in codes.items() if not w.startswith("poorly determined")), codes
 
     few = make_correspondences(n_points=120, outlier_fraction=0.0, seed=11)
     res = joint_optimize(few.points_lidar, few.pixels, truth)
-    assert any("too few" in w for w in res.observability["warnings"])
+    assert [w.code for w in res.observability["warnings"] if "too few" in w] == [FEW_CORRESPONDENCES]
     # Plenty of points for the extrinsic alone: no count warning then.
     many = make_correspondences(n_points=400, outlier_fraction=0.0, seed=11)
     res = joint_optimize(many.points_lidar, many.pixels, truth, free="extrinsics")

@@ -14,10 +14,12 @@ import pytest
 
 from camlidar import params
 from camlidar.data.calibration import Calibration
+from camlidar.errors import LENS_FOLDS, POORLY_DETERMINED, Coded, Concern
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import interpolate_pose, make_pose, rotation_angle, rotvec_to_matrix, transform_points
 from camlidar.metrics import sigma_pixel_effect
 from camlidar.optimize.joint import joint_optimize
+from camlidar.products import report_warnings
 from camlidar.refinement import IterationRecord, calibration_params
 from camlidar.report import ReportData, ReportFrame, ReportWarning, render_report, write_report
 from camlidar.report import images as report_images
@@ -335,6 +337,57 @@ def test_automatic_checks():
     assert merged[0].level == "error"
     page = render_report(d)
     assert 'class="verdict bad"' in page and "lens folds inside the image" in page
+
+
+def test_a_warning_stands_for_a_check_by_its_code_not_its_words():
+    """Only a :class:`Coded` warning replaces the report's check of the same name. On b9d0d05 the
+    report read the words: a rejected lens that folded hid the check of the final lens, and a
+    coverage warning that says "poorly determined" hid the check of the sigmas."""
+    d = make_report_data(n_frames=0, with_truth=False)
+    d.covariance = None
+    d.std = {**d.std, "fx": 25.0, "k1": 1e-4, "k2": 1e-4}
+    d.warnings = ["the inliers cover only 30 % of the image (u 500-800, v 100-300 px): the distortion and the "
+                  "focal length are poorly determined outside that region; use frames with structure across the "
+                  "whole image"]
+    by_code = {w.code: w for w in all_warnings(d)}
+    assert by_code[POORLY_DETERMINED].text.startswith("Poorly determined: fx (±25 px")
+    assert by_code[""].text.startswith("The inliers cover only 30 %")
+    folded = Camera(721.5, 718.9, 609.6, 172.9, (-0.9, 0.0, 0.0, 0.0, 0.0), width=W, height=H)
+    d.final = Calibration(folded, d.final.T_cam_lidar)
+    d.warnings = ["the joint solve's lens was not taken (iteration 1: an implausible lens (the lens folds inside "
+                  "the image))"]
+    by_code = {w.code: w for w in all_warnings(d)}
+    assert by_code[LENS_FOLDS].level == "error" and by_code[LENS_FOLDS].text.startswith("The final lens model")
+    assert by_code[""].text.startswith("The joint solve's lens was not taken")
+
+    # The same statements, coded, stand for those checks; a text given twice (as the refinement
+    # and the final solve's statistics both give it) is shown once.
+    lens = Concern("the final lens is implausible: the lens folds inside the image", LENS_FOLDS)
+    poor = Coded("poorly determined by the data: fx (±25 px)", POORLY_DETERMINED)
+    again = ReportWarning("Poorly determined by the data: fx (±25 px).", "warning", POORLY_DETERMINED)
+    d.warnings = [lens, poor, again]
+    merged = all_warnings(d)
+    assert [w.text for w in merged if w.code in (LENS_FOLDS, POORLY_DETERMINED)] == [
+        "The final lens is implausible: the lens folds inside the image.", again.text]
+    assert merged[0].level == "error"  # the check's level: the final lens folds, whoever says it
+    with pytest.raises(ValueError, match="unknown check code"):
+        Coded("x", "weak_motion")
+
+
+def test_the_solves_sigma_warning_does_not_stand_for_the_check_of_held_out_sigmas():
+    """calibrate's cards show the held-out uncertainty: the report checks those, beside the solve's
+    own "poorly determined" (which judged its formal sigma); without them the solve's stands for it."""
+    d = make_report_data(n_frames=0, with_truth=False)
+    d.covariance = None
+    d.std = {**d.std, "fx": 25.0, "k1": 1e-4, "k2": 1e-4}
+    solve = fields_from_joint_result(None)["warnings"] + [
+        ReportWarning("Poorly determined by the data: k2 (±0.004).", "warning", POORLY_DETERMINED)]
+    run = ["the drive is nearly straight", Coded("poorly determined by the data: k2 (±0.004)", POORLY_DETERMINED)]
+    for held_out, expected in ((True, 2), (False, 1)):
+        d.warnings = report_warnings(run, solve, held_out_sigma=held_out)
+        shown = [w.text for w in all_warnings(d) if w.text.startswith("Poorly determined")]
+        assert len(shown) == expected and shown[0] == "Poorly determined by the data: k2 (±0.004).", shown
+        assert held_out == any(t.startswith("Poorly determined: fx (±25 px") for t in shown)
 
 
 def test_minimal_report_renders(tmp_path):

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from camlidar.errors import FEW_CORRESPONDENCES, POORLY_DETERMINED, Coded
 from camlidar.geometry.camera import Camera
 from camlidar.params import ALL, DISTORTION, FOCAL, INTRINSICS, PRINCIPAL_POINT, ROTATION, TRANSLATION
 
@@ -86,7 +87,7 @@ def analyze(
     poor = _poorly_determined(names, std, camera)
     out["poorly_determined"] = poor
     if poor:
-        warnings.append("poorly determined by the data: " + ", ".join(poor))
+        warnings.append(Coded("poorly determined by the data: " + ", ".join(poor), POORLY_DETERMINED))
     out["notes"] = _correlation_notes(strong, poor, warnings)
     out["warnings"] = warnings
     return out
@@ -94,10 +95,10 @@ def analyze(
 
 def _check_counts(n_inliers: int, m: int, warnings: list[str]) -> None:
     if n_inliers < max(MIN_CORRESPONDENCES, MIN_PER_PARAMETER * m):
-        warnings.append(
+        warnings.append(Coded(
             f"only {n_inliers} inlier correspondences for {m} free parameters: too few for a reliable "
-            f"solve (use at least {max(MIN_CORRESPONDENCES, MIN_PER_PARAMETER * m)}, from more frames)"
-        )
+            f"solve (use at least {max(MIN_CORRESPONDENCES, MIN_PER_PARAMETER * m)}, from more frames)",
+            FEW_CORRESPONDENCES))
 
 
 def _spectrum(info_free: np.ndarray, names: list[str], out: dict[str, Any], warnings: list[str]) -> None:

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from camlidar import params
 from camlidar.data.calibration import Calibration
+from camlidar.errors import FEW_CORRESPONDENCES, LENS_FOLDS, NO_UNCERTAINTY, NOT_CONVERGED, OUTLIERS, POORLY_DETERMINED
 from camlidar.geometry.camera import Camera
 from camlidar.geometry.transforms import matrix_to_rotvec, rotation_angle
 from camlidar.metrics import POOR_PX, calibration_errors, sigma_pixel_effect
@@ -60,8 +61,8 @@ class ReportFrame:
 class ReportWarning:
     """A plain-language warning. ``level``: "error" (do not trust the result without
     checking), "warning" (usable, but check) or "info". ``code`` identifies the kind of
-    problem (e.g. "weak_motion", "few_correspondences", "poorly_determined", "lens_folds",
-    "not_converged") so that an automatic check does not repeat a warning the pipeline gave."""
+    problem; one of :data:`camlidar.errors.CHECK_CODES` (the report's own checks) replaces the
+    automatic check of that name, so it does not repeat a warning the pipeline gave."""
 
     text: str
     level: str = "warning"
@@ -235,28 +236,6 @@ def ground_truth_errors(data: ReportData) -> dict[str, dict[str, float]]:
 
 
 # ---------------------------------------------------------------------- warnings
-# Phrases by which a plain-text warning from another part of camlidar (the initialisation,
-# camlidar.optimize.observability) is recognised, so the report's own check of the same
-# thing is not shown a second time with different numbers.
-_CODE_PHRASES: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("lens_folds", ("folds",)),
-    ("poorly_determined", ("poorly determined",)),
-    ("few_correspondences", ("inlier correspondences", "too few correspondences", "few correspondences")),
-    ("outliers", ("outliers",)),
-    ("weak_motion", ("weak motion", "little rotation", "degenerate motion")),
-    ("not_converged", ("converge",)),
-)
-
-
-def infer_code(text: str) -> str:
-    """The kind of problem a plain-text warning describes ("" when not recognised)."""
-    low = text.lower()
-    for code, phrases in _CODE_PHRASES:
-        if any(ph in low for ph in phrases):
-            return code
-    return ""
-
-
 def _sentence(text: str) -> str:
     text = text.strip()
     if not text:
@@ -266,18 +245,19 @@ def _sentence(text: str) -> str:
 
 
 def normalize_warnings(items: list[str | ReportWarning]) -> list[ReportWarning]:
-    """Strings become level-"warning" entries with a code inferred from their words."""
+    """Strings become level-"warning" entries, with the code a :class:`camlidar.errors.Coded` carries
+    (none for a plain string: its words are not read for one)."""
     out = []
     for w in items:
         if isinstance(w, ReportWarning):
             out.append(w)
         elif isinstance(w, dict):
             text = str(w.get("text", ""))
-            out.append(ReportWarning(text, w.get("level", "warning"), w.get("code") or infer_code(text)))
+            out.append(ReportWarning(text, w.get("level", "warning"), w.get("code") or ""))
         else:
             # Other modules write lower-case clauses ("only 40 inlier correspondences ..."); a box on
             # the page reads better as a sentence.
-            out.append(ReportWarning(_sentence(str(w)), "warning", infer_code(str(w))))
+            out.append(ReportWarning(_sentence(str(w)), "warning", getattr(w, "code", "")))
     return out
 
 
@@ -286,7 +266,7 @@ def fields_from_joint_result(result: Any) -> dict[str, Any]:
 
     Returns {"std", "covariance", "residuals_px", "inliers", "warnings"}: the residual norms
     and inlier flags of the correspondences the solve used, and its observability warnings
-    as :class:`ReportWarning` (codes inferred). Use as ``ReportData(..., **fields)``; add the
+    as :class:`ReportWarning` (with the codes they carry). Use as ``ReportData(..., **fields)``; add the
     pipeline's other warnings to the returned list. ``None`` (no solve ran: the scans did not
     reach the images): no statistics.
     """
@@ -297,7 +277,7 @@ def fields_from_joint_result(result: Any) -> dict[str, Any]:
     res = np.asarray(result.residuals, dtype=np.float64)
     norms = np.hypot(res[:, 0], res[:, 1]) if res.ndim == 2 else res
     obs = getattr(result, "observability", None) or {}
-    warns = [ReportWarning(_sentence(str(t)), "warning", infer_code(str(t))) for t in obs.get("warnings", [])]
+    warns = [ReportWarning(_sentence(str(t)), "warning", getattr(t, "code", "")) for t in obs.get("warnings", [])]
     return {
         "std": {k: float(v) for k, v in result.std.items()},
         "covariance": np.asarray(result.covariance, dtype=np.float64),
@@ -322,7 +302,7 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
     out: list[ReportWarning] = []
     cam = data.final.camera
     for problem in cam.plausibility():
-        out.append(ReportWarning(f"The final lens model is not usable: {problem}.", "error", "lens_folds"))
+        out.append(ReportWarning(f"The final lens model is not usable: {problem}.", "error", LENS_FOLDS))
 
     n, m = final_counts(data)
     if m is not None:
@@ -330,20 +310,20 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
             out.append(ReportWarning(
                 f"Only {m} inlier correspondences in the final solve: far too few to trust a joint "
                 f"intrinsic and extrinsic calibration. Use more frames or a scene with more structure.",
-                "error", "few_correspondences"))  # fmt: skip
+                "error", FEW_CORRESPONDENCES))  # fmt: skip
         elif m < FEW_INLIERS_WARNING:
             out.append(ReportWarning(
                 f"Only {m} inlier correspondences in the final solve (fewer than {FEW_INLIERS_WARNING}); "
                 f"the parameters may be poorly constrained. Consider using more frames.",
-                "warning", "few_correspondences"))  # fmt: skip
+                "warning", FEW_CORRESPONDENCES))  # fmt: skip
         if n and (n - m) / n > HIGH_OUTLIER_FRACTION:
             out.append(ReportWarning(
                 f"{100.0 * (n - m) / n:.0f}% of the final correspondences are outliers; matching was "
                 f"unreliable (poor initial guess, bad time sync or little texture).",
-                "warning", "outliers"))  # fmt: skip
+                "warning", OUTLIERS))  # fmt: skip
 
     if not data.std:
-        out.append(ReportWarning("No uncertainties were computed for this calibration.", "info", "no_uncertainty"))
+        out.append(ReportWarning("No uncertainties were computed for this calibration.", "info", NO_UNCERTAINTY))
     else:
         effect = sigma_pixel_effect(cam, data.std, data.covariance)
         sig = report_sigmas(data.std)
@@ -358,7 +338,7 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
             out.append(ReportWarning(
                 "Poorly determined: " + ", ".join(parts) + f". A 1σ change of these moves image points by more "
                 f"than {POOR_PX:g} px; more frames with varied motion and scene depth would help.",
-                "warning", "poorly_determined"))  # fmt: skip
+                "warning", POORLY_DETERMINED))  # fmt: skip
 
     states = iteration_states(data)
     if len(states) >= 3:
@@ -372,17 +352,36 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
             out.append(ReportWarning(
                 f"The last iteration still moved the extrinsic by {step_rot:.3f}° and {step_t:.2f} cm "
                 f"(more than 1σ): the solve may not have converged; more iterations may help.",
-                "info", "not_converged"))  # fmt: skip
+                "info", NOT_CONVERGED))  # fmt: skip
     return out
 
 
 def all_warnings(data: ReportData) -> list[ReportWarning]:
-    """The pipeline's warnings, then the automatic ones whose code the pipeline did not use, most severe first."""
-    given = normalize_warnings(data.warnings)
-    if data.auto_checks:
-        codes = {w.code for w in given if w.code}
-        given += [w for w in automatic_warnings(data) if w.code not in codes]
+    """The pipeline's warnings, each text once, then the automatic ones whose code the pipeline
+    did not use, most severe first. A pipeline warning with a check's code stands for that
+    check, at the check's level where that is more severe."""
+    # The refinement's warnings include the final solve's (camlidar.refinement), and
+    # fields_from_joint_result gives that solve's again: KITTI 0009's page showed its
+    # "poorly determined by the data" twice.
+    seen: set[str] = set()
+    given = []
+    for w in normalize_warnings(data.warnings):
+        if w.text not in seen:
+            seen.add(w.text)
+            given.append(w)
     order = {lvl: i for i, lvl in enumerate(LEVELS)}
+    if data.auto_checks:
+        auto = automatic_warnings(data)
+        # A warning that stands for a check keeps its words and takes the check's level when
+        # that is more severe (the final lens that folds is an error whoever says it).
+        severest = {}
+        for w in auto:
+            if w.code not in severest or order[w.level] < order[severest[w.code]]:
+                severest[w.code] = w.level
+        given = [replace(w, level=severest[w.code]) if order[severest.get(w.code, w.level)] < order[w.level] else w
+                 for w in given]
+        codes = {w.code for w in given if w.code}
+        given += [w for w in auto if w.code not in codes]
     return sorted(given, key=lambda w: order[w.level])  # stable: keeps the given order within a level
 
 
