@@ -19,6 +19,7 @@ import argparse
 import numpy as np
 
 from camlidar.geometry.lens import grid_rays, refit_lens, rotation_pp_coupling
+from camlidar.geometry.transforms import rotvec_to_matrix
 from camlidar.sim.drive import CAMERA_PRESETS
 
 
@@ -41,6 +42,24 @@ def main() -> None:
             f = cam.fx if label == "yaw" else cam.fy
             print(f"| {name} {cam.width}×{cam.height} | {label} | {shift:+.2f} | {rms:.3f} | {sigma_deg:.4f} | "
                   f"{np.deg2rad(sigma_deg) * f:.2f} |")
+    print()
+    # Held distortion: which part of the lens hides a yaw. The radial terms are centred at the
+    # principal point, so where they are strong, moving cx moves them and they take up the yaw's
+    # x^2 term by themselves (k1 near -1/3 is near an equidistant lens, where a yaw is a shift).
+    subsets = (("fx fy cx cy", [0, 1, 2, 3]), ("+ p1 p2", [0, 1, 2, 3, 6, 7]), ("all nine", None))
+    print(f"A {args.deg}° yaw with part of the lens re-fitted (the rest held at the truth), RMS left [px] "
+          "(cx shift [px]):")
+    print()
+    print("| camera | " + " | ".join(label for label, _ in subsets) + " |")
+    print("|---|" + "---|" * len(subsets))
+    for name, cam in CAMERA_PRESETS.items():
+        uv, rays = grid_rays(cam, 40)
+        turned = rays @ rotvec_to_matrix(np.array([0.0, np.radians(args.deg), 0.0])).T
+        cells = []
+        for _, free in subsets:
+            p, r = refit_lens(cam, turned, uv, free)
+            cells.append(f"{np.sqrt(np.mean(np.sum(r**2, axis=1))):.3f} ({p[2] - cam.cx:+.1f})")
+        print(f"| {name} {cam.width}×{cam.height} (k1 {cam.distortion[0]:+.3f}) | " + " | ".join(cells) + " |")
     print()
     print("Lens-model error of COLMAP's OPENCV model (k3 = 0) on each preset, re-fit of the other eight:")
     for name, cam in CAMERA_PRESETS.items():
