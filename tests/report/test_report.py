@@ -390,6 +390,29 @@ def test_the_solves_sigma_warning_does_not_stand_for_the_check_of_held_out_sigma
         assert held_out == any(t.startswith("Poorly determined: fx (±25 px") for t in shown)
 
 
+def test_a_rotation_traded_against_an_undetermined_principal_point_gets_its_own_advice():
+    """KITTI 0009 (straight): the held-out sigma of rx, ry holds their principal points' prior
+    (1.6 deg, 20 px) and the verdict says cx, cy are not determined. More frames do not help
+    there; a camera known from elsewhere does. Without that verdict the advice stays general."""
+    d = make_report_data(n_frames=0, with_truth=False)
+    d.covariance = None
+    d.std = {**d.std, "rx": math.radians(1.6), "ry": math.radians(1.6)}
+
+    def advice() -> str:
+        (poor,) = [w for w in automatic_warnings(d) if w.code == POORLY_DETERMINED]
+        assert "rx (±1.6 deg" in poor.text and "ry (±1.6 deg" in poor.text
+        return poor.text.split("px; ", 1)[1]
+
+    assert advice() == "more frames with varied motion and scene depth would help."
+    d.verdict = {"status": "uncertain", "reasons": [], "not_determined": {"cx": "a drive without turns ..."}}
+    text = advice()
+    assert text.startswith("ry trades against cx, which this drive does not determine") and "--init FILE" in text
+    assert text.endswith("; for the others more frames with varied motion and scene depth would help.")  # k1, k2, rx
+    d.verdict["not_determined"]["cy"] = "a drive without turns ..."
+    d.std = {**d.std, "k1": 1e-5, "k2": 1e-5}
+    assert advice().startswith("ry and rx trade against cx and cy") and "for the others" not in advice()
+
+
 def test_minimal_report_renders(tmp_path):
     """A failed or partial run (no history, frames, residuals or σ) still gives a readable page."""
     out = write_report(tmp_path / "r.html", _minimal_data())

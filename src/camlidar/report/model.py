@@ -335,9 +335,24 @@ def automatic_warnings(data: ReportData) -> list[ReportWarning]:
         if joint and effect["distortion"] > POOR_PX:
             parts.append(f"the distortion as a whole (≈{effect['distortion']:.1f} px at the image border)")
         if parts:
+            # A rotation whose sigma holds its principal-point partner's prior (the verdict says that
+            # principal point is not determined) is the cx-yaw / cy-pitch trade, which more driving
+            # does not split (turns about the vertical leave it: benchmarks/results_valley.md).
+            nd = (data.verdict or {}).get("not_determined") or {}
+            traded = [(params.PP_ROTATION[pp], pp) for pp in params.PRINCIPAL_POINT
+                      if pp in nd and params.PP_ROTATION[pp] in poor]
+            advice = "more frames with varied motion and scene depth would help"
+            if traded:
+                rots, pps = (" and ".join(x) for x in zip(*traded, strict=True))
+                advice = (f"{rots} {'trades' if len(traded) == 1 else 'trade'} against {pps}, which this drive does "
+                          f"not determine (a turn of the camera moves the image as a shift of its principal point "
+                          f"does) and more of the same driving does not split; a camera known from elsewhere, given "
+                          f"alone (calibrate --init FILE with a camera section), takes that out")
+                if len(parts) > len(traded):
+                    advice += "; for the others more frames with varied motion and scene depth would help"
             out.append(ReportWarning(
                 "Poorly determined: " + ", ".join(parts) + f". A 1σ change of these moves image points by more "
-                f"than {POOR_PX:g} px; more frames with varied motion and scene depth would help.",
+                f"than {POOR_PX:g} px; {advice}.",
                 "warning", POORLY_DETERMINED))  # fmt: skip
 
     states = iteration_states(data)
