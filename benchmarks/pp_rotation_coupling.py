@@ -32,8 +32,9 @@ def main() -> None:
     print(f"| camera | axis | pp shift that absorbs {args.deg}° [px] | left after re-fit, RMS [px] | "
           f"Cramér–Rao σ of the angle, {args.observations} obs. at {args.sigma_px} px [°] | σ as pp [px] |")
     print("|---|---|---|---|---|---|")
+    couplings = {}
     for name, cam in CAMERA_PRESETS.items():
-        coupling = rotation_pp_coupling(cam, angle_deg=args.deg, grid=40)
+        coupling = couplings[name] = rotation_pp_coupling(cam, angle_deg=args.deg, grid=40)
         for label, c in coupling.items():
             shift = c["pp_shift_px_per_deg"] * args.deg
             rms = c["residual_rms_px_per_deg"] * args.deg
@@ -46,12 +47,12 @@ def main() -> None:
     # Held distortion: which part of the lens hides a yaw. The radial terms are centred at the
     # principal point, so where they are strong, moving cx moves them and they take up the yaw's
     # x^2 term by themselves (k1 near -1/3 is near an equidistant lens, where a yaw is a shift).
-    subsets = (("fx fy cx cy", [0, 1, 2, 3]), ("+ p1 p2", [0, 1, 2, 3, 6, 7]), ("all nine", None))
+    subsets = (("fx fy cx cy", [0, 1, 2, 3]), ("+ p1 p2", [0, 1, 2, 3, 6, 7]))
     print(f"A {args.deg}° yaw with part of the lens re-fitted (the rest held at the truth), RMS left [px] "
           "(cx shift [px]):")
     print()
-    print("| camera | " + " | ".join(label for label, _ in subsets) + " |")
-    print("|---|" + "---|" * len(subsets))
+    print("| camera | " + " | ".join(label for label, _ in subsets) + " | all nine |")
+    print("|---|" + "---|" * (len(subsets) + 1))
     for name, cam in CAMERA_PRESETS.items():
         uv, rays = grid_rays(cam, 40)
         turned = rays @ rotvec_to_matrix(np.array([0.0, np.radians(args.deg), 0.0])).T
@@ -59,6 +60,8 @@ def main() -> None:
         for _, free in subsets:
             p, r = refit_lens(cam, turned, uv, free)
             cells.append(f"{np.sqrt(np.mean(np.sum(r**2, axis=1))):.3f} ({p[2] - cam.cx:+.1f})")
+        yaw = couplings[name]["yaw"]  # all nine re-fitted: the first table's yaw row
+        cells.append(f"{yaw['residual_rms_px_per_deg'] * args.deg:.3f} ({yaw['pp_shift_px_per_deg'] * args.deg:+.1f})")
         print(f"| {name} {cam.width}×{cam.height} (k1 {cam.distortion[0]:+.3f}) | " + " | ".join(cells) + " |")
     print()
     print("Lens-model error of COLMAP's OPENCV model (k3 = 0) on each preset, re-fit of the other eight:")

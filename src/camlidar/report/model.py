@@ -14,6 +14,7 @@ the correction and its 1σ do.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
@@ -389,12 +390,11 @@ def all_warnings(data: ReportData) -> list[ReportWarning]:
         auto = automatic_warnings(data)
         # A warning that stands for a check keeps its words and takes the check's level when
         # that is more severe (the final lens that folds is an error whoever says it).
-        severest = {}
+        worse = functools.partial(min, key=order.__getitem__)
+        level: dict[str, str] = {}
         for w in auto:
-            if w.code not in severest or order[w.level] < order[severest[w.code]]:
-                severest[w.code] = w.level
-        given = [replace(w, level=severest[w.code]) if order[severest.get(w.code, w.level)] < order[w.level] else w
-                 for w in given]
+            level[w.code] = worse(level.get(w.code, w.level), w.level)
+        given = [replace(w, level=worse(w.level, level.get(w.code, w.level))) for w in given]
         codes = {w.code for w in given if w.code}
         given += [w for w in auto if w.code not in codes]
     return sorted(given, key=lambda w: order[w.level])  # stable: keeps the given order within a level
